@@ -1,0 +1,1 @@
+"""FANUC Stream Motion (J519): codec, real-time client and a controller emulator."""

@@ -1,0 +1,38 @@
+"""What machine a benchmark ran on, so that every figure can be quoted with it."""
+
+from __future__ import annotations
+
+import os
+import platform
+import sys
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="ascii", errors="replace") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _realtime_kernel() -> bool:
+    try:
+        with open("/sys/kernel/realtime", encoding="ascii") as f:
+            return f.read().strip() == "1"
+    except OSError:
+        return "PREEMPT_RT" in platform.version()
+
+
+def machine_info() -> dict:
+    """CPU, core count, kernel and Python: the context a timing figure needs."""
+    return {
+        "cpu": _cpu_model(),
+        "cores": os.cpu_count(),
+        "kernel": platform.release(),
+        "realtime_kernel": _realtime_kernel(),
+        "python": sys.version.split()[0],
+        "machine": platform.machine(),
+    }

@@ -1,0 +1,1 @@
+"""Client side of safe-handover: the Python client library and the ``handover`` CLI."""

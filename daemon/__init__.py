@@ -1,0 +1,1 @@
+"""The controller daemon: one robot, Zenoh RPC and telemetry, supervision, systemd notify."""

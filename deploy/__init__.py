@@ -1,0 +1,1 @@
+"""Deployment data shipped with the package: robot profiles, Zenoh configs, systemd units."""

@@ -1,0 +1,1 @@
+"""The wire contract: msgspec Structs for every message and RPC, key expressions, codec."""
