@@ -1,0 +1,153 @@
+"""The handover state machine: every path through a cycle, cancel and abort anywhere."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handover.task.handover_fsm import (
+    Band, FollowHand, Gripper, HandoverConfig, HandoverStateMachine, MoveToJoints, Observation,
+    Phase, StopRobot, band_of,
+)
+
+HOME = (0.0, 0.0, 0.0, 0.0, -1.0, 0.0)
+DRILL = (0.5, 0.3, -0.2, 0.0, -1.2, 0.0)
+PEN = (-0.5, 0.3, -0.2, 0.0, -1.2, 0.0)
+HAND = np.array([0.6, -0.2, 0.3])
+
+
+def machine(**kw) -> HandoverStateMachine:
+    return HandoverStateMachine(HandoverConfig(home=HOME, objects={"drill": DRILL, "pen": PEN},
+                                               default_object="drill", **kw))
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def obs(self, dt: float = 0.1, **kw) -> Observation:
+        self.t += dt
+        kw.setdefault("hand", HAND)
+        return Observation(t=self.t, **kw)
+
+
+def run_until(m, clock, phase, max_steps=200, **kw):
+    actions = []
+    for _ in range(max_steps):
+        actions += m.step(clock.obs(**kw))
+        if m.phase is phase:
+            return actions
+    raise AssertionError(f"never reached {phase}, stuck in {m.phase}")
+
+
+def test_palm_raised_and_held_starts_a_handover_but_a_glimpse_does_not():
+    m, c = machine(), Clock()
+    m.step(c.obs(palm_raised=True))
+    m.step(c.obs(palm_raised=False))
+    m.step(c.obs(palm_raised=True))
+    assert m.phase is Phase.IDLE
+    actions = run_until(m, c, Phase.REACH_OBJECT, palm_raised=True)
+    assert MoveToJoints(DRILL, "reach 'drill'") in actions
+    assert any(isinstance(a, Gripper) and not a.close for a in actions)
+
+
+def test_full_cycle_grab_deliver_take_hand_back_return_home():
+    m, c = machine(), Clock()
+    m.request("pen")
+    assert m.step(c.obs())[-1] == MoveToJoints(PEN, "reach 'pen'")
+    run_until(m, c, Phase.GRASP, robot_settled=True)
+    actions = run_until(m, c, Phase.DELIVER, robot_settled=True)
+    assert any(isinstance(a, FollowHand) for a in actions) and m.holding
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    # the hand closes on the tool and stays: a take
+    actions = run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=HAND + 0.02)
+    assert Gripper(False, "release to the hand") in actions
+    actions = run_until(m, c, Phase.RETREAT, robot_settled=True)
+    assert not m.holding and MoveToJoints(HOME, "retreat home") in actions
+    run_until(m, c, Phase.WAIT_RETURN, robot_settled=True)
+    # the person offers the tool back
+    actions = run_until(m, c, Phase.RECEIVE, palm_raised=True, robot_settled=True)
+    assert any(isinstance(a, FollowHand) for a in actions)
+    run_until(m, c, Phase.GRASP_BACK, robot_settled=True)
+    actions = run_until(m, c, Phase.RETURN_TOOL, robot_settled=True)
+    assert MoveToJoints(PEN, "return 'pen' to its place") in actions
+    run_until(m, c, Phase.PLACE, robot_settled=True)
+    run_until(m, c, Phase.HOME, robot_settled=True)
+    run_until(m, c, Phase.IDLE, robot_settled=True)
+    assert m.completed_cycles == 1 and not m.holding and m.object_name is None
+    visited = [tr.target for tr in m.history]
+    assert visited == [Phase.REACH_OBJECT, Phase.GRASP, Phase.DELIVER, Phase.WAIT_TAKE,
+                       Phase.RELEASE, Phase.RETREAT, Phase.WAIT_RETURN, Phase.RECEIVE,
+                       Phase.GRASP_BACK, Phase.RETURN_TOOL, Phase.PLACE, Phase.HOME, Phase.IDLE]
+    assert {band_of(p) for p in visited} == set(Band)
+
+
+def test_robot_moving_keeps_each_phase():
+    m, c = machine(), Clock()
+    m.request()
+    for _ in range(50):
+        m.step(c.obs(robot_settled=False))
+    assert m.phase is Phase.REACH_OBJECT
+
+
+def test_hand_moving_away_during_wait_take_resumes_delivery():
+    m, c = machine(), Clock()
+    m.request()
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    m.step(c.obs(robot_settled=False))
+    assert m.phase is Phase.DELIVER
+
+
+def test_nobody_takes_the_tool_it_goes_back_to_its_place():
+    m, c = machine(take_timeout_s=2.0), Clock()
+    m.request()
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    actions = run_until(m, c, Phase.RETURN_TOOL, robot_settled=True, tool_point=HAND + 0.5)
+    assert MoveToJoints(DRILL, "return 'drill' to its place") in actions
+
+
+def test_cancel_while_holding_returns_the_tool_first():
+    m, c = machine(), Clock()
+    m.request()
+    run_until(m, c, Phase.DELIVER, robot_settled=True)
+    m.cancel()
+    actions = m.step(c.obs())
+    assert m.phase is Phase.RETURN_TOOL
+    assert actions == [MoveToJoints(DRILL, "return 'drill' to its place")]
+
+
+def test_cancel_before_grasping_goes_home():
+    m, c = machine(), Clock()
+    m.request()
+    m.step(c.obs())
+    m.cancel()
+    actions = m.step(c.obs())
+    assert m.phase is Phase.HOME and MoveToJoints(HOME, "home") in actions
+    run_until(m, c, Phase.IDLE, robot_settled=True)
+    assert m.completed_cycles == 0
+
+
+def test_abort_stops_in_place_until_reset():
+    m, c = machine(), Clock()
+    m.request()
+    run_until(m, c, Phase.DELIVER, robot_settled=True)
+    m.abort()
+    assert m.step(c.obs()) == [StopRobot("abort requested")]
+    for _ in range(20):
+        assert m.step(c.obs(robot_settled=True, palm_raised=True)) == []
+    assert m.phase is Phase.ABORTED
+    m.reset()
+    actions = m.step(c.obs())
+    assert m.phase is Phase.RETURN_TOOL and isinstance(actions[0], MoveToJoints)
+
+
+def test_bad_requests_are_refused_with_reasons():
+    m, c = machine(), Clock()
+    with pytest.raises(ValueError, match="unknown object 'hammer'; known: drill, pen"):
+        m.request("hammer")
+    m.request()
+    m.step(c.obs())
+    with pytest.raises(RuntimeError, match="already running"):
+        m.request()
+    with pytest.raises(ValueError, match="default_object 'saw'"):
+        HandoverConfig(home=HOME, objects={"drill": DRILL}, default_object="saw")
