@@ -1,0 +1,129 @@
+"""Encoding and decoding: one encoder and one typed decoder per message type, built once.
+
+Decoding never lets a msgspec error escape: a payload that does not decode as its type
+raises ``ProtocolError(MALFORMED)`` whose message keeps msgspec's path (e.g.
+``Expected `float`, got `str` - at `$[5][2]```), and a decoded message of a schema version
+this build does not speak raises ``UNSUPPORTED_VERSION``. Semantic checks (finite, in
+limits, fresh) are in ``handover.proto.checks`` because they need the robot and a clock.
+
+RPC payloads may be msgpack (what the client library sends) or JSON (handy from the
+``zenoh`` command line): a payload starting with ``{`` is JSON, and the reply is encoded
+the way the request was.
+"""
+
+from __future__ import annotations
+
+from typing import Generic, TypeVar
+
+import msgspec
+
+from handover.proto.checks import ProtocolError, check_version
+from handover.proto.messages import Event, HumanFrame, JointGoal, RobotState
+from handover.proto.rpc import REQUEST_TYPES, ErrorCode, Reply, Request
+
+__all__ = ["MessageCodec", "HUMAN", "GOAL", "STATE", "EVENT", "decode_request",
+           "encode_request", "encode_reply", "decode_reply", "is_json"]
+
+T = TypeVar("T")
+
+_MSGPACK_ENCODER = msgspec.msgpack.Encoder()
+_JSON_ENCODER = msgspec.json.Encoder()
+
+
+class MessageCodec(Generic[T]):
+    """Typed msgpack codec for one message type; ``decode`` also checks the version."""
+
+    __slots__ = ("type", "name", "_decoder")
+
+    def __init__(self, type_: type[T], name: str) -> None:
+        self.type = type_
+        self.name = name
+        self._decoder = msgspec.msgpack.Decoder(type_)
+
+    def encode(self, message: T) -> bytes:
+        return _MSGPACK_ENCODER.encode(message)
+
+    def decode(self, payload: bytes | bytearray | memoryview) -> T:
+        try:
+            message = self._decoder.decode(payload)
+        except msgspec.DecodeError as exc:
+            raise ProtocolError(ErrorCode.MALFORMED, f"{self.name}: {exc}",
+                                field=_path_of(exc)) from None
+        check_version(message.v, self.name)
+        return message
+
+
+HUMAN: MessageCodec[HumanFrame] = MessageCodec(HumanFrame, "human frame")
+GOAL: MessageCodec[JointGoal] = MessageCodec(JointGoal, "joint goal")
+STATE: MessageCodec[RobotState] = MessageCodec(RobotState, "robot state")
+EVENT: MessageCodec[Event] = MessageCodec(Event, "event")
+
+_REQUEST_MSGPACK = {verb: msgspec.msgpack.Decoder(cls) for verb, cls in REQUEST_TYPES.items()}
+_REQUEST_JSON = {verb: msgspec.json.Decoder(cls) for verb, cls in REQUEST_TYPES.items()}
+_REPLY_MSGPACK = msgspec.msgpack.Decoder(Reply)
+_REPLY_JSON = msgspec.json.Decoder(Reply)
+
+
+def is_json(payload: bytes) -> bool:
+    """True when an RPC payload is JSON text (an object) rather than msgpack."""
+    return payload[:1] == b"{"
+
+
+def decode_request(verb: str, payload: bytes) -> Request:
+    """Decode the request sent to ``rpc/<verb>``; empty means the verb's defaults."""
+    cls = REQUEST_TYPES[verb]
+    if not payload:
+        try:
+            return cls()
+        except TypeError:
+            raise ProtocolError(ErrorCode.MALFORMED,
+                                f"{verb}: an empty request is not enough, "
+                                f"fields {list(_required_fields(cls))} are required",
+                                field=", ".join(_required_fields(cls))) from None
+    decoder = (_REQUEST_JSON if is_json(payload) else _REQUEST_MSGPACK)[verb]
+    try:
+        request = decoder.decode(payload)
+    except msgspec.DecodeError as exc:
+        text = str(exc)
+        if _wrong_tag(text):
+            raise ProtocolError(ErrorCode.WRONG_VERB,
+                                f"request sent to rpc/{verb} is not a '{verb}' request ({text})",
+                                field="verb", allowed=verb) from None
+        raise ProtocolError(ErrorCode.MALFORMED, f"{verb} request: {text}",
+                            field=_path_of(exc)) from None
+    check_version(request.v, f"{verb} request")
+    return request
+
+
+def encode_request(request: Request, *, json: bool = False) -> bytes:
+    return (_JSON_ENCODER if json else _MSGPACK_ENCODER).encode(request)
+
+
+def encode_reply(reply: Reply, *, json: bool = False) -> bytes:
+    return (_JSON_ENCODER if json else _MSGPACK_ENCODER).encode(reply)
+
+
+def decode_reply(payload: bytes) -> Reply:
+    """Decode any daemon reply (success or ``ErrorReply``), msgpack or JSON."""
+    decoder = _REPLY_JSON if is_json(payload) else _REPLY_MSGPACK
+    try:
+        return decoder.decode(payload)
+    except msgspec.DecodeError as exc:
+        raise ProtocolError(ErrorCode.MALFORMED, f"reply: {exc}", field=_path_of(exc)) from None
+
+
+def _path_of(exc: Exception) -> str | None:
+    """The ``$...`` path msgspec appends to its messages, if any."""
+    text = str(exc)
+    marker = " - at `"
+    if marker in text:
+        return text.rsplit(marker, 1)[1].rstrip("`")
+    return None
+
+
+def _wrong_tag(text: str) -> bool:
+    return text.startswith("Invalid value") and text.endswith("- at `$.verb`")
+
+
+def _required_fields(cls: type) -> tuple[str, ...]:
+    return tuple(f.name for f in msgspec.structs.fields(cls) if f.required)
