@@ -1,1 +1,12 @@
-"""Client side of safe-handover: the Python client library and the ``handover`` CLI."""
+"""Client side of safe-handover: the Python client library and the ``handover`` CLI.
+
+    from handover.clients import HandoverClient, Connection
+"""
+
+from handover.clients.client import (
+    HandoverClient, NoServerError, RequestRefused, RequestRejected, RequestTimeout, Subscription,
+)
+from handover.clients.connection import Connection
+
+__all__ = ["HandoverClient", "Connection", "NoServerError", "RequestRefused", "RequestRejected",
+           "RequestTimeout", "Subscription"]

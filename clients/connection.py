@@ -1,0 +1,79 @@
+"""How a client reaches the system: endpoints, credentials, one Zenoh session.
+
+A client connects to the daemon's listening endpoint (``tcp/127.0.0.1:7447`` on one
+machine) with multicast scouting off, so it links at once or fails visibly. On a secured
+deployment it logs in with a user and password taken from the arguments, a password file
+or the environment (``HANDOVER_ZENOH_USER`` / ``HANDOVER_ZENOH_PASSWORD``); nothing is
+stored in a file of the repository.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from handover.errors import CommunicationError, ConfigError
+
+__all__ = ["Connection", "DEFAULT_ENDPOINT", "open_client_session"]
+
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class Connection:
+    """Where and as whom to connect. ``config_file`` is a Zenoh JSON5 file applied first."""
+
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    user: str | None = None
+    password: str | None = field(default=None, repr=False)
+    password_file: str | None = None
+    config_file: str | None = None
+
+    @classmethod
+    def from_env(cls, connect: tuple[str, ...] | None = None, **kw) -> Connection:
+        """Fill user and password from ``HANDOVER_ZENOH_USER`` / ``HANDOVER_ZENOH_PASSWORD``."""
+        env_user = os.environ.get("HANDOVER_ZENOH_USER")
+        env_password = os.environ.get("HANDOVER_ZENOH_PASSWORD")
+        kw.setdefault("user", env_user)
+        kw.setdefault("password", env_password)
+        return cls(connect=tuple(connect) if connect else (DEFAULT_ENDPOINT,), **kw)
+
+    def resolved_password(self) -> str | None:
+        if self.password is not None:
+            return self.password
+        if self.password_file:
+            try:
+                return Path(self.password_file).read_text().strip()
+            except OSError as exc:
+                raise ConfigError(f"cannot read the password file: {exc.strerror}",
+                                  path=self.password_file) from None
+        return None
+
+
+def open_client_session(conn: Connection):
+    """Open a peer session connected to ``conn.connect``; errors become ``CommunicationError``."""
+    import zenoh
+
+    try:
+        config = zenoh.Config.from_file(conn.config_file) if conn.config_file else zenoh.Config()
+    except Exception as exc:
+        raise ConfigError(f"cannot load Zenoh config: {exc}", path=conn.config_file) from None
+    settings = {"mode": "peer", "scouting/multicast/enabled": False,
+                "connect/endpoints": list(conn.connect), "listen/endpoints": []}
+    password = conn.resolved_password()
+    if conn.user is not None:
+        if password is None:
+            raise ConfigError(f"user '{conn.user}' given without a password "
+                              "(--zenoh-password-file or HANDOVER_ZENOH_PASSWORD)")
+        settings["transport/auth/usrpwd"] = {"user": conn.user, "password": password}
+    for key, value in settings.items():
+        try:
+            config.insert_json5(key, json.dumps(value))
+        except Exception as exc:
+            raise ConfigError(f"Zenoh rejected {key}: {exc}", field=key) from None
+    try:
+        return zenoh.open(config)
+    except Exception as exc:
+        raise CommunicationError(f"cannot open a Zenoh session to {list(conn.connect)}: {exc}") from None

@@ -1,0 +1,31 @@
+"""Shared fixtures: free loopback ports and hermetic Zenoh sessions (multicast off)."""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import pytest
+
+
+def free_port() -> int:
+    """A TCP/UDP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def zenoh_peer(listen: list[str] | None = None, connect: list[str] | None = None):
+    """A Zenoh peer session on loopback with multicast scouting off and explicit endpoints."""
+    import zenoh
+
+    config = zenoh.Config()
+    config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("listen/endpoints", json.dumps(listen or []))
+    config.insert_json5("connect/endpoints", json.dumps(connect or []))
+    return zenoh.open(config)
+
+
+@pytest.fixture
+def zenoh_endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
