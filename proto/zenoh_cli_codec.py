@@ -1,0 +1,103 @@
+"""The ``handover`` codec for the Zenoh command line (PyPI ``zenoh-cli``).
+
+Installed as an entry point, so with safe-handover in the same environment
+
+    zenoh --connect tcp/127.0.0.1:7447 subscribe -k 'handover/**' --decoder handover
+    zenoh --connect tcp/127.0.0.1:7447 get -s 'handover/*/rpc/status' --decoder handover
+    zenoh --connect tcp/127.0.0.1:7447 put -k 'handover/cell1/goal' --encoder handover \\
+        -v '{"goal_id": 1, "t_sent": 0, "q": [0, 0, 0, 0, -1.57, 0]}'
+
+prints our msgpack messages as one-line JSON with field names, and turns JSON typed at the
+prompt into the wire format. The message type is chosen by the key (``.../state``,
+``.../rpc/<verb>``, ...); a payload that does not decode is shown as an error object
+instead of being dropped, so a bad publisher is visible.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from collections.abc import Callable
+
+from handover.proto import codec
+from handover.proto.checks import ProtocolError
+
+__all__ = ["decode", "encode"]
+
+_STREAMS: dict[str, codec.MessageCodec] = {
+    "human": codec.HUMAN, "goal": codec.GOAL, "state": codec.STATE, "events": codec.EVENT,
+}
+
+
+def _to_named(value):
+    # The recorder's JSON view; imported lazily so the codec has no dependency on record/.
+    from handover.record.json_view import to_named
+
+    return to_named(value)
+
+
+def _decoder_for(key: str) -> Callable[[bytes], object] | None:
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != "handover":
+        return None
+    tail = parts[2:]
+    if len(tail) == 1 and tail[0] in _STREAMS:
+        return _STREAMS[tail[0]].decode
+    if tail[0] == "rpc" or (len(tail) >= 2 and tail[-2] == "rpc"):
+        return codec.decode_reply
+    return None
+
+
+def decode(key, payload: bytes) -> str:
+    """zenoh-cli decoder: our message on ``key`` as one line of JSON."""
+    key = str(key)
+    decoder = _decoder_for(key)
+    if decoder is None:
+        return json.dumps({"undecoded": base64.b64encode(payload).decode()})
+    try:
+        message = decoder(payload)
+    except ProtocolError as exc:
+        return json.dumps({"error": str(exc), "payload_b64": base64.b64encode(payload).decode()})
+    return json.dumps(_to_named(message), separators=(",", ":"))
+
+
+def encode(key, value: str) -> bytes:
+    """zenoh-cli encoder: JSON typed by a person -> the wire format of ``key``'s type.
+
+    RPC requests are accepted as JSON by the daemon, so they pass through unchanged.
+    """
+    key = str(key)
+    parts = key.split("/")
+    stream = parts[2] if len(parts) == 3 and parts[0] == "handover" else None
+    if stream not in _STREAMS:
+        return value.encode()
+    stream_codec = _STREAMS[stream]
+    fields = json.loads(value)
+    if not isinstance(fields, dict):
+        raise ValueError(f"{key}: expected a JSON object with the fields of "
+                         f"{stream_codec.type.__name__}")
+    # Build, encode, then decode with the typed decoder: the decode is what checks types
+    # and constraints, exactly as the daemon will.
+    try:
+        message = stream_codec.type(**fields)
+    except TypeError as exc:
+        raise ValueError(f"{key}: {exc}") from None
+    payload = stream_codec.encode(message)
+    try:
+        stream_codec.decode(payload)
+    except ProtocolError as exc:
+        raise ValueError(f"{key}: {_name_fields(str(exc), stream_codec.type)}") from None
+    return payload
+
+
+def _name_fields(text: str, message_type: type) -> str:
+    """Replace the array index of an ``array_like`` message (``$[2]``) by its field name."""
+    names = ["type", *message_type.__struct_fields__]
+    marker = "- at `$["
+    if marker not in text:
+        return text
+    head, tail = text.split(marker, 1)
+    index, rest = tail.split("]", 1)
+    if index.isdigit() and int(index) < len(names):
+        return f"{head}- at `{names[int(index)]}{rest}"
+    return text
