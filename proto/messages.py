@@ -36,8 +36,10 @@ __all__ = [
 SCHEMA_VERSION: Final = 1
 
 # Keypoint layouts a human frame may use, with their keypoint count. The orders are the
-# sensors' own (robots.md §3.3): Kinect v2 JointType 0-24, OpenPose BODY_25, COCO-18.
-KEYPOINT_LAYOUTS: Final = {"kinect_v2": 25, "openpose_body25": 25, "openpose_coco18": 18}
+# sensors' own (robots.md §3.3; names as in handover.models.human.LAYOUTS): Kinect v2
+# JointType 0-24, OpenPose BODY_25 and COCO-18, COCO-17 (torchvision, YOLO), MediaPipe.
+KEYPOINT_LAYOUTS: Final = {"kinect_v2": 25, "body_25": 25, "coco_18": 18, "coco_17": 17,
+                           "mediapipe_33": 33}
 
 NonNegative = Annotated[float, msgspec.Meta(ge=0.0)]
 NonNegativeInt = Annotated[int, msgspec.Meta(ge=0)]

@@ -113,12 +113,13 @@ class CommandReply(_Reply, tag="command", kw_only=True):
 
 
 class ConfigReply(_Reply, tag="config", kw_only=True):
-    """The active profile as plain data, and the joint table goals are checked against."""
+    """The active profile as plain data, and the joint table goals are checked against
+    (``lower``/``upper`` in rad, None for a continuous joint)."""
 
     profile: dict[str, Any]
     joint_names: tuple[str, ...]
-    lower: tuple[float, ...]
-    upper: tuple[float, ...]
+    lower: tuple[float | None, ...]
+    upper: tuple[float | None, ...]
 
 
 class ErrorReply(_Reply, tag="error", kw_only=True):

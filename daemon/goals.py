@@ -1,0 +1,52 @@
+"""Checking joint goals before they reach the rt loop.
+
+A goal from ``rpc/move`` or from the ``goal`` topic passes the same checks: schema version,
+joint count, finite, inside the model's joint limits, the FANUC's J2/J3 interaction limit,
+speed scale in (0, 1], and (for published goals) a fresh timestamp. The rt loop checks
+again, but only this side can tell the sender what was wrong.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from handover.errors import ValidationError
+from handover.models.fanuc_coupling import check_j2_j3_interaction
+from handover.proto.checks import (ProtocolError, check_fresh, check_joint_vector,
+                                   check_speed_scale, check_version)
+from handover.proto.rpc import ErrorCode
+
+__all__ = ["GoalChecker"]
+
+
+class GoalChecker:
+    """Joint table of one robot plus the checks; ``check`` raises ``ProtocolError``."""
+
+    def __init__(self, robot_id: str, joint_names, lower, upper) -> None:
+        self.robot_id = robot_id
+        self.joint_names = tuple(joint_names)
+        self.lower = tuple(float(x) for x in lower)
+        self.upper = tuple(float(x) for x in upper)
+        self._fanuc = robot_id.startswith("fanuc")
+
+    @classmethod
+    def for_model(cls, model) -> GoalChecker:
+        """From a ``handover.models.robot.RobotModel``."""
+        return cls(model.id, model.joint_names, model.q_lower, model.q_upper)
+
+    def check(self, q, speed_scale: float, *, v: int, what: str,
+              t_sent: float | None = None, now: float | None = None,
+              max_age_s: float | None = None) -> np.ndarray:
+        """Return ``q`` as an array if every check passes."""
+        check_version(v, what)
+        check_joint_vector(q, names=self.joint_names, lower=self.lower, upper=self.upper)
+        check_speed_scale(speed_scale)
+        if self._fanuc:
+            try:
+                check_j2_j3_interaction(np.asarray(q, dtype=float))
+            except ValidationError as exc:
+                raise ProtocolError(ErrorCode.OUT_OF_LIMITS, str(exc), field=exc.field or "q",
+                                    value=exc.value, allowed=exc.allowed) from None
+        if t_sent is not None and max_age_s is not None and now is not None:
+            check_fresh(t_sent, now=now, max_age_s=max_age_s, field="t_sent")
+        return np.asarray(q, dtype=float)

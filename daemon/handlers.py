@@ -1,0 +1,193 @@
+"""What the daemon does with each input: RPC requests, published goals, human frames.
+
+Pure of Zenoh: every handler takes bytes and returns a reply (or nothing) and runs on the
+daemon's asyncio thread, the only writer of the bridge's daemon->rt slots. The service
+module wires these to queryables and subscribers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+
+from handover.daemon.goals import GoalChecker
+from handover.daemon.profile import RobotProfile
+from handover.daemon.rt_link import RtLink
+from handover.errors import ValidationError
+from handover.proto import codec
+from handover.proto.checks import ProtocolError, check_human_frame
+from handover.proto.messages import Event, EventKind, Lifecycle, Motion
+from handover.proto.rpc import (CommandReply, ConfigReply, ErrorCode,
+                                MoveReply, MoveRequest, Reply, StatusReply)
+from handover.rt_loop.bridge import Verb
+
+__all__ = ["Handlers"]
+
+_COMMAND_VERBS = {"stop": Verb.STOP, "estop": Verb.ESTOP, "reset": Verb.RESET}
+_REJECTION_EVENT_EVERY_S = 1.0   # at most one REJECTED event per input kind per second
+_RECENT_ERRORS = 20
+
+
+def _finite_or_none(x: float) -> float | None:
+    return x if abs(x) != float("inf") else None
+
+
+class Handlers:
+    """Request and message handling for one robot."""
+
+    def __init__(self, profile: RobotProfile, model, link: RtLink,
+                 publish_event: Callable[[Event], None],
+                 rt_info: Callable[[], tuple[bool, int | None]],
+                 command_ack_timeout_s: float = 1.0) -> None:
+        self.profile = profile
+        self.model = model
+        self.link = link
+        self.goals = GoalChecker.for_model(model)
+        self._publish_event = publish_event
+        self._rt_info = rt_info
+        self._ack_timeout_s = command_ack_timeout_s
+        self._command_lock = asyncio.Lock()
+        self._next_goal_id = 1
+        self._last_rejection_event: dict[str, float] = {}
+        self.recent_errors: list[str] = []
+
+    # ---------------------------------------------------------------- RPC
+    async def handle_request(self, verb: str, payload: bytes) -> Reply:
+        """Decode, check and serve one request; every failure is an ``ErrorReply``."""
+        try:
+            request = codec.decode_request(verb, payload)
+            if verb == "status":
+                return self._status()
+            if verb == "config":
+                return self._config()
+            if verb == "move":
+                return self._move(request)
+            return await self._command(verb)
+        except ProtocolError as exc:
+            self._remember(f"rpc/{verb}: {exc}")
+            return exc.to_reply()
+
+    def _status(self) -> StatusReply:
+        alive, pid = self._rt_info()
+        return StatusReply(robot=self.profile.name, robot_id=self.profile.robot.id,
+                           state=self.link.read_state(), rt_alive=alive, rt_pid=pid,
+                           realtime=self.link.realtime_report(),
+                           recent_errors=tuple(self.recent_errors))
+
+    def _config(self) -> ConfigReply:
+        return ConfigReply(profile=self.profile.to_builtins(),
+                           joint_names=self.goals.joint_names,
+                           lower=tuple(_finite_or_none(x) for x in self.goals.lower),
+                           upper=tuple(_finite_or_none(x) for x in self.goals.upper))
+
+    def _require_active(self, verb: str) -> None:
+        alive, _ = self._rt_info()
+        lifecycle = self.link.lifecycle()
+        if not alive or lifecycle is not Lifecycle.ACTIVE:
+            state = "not running" if not alive else f"in lifecycle {lifecycle and lifecycle.value}"
+            raise ProtocolError(ErrorCode.UNAVAILABLE,
+                                f"{verb}: the rt loop is {state}; the robot is not up",
+                                field="lifecycle", value=lifecycle and lifecycle.value,
+                                allowed="active")
+
+    def _move(self, request: MoveRequest) -> MoveReply:
+        self._require_active("move")
+        state = self.link.read_state()
+        if state is not None and state.motion in (Motion.ESTOPPED, Motion.FAULT):
+            raise ProtocolError(ErrorCode.INVALID_OPERATION,
+                                f"move refused: the robot is {state.motion.value}; send reset "
+                                f"once the cause is cleared",
+                                field="motion", value=state.motion.value,
+                                allowed="idle, moving, protective_stop")
+        q = self.goals.check(request.q, request.speed_scale, v=request.v, what="move request")
+        goal_id = self._accept_goal(q, request.speed_scale)
+        return MoveReply(goal_id=goal_id, q=tuple(q.tolist()), speed_scale=request.speed_scale)
+
+    def _accept_goal(self, q, speed_scale: float) -> int:
+        goal_id = self._next_goal_id
+        self._next_goal_id += 1
+        self.link.write_goal(goal_id, q, speed_scale, time.monotonic())
+        return goal_id
+
+    async def _command(self, verb: str) -> CommandReply:
+        """Hand stop/estop/reset to the rt loop and wait for its acknowledgement."""
+        alive, _ = self._rt_info()
+        if not alive:
+            raise ProtocolError(ErrorCode.UNAVAILABLE, f"{verb}: the rt loop is not running",
+                                field="rt_alive", value=False, allowed="true")
+        async with self._command_lock:  # one command in flight: none overtakes another
+            counter = self.link.send_command(_COMMAND_VERBS[verb])
+            deadline = time.monotonic() + self._ack_timeout_s
+            while not self.link.command_acked(counter):
+                if time.monotonic() > deadline:
+                    raise ProtocolError(ErrorCode.UNAVAILABLE,
+                                        f"{verb}: the rt loop did not acknowledge within "
+                                        f"{self._ack_timeout_s:g} s",
+                                        field="command_ack", value=counter)
+                await asyncio.sleep(self.link.period_s / 2)
+        return CommandReply(verb=verb, counter=counter)
+
+    # ---------------------------------------------------------------- topics
+    def handle_goal(self, payload: bytes) -> None:
+        """A goal published on ``goal``: checked like ``move``, refused ones reported."""
+        try:
+            goal = codec.GOAL.decode(payload)
+            self._require_active("goal")
+            q = self.goals.check(goal.q, goal.speed_scale, v=goal.v, what="joint goal",
+                                 t_sent=goal.t_sent, now=time.monotonic(),
+                                 max_age_s=self.profile.tracking.goal_max_age_s)
+        except ProtocolError as exc:
+            self.link.counters.goals_rejected += 1
+            self._reject("goal", f"goal refused: {exc}", exc.code)
+            return
+        self._accept_goal(q, goal.speed_scale)
+
+    def handle_human(self, payload: bytes) -> None:
+        """A skeleton frame: checked, turned into capsules, written for the rt loop.
+
+        A refused frame is simply not forwarded: the rt loop's human data then ages and
+        a protective stop follows, which is the safe outcome of bad perception.
+        """
+        from handover.models.human import human_from_keypoints
+
+        try:
+            frame = codec.HUMAN.decode(payload)
+            check_human_frame(frame, now=time.monotonic(),
+                              max_age_s=self.profile.rt.human_max_age_s)
+            rows = [(*p, c) for p, c in zip(frame.keypoints, frame.confidence)]
+            try:
+                capsules = human_from_keypoints(
+                    frame.layout, rows, missing="inflate",
+                    min_confidence=self.profile.safety.human_min_confidence)
+            except ValidationError as exc:
+                raise ProtocolError(ErrorCode.OUT_OF_LIMITS, str(exc), field=exc.field,
+                                    value=exc.value, allowed=exc.allowed) from None
+            if capsules.absent:
+                raise ProtocolError(ErrorCode.OUT_OF_LIMITS,
+                                    f"human frame {frame.seq}: parts {', '.join(capsules.absent)} "
+                                    f"not detected; the robot cannot be kept clear of them",
+                                    field="confidence", allowed="every part detected")
+            if len(capsules) > self.link.bridge.max_human_capsules:
+                raise ProtocolError(ErrorCode.OUT_OF_LIMITS,
+                                    f"{len(capsules)} human capsules, at most "
+                                    f"{self.link.bridge.max_human_capsules}")
+        except ProtocolError as exc:
+            self.link.counters.human_frames_rejected += 1
+            self._reject("human", f"human frame refused: {exc}", exc.code)
+            return
+        self.link.write_human(frame.t_capture, capsules.segments, capsules.radii)
+
+    # ---------------------------------------------------------------- helpers
+    def _reject(self, source: str, text: str, code: ErrorCode) -> None:
+        self._remember(text)
+        now = time.monotonic()
+        if now - self._last_rejection_event.get(source, -1e9) >= _REJECTION_EVENT_EVERY_S:
+            self._last_rejection_event[source] = now
+            self._publish_event(self.link.make_event(EventKind.REJECTED,
+                                                     f"[{code.value}] {text}"[:300]))
+
+    def _remember(self, text: str) -> None:
+        self.recent_errors.append(text)
+        del self.recent_errors[:-_RECENT_ERRORS]
+
