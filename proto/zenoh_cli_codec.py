@@ -17,9 +17,10 @@ from __future__ import annotations
 
 import base64
 import json
-from collections.abc import Callable
 
+import msgspec
 from handover.proto import codec
+from handover.proto.catalog import decoder_for_key, split_key
 from handover.proto.checks import ProtocolError
 
 __all__ = ["decode", "encode"]
@@ -36,27 +37,15 @@ def _to_named(value):
     return to_named(value)
 
 
-def _decoder_for(key: str) -> Callable[[bytes], object] | None:
-    parts = key.split("/")
-    if len(parts) < 3 or parts[0] != "handover":
-        return None
-    tail = parts[2:]
-    if len(tail) == 1 and tail[0] in _STREAMS:
-        return _STREAMS[tail[0]].decode
-    if tail[0] == "rpc" or (len(tail) >= 2 and tail[-2] == "rpc"):
-        return codec.decode_reply
-    return None
-
-
 def decode(key, payload: bytes) -> str:
     """zenoh-cli decoder: our message on ``key`` as one line of JSON."""
     key = str(key)
-    decoder = _decoder_for(key)
+    decoder = decoder_for_key(key)
     if decoder is None:
         return json.dumps({"undecoded": base64.b64encode(payload).decode()})
     try:
         message = decoder(payload)
-    except ProtocolError as exc:
+    except (ProtocolError, msgspec.DecodeError) as exc:
         return json.dumps({"error": str(exc), "payload_b64": base64.b64encode(payload).decode()})
     return json.dumps(_to_named(message), separators=(",", ":"))
 
@@ -67,8 +56,8 @@ def encode(key, value: str) -> bytes:
     RPC requests are accepted as JSON by the daemon, so they pass through unchanged.
     """
     key = str(key)
-    parts = key.split("/")
-    stream = parts[2] if len(parts) == 3 and parts[0] == "handover" else None
+    split = split_key(key)
+    stream = split[1] if split else None
     if stream not in _STREAMS:
         return value.encode()
     stream_codec = _STREAMS[stream]
