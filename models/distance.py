@@ -1,0 +1,252 @@
+"""Robot-human capsule distance d(q, E), its witness points, normal and gradient.
+
+All robot-capsule x human-capsule pairs are solved in one vectorised numpy pass (the
+classic clamped segment-segment closest points, Ericson / Sunday, as both lab codes do).
+Why numpy and not Coal here: the query is ~88 capsule pairs per tick and Coal's Python
+binding costs one call per pair plus one ``Transform3s`` per capsule; the measured full
+query (``handover bench distance``, which times both backends) is several times faster
+with the vectorised code. Coal stays as the independent reference:
+``capsule_distances_coal`` gives the same quantities through ``coal.distance`` and the
+tests compare the two.
+
+Non-smooth cases (algorithms.md section 6):
+- parallel or overlapping axes: the witness is not unique; we take the middle of the
+  overlap, so the witness (and the gradient, a valid subgradient) does not jump around;
+- point capsules (zero-length axis, e.g. a head sphere): the parameter on that axis is 0;
+- touching axes (rho -> 0, deep penetration): n = p/rho is undefined; we use the
+  direction between the two capsule centres, then a direction normal to the robot axis,
+  so the normal is always a unit vector and the distance is still rho - r_r - r_h.
+- the switch of the closest pair is non-smooth by nature: ``k`` > 1 returns the k
+  closest pairs so that a controller can constrain each of them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from handover.models.human import HumanCapsules
+from handover.models.kinematics import RobotData
+
+__all__ = ["PairWitness", "DistanceResult", "robot_human_distance", "segment_closest_points",
+           "capsule_distances", "capsule_distances_coal"]
+
+_DEGENERATE = 1e-12       # squared length under which an axis is a point (1e-6 m)
+_PARALLEL = 1e-10         # sin^2 of the angle under which two axes are parallel
+_TOUCHING = 1e-9          # axis distance (m) under which the normal is undefined
+
+
+@dataclass(frozen=True)
+class PairWitness:
+    """One robot-capsule/human-capsule pair at its closest points.
+
+    ``p_robot``/``p_human`` lie on the capsule axes; ``normal`` is the unit vector from
+    the human toward the robot; ``gradient`` = d(distance)/dq = normal^T J(p_robot), the
+    witness held fixed on its link.
+    """
+
+    robot_capsule: int
+    human_capsule: int
+    distance: float
+    p_robot: np.ndarray
+    p_human: np.ndarray
+    normal: np.ndarray
+    gradient: np.ndarray
+
+    @property
+    def axis_distance(self) -> float:
+        """rho = |p_robot - p_human| (the distance between the axes, radii not subtracted)."""
+        return float(np.linalg.norm(self.p_robot - self.p_human))
+
+
+@dataclass(frozen=True)
+class DistanceResult:
+    """d(q, E): ``min_distance`` (m, negative = penetration), the ``k`` closest ``pairs``
+    (closest first) and every pair's surface distance in ``distances`` (K robot x M human)."""
+
+    min_distance: float
+    pairs: tuple[PairWitness, ...]
+    distances: np.ndarray
+
+    @property
+    def closest(self) -> PairWitness:
+        return self.pairs[0]
+
+
+def _clamp01(x: np.ndarray) -> np.ndarray:
+    return np.minimum(np.maximum(x, 0.0), 1.0)      # np.clip is ~2x slower on small arrays
+
+
+def _closest_parameters(a, b, c, d, e) -> tuple[np.ndarray, np.ndarray]:
+    """(s, t) minimising |w + s u - t v|^2 over [0, 1]^2 from its dot products.
+
+    a = u.u, b = u.v, c = v.v, d = u.w, e = v.w (w = p0 - q0), all broadcast to one shape.
+    The skew case is Ericson's clamped solution; the parallel and point cases are
+    branches that only run when some pair needs them.
+    """
+    a_point = a <= _DEGENERATE
+    c_point = c <= _DEGENERATE
+    any_point = a_point.any() or c_point.any()
+    if any_point:
+        a = np.where(a_point, 1.0, a)
+        c = np.where(c_point, 1.0, c)
+    denom = a * c - b * b
+    parallel = denom <= _PARALLEL * a * c
+    if parallel.any():
+        # The middle of the overlap of p's shadow on q (or q's nearer end), then its
+        # projection back on p: a stable witness where the closest points are not unique.
+        t_p0 = e / c
+        t_p1 = (e + b) / c
+        t_mid = 0.5 * (_clamp01(np.minimum(t_p0, t_p1)) + _clamp01(np.maximum(t_p0, t_p1)))
+        s = np.where(parallel, _clamp01((b * t_mid - d) / a),
+                     _clamp01((b * e - c * d) / np.where(parallel, 1.0, denom)))
+    else:
+        s = _clamp01((b * e - c * d) / denom)
+    if any_point:
+        s = np.where(a_point, 0.0, s)
+        t = np.where(c_point, 0.0, _clamp01((b * s + e) / c))
+        s = np.where(a_point, 0.0, _clamp01((b * t - d) / a))
+    else:
+        t = _clamp01((b * s + e) / c)
+        s = _clamp01((b * t - d) / a)
+    return s, t
+
+
+def segment_closest_points(p0, p1, q0, q1) -> tuple[np.ndarray, np.ndarray]:
+    """Parameters (s, t) in [0, 1] of the closest points of segments p0-p1 and q0-q1.
+
+    Inputs broadcast over leading axes (last axis = xyz); the closest points are
+    p0 + s (p1 - p0) and q0 + t (q1 - q0).
+    """
+    p0, p1, q0, q1 = (np.asarray(x, dtype=float) for x in (p0, p1, q0, q1))
+    u = p1 - p0
+    v = q1 - q0
+    w = p0 - q0
+    dots = [np.sum(x * y, axis=-1) for x, y in ((u, u), (u, v), (v, v), (u, w), (v, w))]
+    return _closest_parameters(*np.broadcast_arrays(*dots))
+
+
+def capsule_distances(seg_a: np.ndarray, r_a: np.ndarray, seg_b: np.ndarray, r_b: np.ndarray):
+    """Every pair of capsules A (K, 2, 3) x B (M, 2, 3).
+
+    Returns the surface distances (K, M) and the segment parameters s, t (K, M): the
+    axis witness points are ``seg_a[i, 0] + s (seg_a[i, 1] - seg_a[i, 0])`` and the same
+    with t on B. All dot products come from three (K x 3) @ (3 x M) products, so no
+    (K, M, 3) array is formed on the hot path.
+    """
+    # Every dot product needed comes from two Gram matrices of the endpoints: each
+    # capsule's own 2x2 (P_i . P_j) and the (2K x 2M) cross products P_i(k) . Q_j(m).
+    # Three numpy calls instead of dozens keeps the per-tick cost in microseconds.
+    k_caps, m_caps = seg_a.shape[0], seg_b.shape[0]
+    own_a = np.einsum("kai,kbi->kab", seg_a, seg_a)
+    own_b = np.einsum("mai,mbi->mab", seg_b, seg_b)
+    g = (seg_a.reshape(-1, 3) @ seg_b.reshape(-1, 3).T).reshape(k_caps, 2, m_caps, 2)
+    p0q0, p0q1, p1q0, p1q1 = g[:, 0, :, 0], g[:, 0, :, 1], g[:, 1, :, 0], g[:, 1, :, 1]
+    pp = own_a[:, 0, 0]
+    qq = own_b[:, 0, 0]
+    a = (own_a[:, 1, 1] - 2.0 * own_a[:, 0, 1] + pp)[:, None]       # u.u
+    c = (own_b[:, 1, 1] - 2.0 * own_b[:, 0, 1] + qq)[None, :]       # v.v
+    b = p1q1 - p1q0 - p0q1 + p0q0                                   # u.v
+    d = (own_a[:, 0, 1] - pp)[:, None] - (p1q0 - p0q0)              # u.(p0 - q0)
+    e = (p0q1 - p0q0) - (own_b[:, 0, 1] - qq)[None, :]              # v.(p0 - q0)
+    ww = pp[:, None] + qq[None, :] - 2.0 * p0q0                     # |p0 - q0|^2
+    s, t = _closest_parameters(a, b, c, d, e)
+    # |w + s u - t v|^2 expanded; the selected pairs are recomputed from points exactly.
+    rho2 = ww + s * s * a + t * t * c + 2.0 * (s * d - t * e - s * t * b)
+    rho = np.sqrt(np.maximum(rho2, 0.0))
+    return rho - r_a[:, None] - r_b[None, :], s, t
+
+
+def _unit_normal(diff: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
+    """Unit vector of ``diff`` (B witness toward A witness), with the rho -> 0 fallbacks."""
+    rho = float(np.sqrt(diff @ diff))
+    if rho > _TOUCHING:
+        return diff / rho
+    centres = seg_a.mean(axis=0) - seg_b.mean(axis=0)
+    n = float(np.linalg.norm(centres))
+    if n > _TOUCHING:
+        return centres / n
+    axis = seg_a[1] - seg_a[0]
+    for helper in (np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.0, 0.0])):
+        perp = np.cross(axis, helper)
+        n = float(np.linalg.norm(perp))
+        if n > _TOUCHING:
+            return perp / n
+    return np.array([0.0, 0.0, 1.0])      # both capsules are the same point: any direction
+
+
+def robot_human_distance(data: RobotData, human: HumanCapsules, k: int = 1) -> DistanceResult:
+    """d(q, E) for the configuration of the last ``data.update`` and the given human.
+
+    Returns the minimum surface distance and the ``k`` closest pairs with witness
+    points, unit normal and gradient n^T J(p_robot) w.r.t. q.
+    """
+    segs_r = data.capsule_segments
+    segs_h = human.segments
+    if segs_h.shape[0] == 0:
+        return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((segs_r.shape[0], 0)))
+    dist, s, t = capsule_distances(segs_r, data.capsule_radii, segs_h, human.radii)
+    k = max(1, min(int(k), dist.size))
+    flat = dist.ravel()
+    if k == 1:
+        order = [int(np.argmin(flat))]
+    else:
+        best = np.argpartition(flat, k - 1)[:k]
+        order = best[np.argsort(flat[best], kind="stable")].tolist()
+    m = dist.shape[1]
+    pairs = []
+    for idx in order:
+        i, j = divmod(idx, m)
+        seg_r, seg_h = segs_r[i], segs_h[j]
+        p_robot = seg_r[0] + s[i, j] * (seg_r[1] - seg_r[0])
+        p_human = seg_h[0] + t[i, j] * (seg_h[1] - seg_h[0])
+        diff = p_robot - p_human
+        distance = float(np.sqrt(diff @ diff)) - data.capsule_radii[i] - human.radii[j]
+        dist[i, j] = distance
+        normal = _unit_normal(diff, seg_r, seg_h)
+        pairs.append(PairWitness(robot_capsule=i, human_capsule=j, distance=distance,
+                                 p_robot=p_robot, p_human=p_human, normal=normal,
+                                 gradient=normal @ data.point_jacobian(i, p_robot)))
+    return DistanceResult(min_distance=pairs[0].distance, pairs=tuple(pairs), distances=dist)
+
+
+def _coal_capsule(seg: np.ndarray, radius: float):
+    import coal
+    axis = seg[1] - seg[0]
+    length = float(np.linalg.norm(axis))
+    rot = np.eye(3)
+    if length > 1e-12:
+        z = axis / length
+        helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = np.cross(helper, z)
+        x /= np.linalg.norm(x)
+        rot = np.column_stack([x, np.cross(z, x), z])
+    # coal.Capsule(radius, lz): axis along local z from -lz/2 to +lz/2.
+    return coal.Capsule(float(radius), length), coal.Transform3s(rot, seg.mean(axis=0))
+
+
+def capsule_distances_coal(seg_a: np.ndarray, r_a: np.ndarray, seg_b: np.ndarray, r_b: np.ndarray):
+    """Same as ``capsule_distances`` computed by Coal (``coal.distance`` per pair).
+
+    Coal returns the nearest points on the capsule *surfaces*; the witness points on the
+    axes are recovered by stepping back by each radius along the pair's normal.
+    Kept as the independent reference and for the benchmark's backend comparison.
+    """
+    import coal
+    caps_a = [_coal_capsule(s, r) for s, r in zip(seg_a, r_a, strict=True)]
+    caps_b = [_coal_capsule(s, r) for s, r in zip(seg_b, r_b, strict=True)]
+    req = coal.DistanceRequest()
+    req.enable_signed_distance = True
+    res = coal.DistanceResult()
+    dist = np.empty((len(caps_a), len(caps_b)))
+    pa = np.empty(dist.shape + (3,))
+    pb = np.empty(dist.shape + (3,))
+    for i, (ga, ta) in enumerate(caps_a):
+        for j, (gb, tb) in enumerate(caps_b):
+            res.clear()
+            dist[i, j] = coal.distance(ga, ta, gb, tb, req, res)
+            n = np.asarray(res.normal)  # from A toward B
+            pa[i, j] = np.asarray(res.getNearestPoint1()) - r_a[i] * n
+            pb[i, j] = np.asarray(res.getNearestPoint2()) + r_b[j] * n
+    return dist, pa, pb
