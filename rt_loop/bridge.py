@@ -36,7 +36,7 @@ import numpy as np
 from handover.errors import CommunicationError
 
 __all__ = ["Bridge", "SeqlockSlot", "EventRing", "Event", "Lifecycle", "Motion", "Verb",
-           "EventKind", "TEXT_BYTES"]
+           "EventKind", "TEXT_BYTES", "STATE_TIMING"]
 
 _MAGIC = 0x48414E444F564552  # "HANDOVER"
 _LAYOUT_VERSION = 1
@@ -99,8 +99,9 @@ RT_HEARTBEAT_DTYPE = np.dtype([("ticks", "<i8"), ("t_mono", "<f8"), ("pid", "<i8
                               align=True)
 _STATE_COUNTERS = ("ticks", "overruns", "missed_deadlines", "missed_replies", "torn_reads",
                    "rejected_commands", "events_dropped")
-_STATE_TIMING = ("wake_p50_us", "wake_p99_us", "wake_max_us", "compute_p50_us",
-                 "compute_p99_us", "compute_max_us")
+STATE_TIMING = ("wake_p50_us", "wake_p99_us", "wake_p999_us", "wake_max_us",
+                "compute_p50_us", "compute_p99_us", "compute_p999_us", "compute_max_us",
+                "reply_p50_us", "reply_p99_us", "reply_p999_us", "reply_max_us")
 
 
 def state_dtype(nq: int) -> np.dtype:
@@ -111,7 +112,7 @@ def state_dtype(nq: int) -> np.dtype:
               ("command_ack", "<i8"), ("fault_code", "<i8"),
               ("sched_fifo", "<i8"), ("memory_locked", "<i8")]
     fields += [(name, "<i8") for name in _STATE_COUNTERS]
-    fields += [(name, "<f8") for name in _STATE_TIMING]
+    fields += [(name, "<f8") for name in STATE_TIMING]
     return np.dtype(fields, align=True)
 
 

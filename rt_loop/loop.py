@@ -19,7 +19,7 @@ import enum
 
 import numpy as np
 
-from handover.rt_loop.bridge import Bridge, EventKind, Lifecycle
+from handover.rt_loop.bridge import STATE_TIMING, Bridge, EventKind, Lifecycle
 from handover.rt_loop.clock import Clock
 from handover.rt_loop.config import RtConfig
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs
@@ -66,7 +66,7 @@ class RtLoop:
         self._stopping_ticks = 0
         self._error_ticks = 0
         self._figures_every = max(1, int(_FIGURES_EVERY_S / config.period))
-        self._figures = (0.0,) * 6
+        self._figures = (0.0,) * len(STATE_TIMING)
         self.ticks = 0
 
     def request_shutdown(self, reason: str) -> None:
@@ -90,10 +90,7 @@ class RtLoop:
 
     def _publish(self, now: float) -> None:
         if self.ticks % self._figures_every == 0:
-            s = self.stats
-            self._figures = (s.wake.quantile(0.5) * 1e6, s.wake.quantile(0.99) * 1e6,
-                             s.wake.max * 1e6, s.compute.quantile(0.5) * 1e6,
-                             s.compute.quantile(0.99) * 1e6, s.compute.max * 1e6)
+            self._figures = self.stats.figures().timing()
         out, sup, b = self.pipeline.outputs, self.supervisor, self.bridge
         rec = b.state.begin_write()
         rec["t_mono"] = now
@@ -118,8 +115,8 @@ class RtLoop:
         rec["torn_reads"] = sup.torn_reads
         rec["rejected_commands"] = sup.rejected
         rec["events_dropped"] = b.events.dropped
-        (rec["wake_p50_us"], rec["wake_p99_us"], rec["wake_max_us"], rec["compute_p50_us"],
-         rec["compute_p99_us"], rec["compute_max_us"]) = self._figures
+        for name, value in zip(STATE_TIMING, self._figures):
+            rec[name] = value
         b.state.end_write()
         hb = b.rt_heartbeat.begin_write()
         hb["ticks"] = self.ticks
@@ -148,7 +145,10 @@ class RtLoop:
         wake = clock.sleep_until(deadline)
         mode = sup.poll(wake)
         result = self._stages(wake)
-        sup.observe(wake, result, self.pipeline.outputs)
+        out = self.pipeline.outputs
+        sup.observe(wake, result, out)
+        if out.replied:
+            stats.record_reply(out.status_to_command_s)
         self.ticks += 1
         self._error_ticks = self._error_ticks + 1 if result == Result.ERROR else 0
         if mode == Mode.SHUTDOWN:

@@ -6,6 +6,9 @@ log-spaced histograms allocated once (0.5 % relative bin width from 0.1 us to 10
 recording costs two logarithms and two increments, never an allocation that grows, and
 percentiles stay available for runs of any length. The exact maximum is kept aside.
 
+A third histogram, ``reply``, holds the robot's status-to-command latency (from the
+arrival of a robot packet to the answer leaving), one sample per answered packet.
+
 Counters: ``overruns`` (ticks whose work ended after the next deadline) and
 ``missed_deadlines`` (periods skipped because of them: the loop does not try to catch
 up with a burst of late ticks, it counts them and goes on with the next future deadline,
@@ -79,6 +82,18 @@ class LoopFigures(msgspec.Struct, frozen=True, kw_only=True):
     compute_p99_us: float
     compute_p999_us: float
     compute_max_us: float
+    reply_p50_us: float
+    reply_p99_us: float
+    reply_p999_us: float
+    reply_max_us: float
+    replies: int
+
+    def timing(self) -> tuple[float, ...]:
+        """The twelve percentiles in the order of ``bridge.STATE_TIMING``."""
+        return (self.wake_p50_us, self.wake_p99_us, self.wake_p999_us, self.wake_max_us,
+                self.compute_p50_us, self.compute_p99_us, self.compute_p999_us,
+                self.compute_max_us, self.reply_p50_us, self.reply_p99_us,
+                self.reply_p999_us, self.reply_max_us)
 
 
 class LoopStats:
@@ -88,6 +103,7 @@ class LoopStats:
         self.period_s = period_s
         self.wake = LogHistogram()
         self.compute = LogHistogram()
+        self.reply = LogHistogram()
         self.overruns = 0
         self.missed_deadlines = 0
         self._wake_ring = np.zeros(samples)
@@ -108,6 +124,9 @@ class LoopStats:
             self._compute_ring[i] = compute_s
             self._ring_n += 1
 
+    def record_reply(self, latency_s: float) -> None:
+        self.reply.record(latency_s)
+
     def record_overrun(self, missed_periods: int) -> None:
         self.overruns += 1
         self.missed_deadlines += missed_periods
@@ -123,17 +142,20 @@ class LoopStats:
 
     def figures(self) -> LoopFigures:
         """Percentiles so far (allocates: call outside the tick or at a low rate)."""
-        w, c = self.wake, self.compute
+        w, c, r = self.wake, self.compute, self.reply
         return LoopFigures(
             ticks=self.ticks, overruns=self.overruns, missed_deadlines=self.missed_deadlines,
             wake_p50_us=w.quantile(0.5) * 1e6, wake_p99_us=w.quantile(0.99) * 1e6,
             wake_p999_us=w.quantile(0.999) * 1e6, wake_max_us=w.max * 1e6,
             compute_p50_us=c.quantile(0.5) * 1e6, compute_p99_us=c.quantile(0.99) * 1e6,
-            compute_p999_us=c.quantile(0.999) * 1e6, compute_max_us=c.max * 1e6)
+            compute_p999_us=c.quantile(0.999) * 1e6, compute_max_us=c.max * 1e6,
+            reply_p50_us=r.quantile(0.5) * 1e6, reply_p99_us=r.quantile(0.99) * 1e6,
+            reply_p999_us=r.quantile(0.999) * 1e6, reply_max_us=r.max * 1e6, replies=r.n)
 
     def reset(self) -> None:
         self.wake.reset()
         self.compute.reset()
+        self.reply.reset()
         self.overruns = 0
         self.missed_deadlines = 0
         self._ring_n = 0
