@@ -25,7 +25,8 @@ class Deadman:
 
     ``kick(moving)`` after every command sent: ``moving=False`` (all speeds zero or a
     Stop) disarms it, since nothing is left to stop. After a trip ``tripped`` stays True
-    until ``acknowledge()``; ``trips`` counts them.
+    until ``acknowledge()``; ``trips`` counts the stops that reached the arm,
+    ``stall_errors`` the attempts that failed (it keeps trying every poll).
     """
 
     def __init__(self, timeout_s: float, on_stall: Callable[[], None], *,
@@ -62,15 +63,15 @@ class Deadman:
         with self._lock:
             if not self._armed or now - self._last_kick <= self.timeout_s:
                 return False
-            self._armed = False
-            self.tripped = True
-            self.trips += 1
         try:
             self._on_stall()
         except Exception:  # noqa: BLE001 - the watchdog must survive a failed stop attempt
-            self.stall_errors += 1
-            with self._lock:       # try again on the next poll
-                self._armed = True
+            self.stall_errors += 1     # still armed: tried again on the next poll
+            return False
+        with self._lock:
+            self._armed = False
+            self.tripped = True
+            self.trips += 1
         return True
 
     # --- the thread ---------------------------------------------------------------------
