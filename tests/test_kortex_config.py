@@ -74,3 +74,18 @@ def test_file_credentials_need_a_file_and_both_keys(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         resolve_credentials(KortexConfig(credentials="file",
                                          credentials_file=str(tmp_path / "none")), {})
+
+
+def test_the_factory_builds_the_backend_the_section_names():
+    from handover.adapters.kortex.factory import make_backend
+    from handover.adapters.kortex.fake import FakeGen3
+    from handover.adapters.kortex.fake_server import RemoteFakeBackend
+    from handover.adapters.kortex.kortex_backend import KortexBackend
+
+    assert isinstance(make_backend(KortexConfig(backend="fake")), FakeGen3)
+    remote = make_backend(KortexConfig(backend="fake-remote", address="127.0.0.1", port=10123))
+    assert isinstance(remote, RemoteFakeBackend) and remote.address == ("127.0.0.1", 10123)
+    env = {"HANDOVER_KORTEX_USERNAME": "op", "HANDOVER_KORTEX_PASSWORD": "pw"}
+    assert isinstance(make_backend(KortexConfig(), environ=env), KortexBackend)
+    with pytest.raises(ConfigError, match="HANDOVER_KORTEX_USERNAME"):
+        make_backend(KortexConfig(), environ={})
