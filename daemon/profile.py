@@ -19,7 +19,7 @@ import math
 import re
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 import msgspec
 
@@ -194,6 +194,8 @@ def load_profile(profile: str | Path) -> RobotProfile:
         decoded = msgspec.convert(data, RobotProfile)
     except msgspec.ValidationError as exc:
         message, field = _split_msgspec_error(str(exc))
+        if field == "robot.id":
+            message += f"; known robots: {', '.join(get_args(RobotId))}"
         raise ConfigError(message, path=str(path), field=field,
                           line=_line_of(text, field)) from None
     return _checked(decoded, path, text)

@@ -1,0 +1,205 @@
+"""The daemon's handling of RPC requests, goals and human frames, over a real bridge.
+
+The test plays the rt side of the shared memory (it writes the state slot and reads the
+goal, human and command slots) exactly as the contract says the rt loop does.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+import pytest
+
+from handover.daemon.handlers import Handlers
+from handover.daemon.profile import load_profile
+from handover.daemon.rt_link import RtLink
+from handover.models.human import LAYOUTS
+from handover.models.robot import load_robot
+from handover.proto import codec
+from handover.proto.messages import EventKind, HumanFrame, JointGoal, Lifecycle, Motion
+from handover.proto.rpc import (CommandReply, ConfigReply, ErrorCode, ErrorReply, MoveReply,
+                                MoveRequest, StatusReply)
+from handover.rt_loop.bridge import Bridge, Verb
+from handover.rt_loop.bridge import Lifecycle as RtLifecycle
+from handover.rt_loop.bridge import Motion as RtMotion
+
+
+@pytest.fixture(scope="module")
+def model():
+    return load_robot("fanuc_lrmate200id7l")
+
+
+@pytest.fixture
+def rig(model):
+    profile = load_profile("fanuc_lrmate200id7l")
+    bridge = Bridge.create(None, model.nq)
+    link = RtLink(bridge, profile.rt.period)
+    events = []
+    alive = {"rt": True}
+    handlers = Handlers(profile, model, link, events.append, lambda: (alive["rt"], 4242),
+                        command_ack_timeout_s=0.3)
+    yield handlers, bridge, events, alive
+    bridge.close()
+    bridge.unlink()
+
+
+def _rt_state(bridge, lifecycle=RtLifecycle.ACTIVE, motion=RtMotion.IDLE, ack=0):
+    bridge.state.write(t_mono=time.monotonic(), lifecycle=int(lifecycle), motion=int(motion),
+                       command_ack=ack, min_distance=np.inf, human_age_s=np.inf)
+
+
+def _request(handlers, verb, payload=b""):
+    return asyncio.run(handlers.handle_request(verb, payload))
+
+
+def _move(handlers, q, speed_scale=1.0):
+    return _request(handlers, "move",
+                    codec.encode_request(MoveRequest(q=tuple(q), speed_scale=speed_scale)))
+
+
+def test_a_good_move_reaches_the_goal_slot_with_a_new_goal_id(rig):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge)
+    q = [0.1, 0.2, 0.1, 0.0, -0.5, 0.3]
+    first = _move(handlers, q, 0.5)
+    second = _move(handlers, q, 0.5)
+    assert isinstance(first, MoveReply) and second.goal_id == first.goal_id + 1
+    bridge.goal.read()
+    assert int(bridge.goal.value["goal_id"]) == second.goal_id
+    assert bridge.goal.value["q"].tolist() == q
+    assert float(bridge.goal.value["speed_scale"]) == 0.5
+
+
+@pytest.mark.parametrize("q, scale, code, field", [
+    ([0.0, float("nan"), 0.0, 0.0, 0.0, 0.0], 1.0, ErrorCode.NOT_FINITE, "q[1]"),
+    ([0.0] * 5, 1.0, ErrorCode.WRONG_LENGTH, "q"),
+    ([0.0, 3.0, 0.0, 0.0, 0.0, 0.0], 1.0, ErrorCode.OUT_OF_LIMITS, "q[1]"),
+    ([0.0] * 6, 0.0, ErrorCode.OUT_OF_LIMITS, "speed_scale"),
+])
+def test_a_bad_move_is_refused_and_the_accepted_goal_stays(rig, q, scale, code, field):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge)
+    good = _move(handlers, [0.1] * 6)
+    reply = _move(handlers, q, scale)
+    assert isinstance(reply, ErrorReply)
+    assert reply.code is code and reply.field == field
+    bridge.goal.read()
+    assert int(bridge.goal.value["goal_id"]) == good.goal_id
+    assert bridge.goal.value["q"].tolist() == [0.1] * 6
+    assert any(field in e for e in _request(handlers, "status").recent_errors)
+
+
+def test_the_fanuc_j2_j3_interaction_limit_is_checked(rig, model):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge)
+    q = [0.0, -1.7, 2.1, 0.0, 0.0, 0.0]  # both inside their URDF ranges, q3 - q2 = 3.8 rad
+    model.check_q(q)
+    reply = _move(handlers, q)
+    assert isinstance(reply, ErrorReply) and reply.code is ErrorCode.OUT_OF_LIMITS
+
+
+def test_moves_are_refused_while_estopped_and_before_the_robot_is_up(rig):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge, motion=RtMotion.ESTOPPED)
+    reply = _move(handlers, [0.0] * 6)
+    assert reply.code is ErrorCode.INVALID_OPERATION and "send reset" in reply.message
+    _rt_state(bridge, lifecycle=RtLifecycle.STARTING)
+    reply = _move(handlers, [0.0] * 6)
+    assert reply.code is ErrorCode.UNAVAILABLE and "not up" in reply.message
+
+
+def test_a_command_waits_for_the_rt_acknowledgement(rig):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge)
+
+    async def rt_side():
+        while True:  # ack whatever command appears, as the rt loop does on its next tick
+            bridge.command.read()
+            counter = int(bridge.command.value["counter"])
+            if counter:
+                assert int(bridge.command.value["verb"]) == Verb.ESTOP
+                _rt_state(bridge, motion=RtMotion.ESTOPPED, ack=counter)
+                return
+            await asyncio.sleep(0.001)
+
+    async def both():
+        return (await asyncio.gather(handlers.handle_request("estop", b""), rt_side()))[0]
+
+    reply = asyncio.run(both())
+    assert isinstance(reply, CommandReply) and reply.verb == "estop" and reply.counter == 1
+
+
+def test_an_unacknowledged_command_is_an_unavailable_error(rig):
+    handlers, bridge, _, alive = rig
+    _rt_state(bridge)
+    reply = _request(handlers, "stop")
+    assert reply.code is ErrorCode.UNAVAILABLE and "did not acknowledge" in reply.message
+    alive["rt"] = False
+    assert _request(handlers, "reset").code is ErrorCode.UNAVAILABLE
+
+
+def test_status_and_config_describe_the_robot(rig, model):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge, motion=RtMotion.PROTECTIVE_STOP)
+    status = _request(handlers, "status")
+    assert isinstance(status, StatusReply) and status.rt_pid == 4242 and status.rt_alive
+    assert status.state.lifecycle is Lifecycle.ACTIVE
+    assert status.state.motion is Motion.PROTECTIVE_STOP
+    assert status.state.min_distance is None  # no human yet: inf on the bridge
+    config = _request(handlers, "config", b'{"verb": "config"}')
+    assert isinstance(config, ConfigReply)
+    assert config.joint_names == model.joint_names
+    assert config.profile["robot"]["id"] == "fanuc_lrmate200id7l"
+
+
+def _frame(layout="kinect_v2", **kw) -> HumanFrame:
+    rng = np.random.default_rng(1)
+    n = len(LAYOUTS[layout])
+    points = tuple(tuple(float(x) for x in p) for p in rng.uniform([0.8, -0.3, 0.2],
+                                                                   [1.2, 0.3, 1.7], (n, 3)))
+    base = dict(seq=1, t_capture=time.monotonic(), t_sent=time.monotonic(), layout=layout,
+                keypoints=points, confidence=(0.9,) * n, std=((0.004, 0.004, 0.004),) * n)
+    base.update(kw)
+    return HumanFrame(**base)
+
+
+def test_a_human_frame_becomes_capsules_in_the_human_slot(rig):
+    handlers, bridge, _, _ = rig
+    frame = _frame()
+    handlers.handle_human(codec.HUMAN.encode(frame))
+    bridge.human.read()
+    n = int(bridge.human.value["n"])
+    assert n >= 10
+    assert float(bridge.human.value["t_capture_mono"]) == frame.t_capture
+    assert (bridge.human.value["radii"][:n] > 0).all()
+
+
+def test_stale_incomplete_or_garbled_human_frames_are_not_forwarded(rig):
+    handlers, bridge, events, _ = rig
+    handlers.handle_human(codec.HUMAN.encode(_frame(t_capture=time.monotonic() - 1.0)))
+    conf = [0.9] * 25
+    conf[2] = conf[3] = 0.0  # Neck and Head not detected: no head capsule
+    handlers.handle_human(codec.HUMAN.encode(_frame(confidence=tuple(conf))))
+    handlers.handle_human(b"\x93garbage")
+    bridge.human.read()
+    assert bridge.human.version == 0
+    assert handlers.link.counters.human_frames_rejected == 3
+    assert len(events) == 1  # one REJECTED event per second per input kind
+    assert events[0].kind is EventKind.REJECTED and "[stale]" in events[0].text
+    assert "head" in handlers.recent_errors[1]
+
+
+def test_published_goals_are_checked_like_moves_including_their_age(rig):
+    handlers, bridge, events, _ = rig
+    _rt_state(bridge)
+    now = time.monotonic()
+    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=50, t_sent=now, q=(0.2,) * 6)))
+    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=51, t_sent=now - 5, q=(0.3,) * 6)))
+    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=52, t_sent=now,
+                                                     q=(float("inf"),) * 6)))
+    bridge.goal.read()
+    assert bridge.goal.value["q"].tolist() == [0.2] * 6
+    assert handlers.link.counters.goals_rejected == 2
+    assert events[0].kind is EventKind.REJECTED and "t_sent" in events[0].text

@@ -1,0 +1,122 @@
+"""Robot profiles: the shipped files decode, and every mistake names file, line and field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import msgspec
+import pytest
+
+from handover.adapters.fanuc.config import FanucConfig
+from handover.adapters.kortex.config import KortexConfig
+from handover.daemon.profile import CONFIG_DIR, RobotProfile, load_profile
+from handover.errors import ConfigError
+
+FANUC = CONFIG_DIR / "fanuc_lrmate200id7l.toml"
+
+
+@pytest.mark.parametrize("robot_id, name, adapter, rate", [
+    ("fanuc_lrmate200id7l", "fanuc", FanucConfig, 125.0),
+    ("kinova_gen3_7dof", "gen3", KortexConfig, 30.0),
+])
+def test_shipped_profiles_decode_with_their_adapter_section(robot_id, name, adapter, rate):
+    profile = load_profile(robot_id)
+    assert profile.robot.id == robot_id
+    assert profile.name == name
+    assert isinstance(profile.adapter, adapter)
+    assert profile.state_rate_hz == rate
+    assert not profile.zenoh.multicast_scouting
+    assert Path(profile.zenoh.config_file).is_file()
+    assert profile.rt.policy == "enforce"
+
+
+def test_a_profile_survives_the_json_trip_to_the_rt_process():
+    profile = load_profile("fanuc_lrmate200id7l")
+    assert msgspec.json.decode(msgspec.json.encode(profile), type=RobotProfile) == profile
+
+
+def test_robot_address_override_changes_only_the_adapter_address():
+    profile = load_profile("kinova_gen3_7dof")
+    moved = profile.with_robot_address("127.0.0.1")
+    assert moved.kortex.address == "127.0.0.1"
+    assert msgspec.structs.replace(moved.kortex, address=profile.kortex.address) == profile.kortex
+
+
+def _write(tmp_path, text: str) -> Path:
+    path = tmp_path / "robot.toml"
+    path.write_text(text)
+    return path
+
+
+def _fanuc_with(tmp_path, old: str, new: str) -> Path:
+    text = FANUC.read_text()
+    assert old in text
+    return _write(tmp_path, text.replace(old, new, 1))
+
+
+def test_a_wrong_type_names_file_line_and_field(tmp_path):
+    path = _fanuc_with(tmp_path, "margin_m = 0.05", 'margin_m = "five cm"')
+    with pytest.raises(ConfigError) as err:
+        load_profile(path)
+    line = next(i for i, l in enumerate(path.read_text().splitlines(), 1) if "five cm" in l)
+    assert err.value.field == "safety.margin_m"
+    assert err.value.line == line
+    assert str(err.value).startswith(f"{path}:{line}: field 'safety.margin_m': Expected `float`")
+
+
+def test_an_unknown_key_is_an_error_not_ignored(tmp_path):
+    path = _fanuc_with(tmp_path, "eta = 0.1", "eta = 0.1\netta = 0.2")
+    with pytest.raises(ConfigError, match="Object contains unknown field `etta`"):
+        load_profile(path)
+
+
+def test_a_value_outside_its_bound_is_refused(tmp_path):
+    with pytest.raises(ConfigError, match="field 'safety.margin_m'.*>= 0.0"):
+        load_profile(_fanuc_with(tmp_path, "margin_m = 0.05", "margin_m = -0.05"))
+    with pytest.raises(ConfigError, match="field 'rt.human_max_age_s'"):
+        load_profile(_fanuc_with(tmp_path, "human_max_age_s = 0.2", "human_max_age_s = 0.0"))
+
+
+def test_an_unknown_robot_lists_the_known_ones(tmp_path):
+    path = _fanuc_with(tmp_path, 'id = "fanuc_lrmate200id7l"', 'id = "ur5e"')
+    with pytest.raises(ConfigError, match="field 'robot.id'.*fanuc_lrmate200id7l.*kinova"):
+        load_profile(path)
+
+
+def test_the_adapter_section_must_match_the_robot(tmp_path):
+    path = _write(tmp_path, '[robot]\nid = "fanuc_lrmate200id7l"\n[kortex]\nbackend = "fake"\n')
+    with pytest.raises(ConfigError, match=r"needs a \[fanuc\] section"):
+        load_profile(path)
+    path = _write(tmp_path, FANUC.read_text() + '\n[kortex]\nbackend = "fake"\n')
+    with pytest.raises(ConfigError, match=r"remove the \[kortex\] section"):
+        load_profile(path)
+
+
+def test_a_key_name_that_could_widen_a_subscription_is_refused(tmp_path):
+    path = _fanuc_with(tmp_path, 'name = "fanuc"', 'name = "lab/*"')
+    with pytest.raises(ConfigError, match="field 'robot.name'"):
+        load_profile(path)
+
+
+def test_the_gen3_is_tracked_by_pd_only(tmp_path):
+    text = (CONFIG_DIR / "kinova_gen3_7dof.toml").read_text().replace('planner = "pd"',
+                                                                       'planner = "ruckig"')
+    with pytest.raises(ConfigError, match="field 'tracking.planner'"):
+        load_profile(_write(tmp_path, text))
+
+
+def test_a_missing_zenoh_config_file_is_named(tmp_path):
+    path = _fanuc_with(tmp_path, 'config_file = "../zenoh/loopback.json5"',
+                       'config_file = "nowhere.json5"')
+    with pytest.raises(ConfigError, match="nowhere.json5 does not exist"):
+        load_profile(path)
+
+
+def test_an_unknown_profile_name_lists_the_shipped_ones():
+    with pytest.raises(ConfigError, match="shipped: fanuc_lrmate200id7l, kinova_gen3_7dof"):
+        load_profile("no_such_robot")
+
+
+def test_not_toml_is_a_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_profile(_write(tmp_path, "[robot\nid = 1\n"))
