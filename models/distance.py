@@ -1,13 +1,15 @@
 """Robot-human capsule distance d(q, E), its witness points, normal and gradient.
 
-All robot-capsule x human-capsule pairs are solved in one vectorised numpy pass (the
-classic clamped segment-segment closest points, Ericson / Sunday, as both lab codes do).
-Why numpy and not Coal here: the query is ~88 capsule pairs per tick and Coal's Python
-binding costs one call per pair plus one ``Transform3s`` per capsule; the measured full
-query (``handover bench distance``, which times both backends) is several times faster
-with the vectorised code. Coal stays as the independent reference:
-``capsule_distances_coal`` gives the same quantities through ``coal.distance`` and the
-tests compare the two.
+All robot-capsule x human-capsule pairs are solved by Coal in one C++ call: the robot
+and human capsules live in a Pinocchio ``GeometryModel`` and ``pinocchio.computeDistances``
+runs Coal's capsule-capsule distance over every pair and returns the closest. Why Coal:
+measured by ``handover bench distance``, which times both paths, one Coal call for all
+pairs is several times faster than the vectorised numpy segment-segment code, whose ~60
+small-array operations each cost about a microsecond of numpy overhead. The numpy code
+(``capsule_distances``, the classic clamped segment-segment closest points, Ericson /
+Sunday, as both lab codes use) stays as the independent reference the tests compare
+Coal against, and it computes the witness points of the chosen pairs, where our
+non-smooth rules apply.
 
 Non-smooth cases (algorithms.md section 6):
 - parallel or overlapping axes: the witness is not unique; we take the middle of the
@@ -63,11 +65,12 @@ class PairWitness:
 @dataclass(frozen=True)
 class DistanceResult:
     """d(q, E): ``min_distance`` (m, negative = penetration), the ``k`` closest ``pairs``
-    (closest first) and every pair's surface distance in ``distances`` (K robot x M human)."""
+    (closest first) and, when k > 1, every pair's surface distance in ``distances``
+    (K robot x M human capsules; None for k = 1)."""
 
     min_distance: float
     pairs: tuple[PairWitness, ...]
-    distances: np.ndarray
+    distances: np.ndarray | None = None
 
     @property
     def closest(self) -> PairWitness:
@@ -158,6 +161,51 @@ def capsule_distances(seg_a: np.ndarray, r_a: np.ndarray, seg_b: np.ndarray, r_b
     return rho - r_a[:, None] - r_b[None, :], s, t
 
 
+def _closest_parameters_scalar(a: float, b: float, c: float, d: float, e: float) -> tuple[float, float]:
+    """``_closest_parameters`` for one pair in plain floats.
+
+    The same rules, written again because numpy's per-call overhead (~15 us for one
+    pair) would dominate the whole query; a test checks the two agree everywhere.
+    """
+    a_point = a <= _DEGENERATE
+    c_point = c <= _DEGENERATE
+    a = 1.0 if a_point else a
+    c = 1.0 if c_point else c
+    denom = a * c - b * b
+    if denom <= _PARALLEL * a * c:
+        t_p0, t_p1 = e / c, (e + b) / c
+        t_mid = 0.5 * (_clamp01f(min(t_p0, t_p1)) + _clamp01f(max(t_p0, t_p1)))
+        s = _clamp01f((b * t_mid - d) / a)
+    else:
+        s = _clamp01f((b * e - c * d) / denom)
+    if a_point:
+        s = 0.0
+    t = 0.0 if c_point else _clamp01f((b * s + e) / c)
+    s = 0.0 if a_point else _clamp01f((b * t - d) / a)
+    return s, t
+
+
+def _clamp01f(x: float) -> float:
+    return 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
+
+
+def _witness(data: RobotData, i: int, human: HumanCapsules, j: int) -> PairWitness:
+    """Closest points, normal and gradient of robot capsule i and human capsule j."""
+    seg_r = data.capsule_segment(i)
+    seg_h = human.segments[j]
+    p0, q0 = seg_r[0], seg_h[0]
+    u, v, w = seg_r[1] - p0, seg_h[1] - q0, p0 - q0
+    s, t = _closest_parameters_scalar(float(u @ u), float(u @ v), float(v @ v), float(u @ w), float(v @ w))
+    p_robot = p0 + s * u
+    p_human = q0 + t * v
+    diff = p_robot - p_human
+    distance = float(np.sqrt(diff @ diff)) - float(data.capsule_radii[i]) - float(human.radii[j])
+    normal = _unit_normal(diff, seg_r, seg_h)
+    return PairWitness(robot_capsule=i, human_capsule=j, distance=distance, p_robot=p_robot,
+                       p_human=p_human, normal=normal,
+                       gradient=normal @ data.point_jacobian(i, p_robot))
+
+
 def _unit_normal(diff: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
     """Unit vector of ``diff`` (B witness toward A witness), with the rho -> 0 fallbacks."""
     rho = float(np.sqrt(diff @ diff))
@@ -176,43 +224,115 @@ def _unit_normal(diff: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) -> np.n
     return np.array([0.0, 0.0, 1.0])      # both capsules are the same point: any direction
 
 
+class _CoalScene:
+    """Coal capsules of one robot and of up to ``capacity`` human parts, with every
+    robot x human pair registered in a Pinocchio ``GeometryModel``.
+
+    ``pinocchio.computeDistances`` then runs all pairs in C++ in one call (Coal's
+    capsule-capsule distance). Human capsules sit on the universe joint; they are
+    re-synchronised only when a different ``HumanCapsules`` object arrives (they are
+    immutable, so identity is enough), which happens at the perception rate.
+    """
+
+    def __init__(self, data: RobotData, capacity: int) -> None:
+        import pinocchio as pin
+        robot = data.robot
+        self.n_robot = len(robot.capsules)
+        self.capacity = capacity
+        gm = pin.GeometryModel()
+        for k, (cap, jid) in enumerate(zip(robot.capsules, robot._capsule_joint, strict=True)):
+            geometry, placement = _coal_capsule(robot._capsule_local[k], cap.radius)
+            gm.addGeometryObject(pin.GeometryObject(f"robot/{cap.name}", int(jid), placement, geometry))
+        for j in range(capacity):
+            geometry, placement = _coal_capsule(np.zeros((2, 3)), 0.0)
+            gm.addGeometryObject(pin.GeometryObject(f"human/{j}", 0, placement, geometry))
+        for k in range(self.n_robot):
+            for j in range(capacity):
+                gm.addCollisionPair(pin.CollisionPair(k, self.n_robot + j))
+        self.geometry_model = gm
+        self.geometry_data = pin.GeometryData(gm)
+        self.human: HumanCapsules | None = None
+        self.active: list[int] = []
+
+    def sync(self, human: HumanCapsules) -> None:
+        if human is self.human:
+            return
+        objects = self.geometry_model.geometryObjects
+        for j in range(len(human)):
+            obj = objects[self.n_robot + j]
+            geometry, placement = _coal_capsule(human.segments[j], human.radii[j])
+            obj.geometry.radius = geometry.radius
+            obj.geometry.halfLength = geometry.halfLength
+            obj.geometry.computeLocalAABB()
+            obj.placement = placement
+        gd = self.geometry_data
+        self.active = []
+        for k in range(self.n_robot):
+            for j in range(self.capacity):
+                pair = k * self.capacity + j
+                if j < len(human):
+                    gd.activateCollisionPair(pair)
+                    self.active.append(pair)
+                else:
+                    gd.deactivateCollisionPair(pair)
+        self.human = human
+
+    def pair(self, index: int) -> tuple[int, int]:
+        return divmod(index, self.capacity)
+
+
+def _scene(data: RobotData, human: HumanCapsules) -> _CoalScene:
+    scene = data.distance_scratch
+    if scene is None or len(human) > scene.capacity:
+        scene = _CoalScene(data, capacity=max(16, len(human)))
+        data.distance_scratch = scene
+    scene.sync(human)
+    return scene
+
+
 def robot_human_distance(data: RobotData, human: HumanCapsules, k: int = 1) -> DistanceResult:
     """d(q, E) for the configuration of the last ``data.update`` and the given human.
 
     Returns the minimum surface distance and the ``k`` closest pairs with witness
-    points, unit normal and gradient n^T J(p_robot) w.r.t. q.
+    points, unit normal and gradient n^T J(p_robot) w.r.t. q. ``distances`` (every
+    pair) is filled when k > 1 (reading all pairs back costs more than the query).
     """
+    import pinocchio as pin
     segs_r = data.capsule_segments
-    segs_h = human.segments
-    if segs_h.shape[0] == 0:
+    if len(human) == 0:
         return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((segs_r.shape[0], 0)))
-    dist, s, t = capsule_distances(segs_r, data.capsule_radii, segs_h, human.radii)
-    k = max(1, min(int(k), dist.size))
-    flat = dist.ravel()
-    if k == 1:
-        order = [int(np.argmin(flat))]
+    scene = _scene(data, human)
+    robot = data.robot
+    pin.updateGeometryPlacements(robot.pin_model, data.pin_data, scene.geometry_model, scene.geometry_data)
+    best = pin.computeDistances(scene.geometry_model, scene.geometry_data)
+    results = scene.geometry_data.distanceResults
+    distances = None
+    if k <= 1:
+        chosen = [scene.pair(best)]
     else:
-        best = np.argpartition(flat, k - 1)[:k]
-        order = best[np.argsort(flat[best], kind="stable")].tolist()
-    m = dist.shape[1]
+        m = len(human)
+        distances = np.array([results[p].min_distance for p in scene.active]).reshape(segs_r.shape[0], m)
+        k = min(int(k), distances.size)
+        flat = distances.ravel()
+        top = np.argpartition(flat, k - 1)[:k]
+        chosen = [divmod(int(i), m) for i in top[np.argsort(flat[top], kind="stable")]]
     pairs = []
-    for idx in order:
-        i, j = divmod(idx, m)
-        seg_r, seg_h = segs_r[i], segs_h[j]
-        p_robot = seg_r[0] + s[i, j] * (seg_r[1] - seg_r[0])
-        p_human = seg_h[0] + t[i, j] * (seg_h[1] - seg_h[0])
-        diff = p_robot - p_human
-        distance = float(np.sqrt(diff @ diff)) - data.capsule_radii[i] - human.radii[j]
-        dist[i, j] = distance
-        normal = _unit_normal(diff, seg_r, seg_h)
-        pairs.append(PairWitness(robot_capsule=i, human_capsule=j, distance=distance,
-                                 p_robot=p_robot, p_human=p_human, normal=normal,
-                                 gradient=normal @ data.point_jacobian(i, p_robot)))
-    return DistanceResult(min_distance=pairs[0].distance, pairs=tuple(pairs), distances=dist)
+    for i, j in chosen:
+        pairs.append(_witness(data, i, human, j))
+    return DistanceResult(min_distance=pairs[0].distance, pairs=tuple(pairs), distances=distances)
+
+
+def robot_human_distance_numpy(data: RobotData, human: HumanCapsules) -> tuple[float, int, int]:
+    """(min distance, robot capsule, human capsule) by the vectorised numpy code alone:
+    the reference the benchmark times against the Coal path."""
+    dist, _, _ = capsule_distances(data.capsule_segments, data.capsule_radii, human.segments, human.radii)
+    i, j = divmod(int(np.argmin(dist)), dist.shape[1])
+    return float(dist[i, j]), i, j
 
 
 def _coal_capsule(seg: np.ndarray, radius: float):
     import coal
+    import pinocchio as pin
     axis = seg[1] - seg[0]
     length = float(np.linalg.norm(axis))
     rot = np.eye(3)
@@ -223,7 +343,13 @@ def _coal_capsule(seg: np.ndarray, radius: float):
         x /= np.linalg.norm(x)
         rot = np.column_stack([x, np.cross(z, x), z])
     # coal.Capsule(radius, lz): axis along local z from -lz/2 to +lz/2.
-    return coal.Capsule(float(radius), length), coal.Transform3s(rot, seg.mean(axis=0))
+    return coal.Capsule(float(radius), length), pin.SE3(rot, seg.mean(axis=0))
+
+
+def _coal_pose(seg: np.ndarray, radius: float):
+    import coal
+    geometry, placement = _coal_capsule(seg, radius)
+    return geometry, coal.Transform3s(placement.rotation, placement.translation)
 
 
 def capsule_distances_coal(seg_a: np.ndarray, r_a: np.ndarray, seg_b: np.ndarray, r_b: np.ndarray):
@@ -234,8 +360,8 @@ def capsule_distances_coal(seg_a: np.ndarray, r_a: np.ndarray, seg_b: np.ndarray
     Kept as the independent reference and for the benchmark's backend comparison.
     """
     import coal
-    caps_a = [_coal_capsule(s, r) for s, r in zip(seg_a, r_a, strict=True)]
-    caps_b = [_coal_capsule(s, r) for s, r in zip(seg_b, r_b, strict=True)]
+    caps_a = [_coal_pose(s, r) for s, r in zip(seg_a, r_a, strict=True)]
+    caps_b = [_coal_pose(s, r) for s, r in zip(seg_b, r_b, strict=True)]
     req = coal.DistanceRequest()
     req.enable_signed_distance = True
     res = coal.DistanceResult()

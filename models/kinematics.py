@@ -52,13 +52,21 @@ class RobotData:
         self._joints_used = np.unique(robot._capsule_joint)
         self._cap_slot = np.searchsorted(self._joints_used, robot._capsule_joint)
         self._homog = np.zeros((len(self._joints_used), 4, 4))
+        self._homog_fresh = False
         local = robot._capsule_local
         self._local_h = np.concatenate([local, np.ones(local.shape[:2] + (1,))], axis=2)
         self.q = np.zeros(robot.nq)
         self.dq: np.ndarray | None = None
-        self.capsule_segments = np.zeros((len(robot.capsules), 2, 3))
+        self._segments = np.zeros((len(robot.capsules), 2, 3))
+        self._segments_fresh = False
         self.capsule_radii = robot._capsule_radii
+        self.distance_scratch = None      # owned by handover.models.distance (Coal scene)
         self.update(np.where(cont, 0.0, np.clip(0.0, robot.q_lower, robot.q_upper)))
+
+    @property
+    def pin_data(self) -> pin.Data:
+        """The Pinocchio Data of the last ``update`` (for Pinocchio algorithms on top)."""
+        return self._data
 
     # ------------------------------------------------------------------ update
     def _to_pin(self, q: np.ndarray) -> np.ndarray:
@@ -93,16 +101,39 @@ class RobotData:
             pin.computeJointJacobians(self._model, self._data)
             self.dq = dq.copy()
         self.q = q.copy()
-        self._place_capsules()
+        self._segments_fresh = False
+        self._homog_fresh = False
 
-    def _place_capsules(self) -> None:
-        oMi = self._data.oMi
-        homog = self._homog
-        for slot, jid in enumerate(self._joints_used):
-            homog[slot] = oMi[int(jid)].homogeneous
-        # world endpoint = H_joint @ [p_local; 1] for both endpoints of every capsule
-        placed = self._local_h @ homog[self._cap_slot].transpose(0, 2, 1)
-        self.capsule_segments[...] = placed[..., :3]
+    def _joint_placements(self) -> np.ndarray:
+        """(J, 4, 4) world placements of the joints that carry capsules (cached per update)."""
+        if not self._homog_fresh:
+            oMi = self._data.oMi
+            for slot, jid in enumerate(self._joints_used):
+                self._homog[slot] = oMi[int(jid)].homogeneous
+            self._homog_fresh = True
+        return self._homog
+
+    @property
+    def capsule_segments(self) -> np.ndarray:
+        """(K, 2, 3) world endpoints of every robot capsule at the last ``update``.
+
+        Computed on first use after each update (read-only view)."""
+        if not self._segments_fresh:
+            homog = self._joint_placements()
+            # world endpoint = H_joint @ [p_local; 1] for both endpoints of every capsule
+            placed = self._local_h @ homog[self._cap_slot].transpose(0, 2, 1)
+            self._segments[...] = placed[..., :3]
+            self._segments_fresh = True
+        view = self._segments.view()
+        view.flags.writeable = False
+        return view
+
+    def capsule_segment(self, capsule_index: int) -> np.ndarray:
+        """(2, 3) world endpoints of one capsule (cheaper than all of ``capsule_segments``)."""
+        if self._segments_fresh:
+            return self._segments[capsule_index].copy()
+        h = self._joint_placements()[self._cap_slot[capsule_index]]
+        return self.robot._capsule_local[capsule_index] @ h[:3, :3].T + h[:3, 3]
 
     # ------------------------------------------------------------------ frames
     def frame_pose(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
@@ -122,7 +153,7 @@ class RobotData:
     # ------------------------------------------------------------------ points on links
     def _joint_and_offset(self, capsule_index: int, point_world) -> tuple[int, np.ndarray]:
         jid = int(self.robot._capsule_joint[capsule_index])
-        origin = self._homog[self._cap_slot[capsule_index], :3, 3]
+        origin = self._joint_placements()[self._cap_slot[capsule_index], :3, 3]
         return jid, np.asarray(point_world, dtype=float) - origin
 
     def point_jacobian(self, capsule_index: int, point_world) -> np.ndarray:
