@@ -28,7 +28,7 @@ from collections.abc import Callable, Iterator, Sequence
 
 from handover.clients.connection import Connection, open_client_session
 from handover.errors import CommunicationError, HandoverError
-from handover.proto import codec
+from handover.proto import codec, task
 from handover.proto.keys import RobotKeys
 from handover.proto.messages import Event, RobotState
 from handover.proto.rpc import (
@@ -36,8 +36,8 @@ from handover.proto.rpc import (
     Reply, ResetRequest, StatusReply, StatusRequest, StopRequest,
 )
 
-__all__ = ["HandoverClient", "NoServerError", "RequestRefused", "RequestRejected",
-           "RequestTimeout", "Subscription"]
+__all__ = ["HandoverClient", "HandoverHandle", "HandoverFailed", "NoServerError",
+           "RequestRefused", "RequestRejected", "RequestTimeout", "Subscription"]
 
 
 class NoServerError(CommunicationError):
@@ -70,6 +70,14 @@ class RequestRejected(HandoverError):
         self.field = reply.field
         self.value = reply.value
         self.allowed = reply.allowed
+
+
+class HandoverFailed(HandoverError):
+    """A handover ended without completing: cancelled or aborted (``phase`` says which)."""
+
+    def __init__(self, message: str, phase: str) -> None:
+        super().__init__(message)
+        self.phase = phase
 
 
 class Subscription:
@@ -180,6 +188,45 @@ class HandoverClient:
     def config(self) -> ConfigReply:
         return self._call("config", ConfigRequest(), ConfigReply)
 
+    # -- the planner's verbs -----------------------------------------------------------
+    def handover(self, object_name: str | None = None) -> HandoverHandle:
+        """Start a handover of ``object_name`` (None: the profile's default object).
+
+        Returns at once with a handle; ``handle.wait()`` blocks until the cycle is done
+        (delivered, handed back, tool in its place, home) and raises ``HandoverFailed``
+        if it was cancelled or aborted.
+        """
+        keys = task.TaskKeys(self.keys.robot)
+        progress: queue.Queue = queue.Queue()
+        sub = self._subscribe(keys.events, task.decode_phase, progress.put)
+        try:
+            accepted = self._call_task("handover", task.HandoverRequest(object=object_name),
+                                       task.HandoverAccepted)
+        except BaseException:
+            sub.close()
+            raise
+        return HandoverHandle(self, accepted, progress, sub)
+
+    def cancel(self, abort: bool = False) -> task.CancelReply:
+        """Cancel the running handover (``abort``: stop where the robot is, until reset)."""
+        return self._call_task("cancel", task.CancelRequest(abort=abort), task.CancelReply)
+
+    def task_status(self) -> task.TaskStatusReply:
+        return self._call_task("status", task.TaskStatusRequest(), task.TaskStatusReply)
+
+    def _call_task(self, verb: str, request, expected: type):
+        keys = task.TaskKeys(self.keys.robot)
+        body = self.request(keys.rpc(verb), task.encode(request), server="planner")
+        try:
+            reply = task.decode_task_reply(body)
+        except ValueError as exc:
+            raise CommunicationError(f"task/rpc/{verb}: undecodable reply ({exc})") from None
+        if isinstance(reply, ErrorReply):
+            raise RequestRejected(reply)
+        if not isinstance(reply, expected):
+            raise CommunicationError(f"task/rpc/{verb} answered with {type(reply).__name__}")
+        return reply
+
     def is_alive(self, process: str = "daemon") -> bool:
         """Whether ``process``'s liveliness token for this robot is visible now."""
         key = self.keys.alive(process)
@@ -242,3 +289,60 @@ class HandoverClient:
             sub.close()
             if sub in self._subscriptions:
                 self._subscriptions.remove(sub)
+
+
+class HandoverHandle:
+    """A running handover: follow its phases, wait for it, or cancel it."""
+
+    def __init__(self, client: HandoverClient, accepted: task.HandoverAccepted,
+                 progress: queue.Queue, subscription: Subscription) -> None:
+        self.client = client
+        self.object = accepted.object
+        self.cycle = accepted.cycle
+        self.phases: list[task.PhaseChange] = []
+        self._progress = progress
+        self._subscription = subscription
+        self._outcome: str | None = None
+
+    @property
+    def done(self) -> bool:
+        return self._outcome is not None
+
+    def cancel(self, abort: bool = False) -> task.CancelReply:
+        return self.client.cancel(abort=abort)
+
+    def wait(self, timeout_s: float = 300.0,
+             on_phase: Callable[[task.PhaseChange], None] | None = None) -> list[task.PhaseChange]:
+        """Block until this handover completes; return its phase changes.
+
+        ``on_phase`` sees every phase change as it comes (for a progress display).
+        Raises ``HandoverFailed`` on cancel or abort, ``RequestTimeout`` after ``timeout_s``.
+        """
+        deadline = time.monotonic() + timeout_s
+        try:
+            while self._outcome is None:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise RequestTimeout(f"handover of '{self.object}' not finished within "
+                                         f"{timeout_s:.0f} s (last phase: "
+                                         f"{self.phases[-1].phase if self.phases else 'none'})")
+                try:
+                    change = self._progress.get(timeout=min(remaining, 0.5))
+                except queue.Empty:
+                    continue
+                self._take(change)
+                if on_phase is not None:
+                    on_phase(change)
+        finally:
+            self._subscription.close()
+        if self._outcome != "completed":
+            raise HandoverFailed(f"handover of '{self.object}' {self._outcome}: "
+                                 f"{self.phases[-1].reason}", self._outcome)
+        return self.phases
+
+    def _take(self, change: task.PhaseChange) -> None:
+        self.phases.append(change)
+        if change.phase == "aborted":
+            self._outcome = "aborted"
+        elif change.phase == "idle":
+            self._outcome = "completed" if change.cycle > self.cycle else "cancelled"

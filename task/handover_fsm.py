@@ -164,6 +164,7 @@ class HandoverStateMachine:
     _cancel: bool = False
     _abort: bool = False
     _reset: bool = False
+    _cycle_failed: str | None = None   # why the running cycle will not count as completed
 
     # -- commands (RPC) -------------------------------------------------------------
     def request(self, object_name: str | None = None) -> None:
@@ -214,6 +215,7 @@ class HandoverStateMachine:
         if name is None:
             return []
         self.object_name = name
+        self._cycle_failed = None
         return self._go(obs.t, Phase.REACH_OBJECT, f"request for '{name}'",
                         [Gripper(False, "open before grasping"),
                          MoveToJoints(self.config.objects[name], f"reach '{name}'")])
@@ -238,6 +240,7 @@ class HandoverStateMachine:
         if self._hand_near_tool_for(obs, self.config.take_hold_s):
             return self._go(obs.t, Phase.RELEASE, "hand at the tool", [Gripper(False, "release to the hand")])
         if self._elapsed(obs) > self.config.take_timeout_s:
+            self._cycle_failed = "nobody took the tool"
             return self._return_tool(obs.t, "nobody took the tool")
         if not obs.robot_settled:
             return self._go(obs.t, Phase.DELIVER, "the hand moved", [])
@@ -288,21 +291,27 @@ class HandoverStateMachine:
     def _in_home(self, obs: Observation) -> list[Action]:
         if not obs.robot_settled:
             return []
-        if self.object_name is not None:
+        reason = "home: handover complete"
+        if self.object_name is not None and self._cycle_failed is None:
             self.completed_cycles += 1
+        elif self._cycle_failed is not None:
+            reason = f"home: {self._cycle_failed}"
         self.object_name = None
-        return self._go(obs.t, Phase.IDLE, "home", [])
+        self._cycle_failed = None
+        return self._go(obs.t, Phase.IDLE, reason, [])
 
     # -- helpers -------------------------------------------------------------------------
     def _leave_aborted(self, t: float) -> list[Action]:
         self._reset = self._cancel = False
         self._requested = None
+        self._cycle_failed = "aborted"
         if self.holding:
             return self._return_tool(t, "reset while holding the tool")
         self.object_name = None
         return self._go(t, Phase.HOME, "reset", [MoveToJoints(self.config.home, "home")])
 
     def _cancel_now(self, t: float) -> list[Action]:
+        self._cycle_failed = "cancelled"
         if self.holding or self.phase is Phase.GRASP:
             self.holding = True
             return self._return_tool(t, "cancelled")

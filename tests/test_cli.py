@@ -15,3 +15,22 @@ def test_unknown_benchmark_is_a_user_error(capsys):
     assert code == EXIT_USAGE
     assert "unknown benchmark 'no-such-benchmark'" in err
     assert "Traceback" not in err
+
+
+def test_ctl_without_a_daemon_says_so(capsys, zenoh_endpoint):
+    from conftest import zenoh_peer
+
+    session = zenoh_peer(listen=[zenoh_endpoint])
+    try:
+        code = main(["ctl", "--robot", "nobody_here", "--connect", zenoh_endpoint, "status"])
+    finally:
+        session.close()
+    err = capsys.readouterr().err
+    assert code == EXIT_USAGE
+    assert "no daemon answers handover/nobody_here/rpc/status" in err
+
+
+def test_ctl_rejects_a_malformed_joint_goal(capsys, zenoh_endpoint):
+    code = main(["ctl", "--connect", zenoh_endpoint, "move", "0,zero,1"])
+    assert code == EXIT_USAGE
+    assert "is not a comma-separated list of numbers" in capsys.readouterr().err

@@ -104,6 +104,8 @@ def test_nobody_takes_the_tool_it_goes_back_to_its_place():
     run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
     actions = run_until(m, c, Phase.RETURN_TOOL, robot_settled=True, tool_point=HAND + 0.5)
     assert MoveToJoints(DRILL, "return 'drill' to its place") in actions
+    run_until(m, c, Phase.IDLE, robot_settled=True)
+    assert m.completed_cycles == 0 and m.history[-1].reason == "home: nobody took the tool"
 
 
 def test_cancel_while_holding_returns_the_tool_first():
@@ -114,6 +116,8 @@ def test_cancel_while_holding_returns_the_tool_first():
     actions = m.step(c.obs())
     assert m.phase is Phase.RETURN_TOOL
     assert actions == [MoveToJoints(DRILL, "return 'drill' to its place")]
+    run_until(m, c, Phase.IDLE, robot_settled=True)
+    assert m.completed_cycles == 0 and m.history[-1].reason == "home: cancelled"
 
 
 def test_cancel_before_grasping_goes_home():
