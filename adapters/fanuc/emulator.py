@@ -202,7 +202,8 @@ class ControllerEmulator:
             "ignored_not_ready", "ignored_after_last", "ignored_stopped", "buffer_overflow",
             "foreign_packets", "unknown_packets", "malformed", "threshold_replies",
             "thresholds_withheld", "capability_replies", "clean_stops", "unclean_stops",
-            "stops_without_session", "smoothed", "overruns", "alarms")}
+            "stops_without_session", "smoothed", "overruns", "alarms",
+            "unanswered_statuses")}
         self.running = True
 
     # --- bookkeeping -------------------------------------------------------------------
@@ -253,7 +254,7 @@ class ControllerEmulator:
         end = None if duration_s is None else time.monotonic() + duration_s
         while self.running and (end is None or time.monotonic() < end):
             self._wait_until(deadline)
-            self._cycle()
+            self.cycle()
             deadline += self.period_s
             late = time.monotonic() - deadline
             if late > 0:                   # a whole period lost: count it, keep the grid
@@ -392,6 +393,7 @@ class ControllerEmulator:
             self.counters["unclean_stops"] += 1
             self.event("unclean_stop", "Stop without last_data: motion cut at seq "
                        f"{s.last_executed}")
+        self.counters["unanswered_statuses"] += len(s.sent_at)
         self.session = None
 
     def _on_threshold(self, data: bytes, addr: tuple, now: float) -> None:
@@ -440,8 +442,7 @@ class ControllerEmulator:
             return
         if c.data_style != codec.GEN_B_DATA_STYLE_JOINT:
             self.event("dataStyle", f"offset-14 field 0x{c.data_style:04X}: joints read as "
-                       "XYZWPR")
-            self.alarm("SRVO-001", "E-stop after a command read as XYZWPR")
+                       "XYZWPR, E-stop")
             self.estop_requested = True
             return
         if c.motion:
@@ -525,13 +526,16 @@ class ControllerEmulator:
 
     # --- one period --------------------------------------------------------------------
 
-    def _cycle(self) -> None:
+    def cycle(self) -> None:
+        """One period: e-stop stages, IBGN, one command executed, servo, status out."""
         if self.estop_requested and self.estop_stage == 0:
             self.estop_requested = False
-            self.estop_stage = 1
-            self.alarm("SRVO-001", "E-stop")
+            self.estop_stage = 1            # in_error now, SYSRDY next period
+            self.alarm("SRVO-001", "E-stop", stops_motion=False)
+            self._halt()
         elif self.estop_stage in (1, 2):
             self.estop_stage += 1
+            self.alarmed = True
         s = self.session
         if s is not None:
             s.seq += 1
@@ -654,9 +658,11 @@ class ControllerEmulator:
                 joints=joints, current=codec.ZERO9, rd_io_type=io_type, rd_io_index=io_index,
                 rd_io_mask=io_mask, rd_io_value=self._read_io(io_type, io_index, io_mask),
                 version=s.version))
-        s.sent_at[s.seq] = time.monotonic()
-        if len(s.sent_at) > 64:
-            del s.sent_at[min(s.sent_at)]
+        if s.ready and s.first_seq is not None and not s.last_data_seen:
+            s.sent_at[s.seq] = time.monotonic()      # a command must answer this status
+            if len(s.sent_at) > 64:
+                del s.sent_at[min(s.sent_at)]
+                self.counters["unanswered_statuses"] += 1
         self.counters["statuses_sent"] += 1
         self.send(data, s.peer)
 

@@ -91,8 +91,8 @@ class LimitTables:
         """The threshold reply for one axis (1-based) and kind, as the controller sends it."""
         return ThresholdResponse(axis=axis, kind=kind, vmax_mm_s=int(self.vmax_mm_s),
                                  interval=interval,
-                                 no_payload=tuple(self.no_payload[kind, axis - 1]),
-                                 max_payload=tuple(self.max_payload[kind, axis - 1]))
+                                 no_payload=tuple(self.no_payload[kind, axis - 1].tolist()),
+                                 max_payload=tuple(self.max_payload[kind, axis - 1].tolist()))
 
     def _column(self, speed_mm_s: float) -> tuple[int, int, float]:
         """Two stage columns and the blend between them for a flange speed."""
