@@ -1,0 +1,375 @@
+"""A simulated person driven by a scenario timeline, seen through a noisy sensor.
+
+The body is a stick figure scaled by height (segment lengths as fractions of body height,
+the usual anthropometric proportions, documented in docs/task.md); arms are placed by a
+two-link inverse kinematics with the elbow hanging down and out. The timeline's actions
+(task/scenario.py) change a ``Pose``; between two poses the keypoints blend with a
+smoothstep over ``TRANSITION_S``, walks move the feet linearly at the given speed.
+
+The sensor model is the paper's (Table 1): i.i.d. Gaussian noise per frame with the
+per-axis std of the chosen sensor and lighting, applied in the *camera* axes (x right,
+y down, z along the optical axis = depth) and rotated into the base frame, plus, mostly in
+the dark, dropouts (a keypoint missing) and false detections (an arm keypoint thrown
+10-40 cm off with a low confidence). ``expected_std_base()`` is what the 10-frame std of a
+still keypoint should converge to, which is what the E1 test compares g() against.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from handover.task import scenario as sc
+from handover.task.skeleton import SkeletonFrame, keypoint_names
+
+__all__ = ["SimulatedPerson", "Pose", "SensorModel", "sensor_model", "TABLE1_STD_M",
+           "camera_rotation", "TRANSITION_S"]
+
+# Paper Table 1: std of the detected right wrist over 10 frames, camera axes X/Y/Z, in m.
+TABLE1_STD_M = {
+    ("kinect_v2", "bright"): (0.0031, 0.0076, 0.0057),
+    ("kinect_v2", "dark"): (0.0027, 0.0058, 0.0042),
+    ("realsense_openpose", "bright"): (0.0010, 0.0040, 0.0075),
+    ("realsense_openpose", "dark"): (0.0098, 0.0608, 0.1069),
+}
+
+TRANSITION_S = 0.8  # seconds a posture change takes (smoothstep), shorter actions go faster
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Noise of one sensor in one lighting: per-axis std in camera axes, rates per frame."""
+
+    std_cam: tuple[float, float, float]
+    dropout_rate: float          # probability a keypoint is missing in a frame
+    false_detection_rate: float  # probability per frame that one arm keypoint is wrong
+    confidence: tuple[float, float]  # mean, std of the reported confidence
+
+
+_RATES = {  # (dropout, false detection, confidence mean, confidence std); docs/task.md
+    ("kinect_v2", "bright"): (0.002, 0.0, 0.95, 0.02),
+    ("kinect_v2", "dark"): (0.005, 0.0, 0.92, 0.03),
+    ("realsense_openpose", "bright"): (0.005, 0.002, 0.85, 0.05),
+    ("realsense_openpose", "dark"): (0.05, 0.03, 0.55, 0.10),
+}
+
+
+def sensor_model(sensor: str, lighting: str, noise: sc.Noise | None = None) -> SensorModel:
+    """The Table-1 model of ``sensor`` in ``lighting``, with a scenario's overrides."""
+    drop, false, c_mean, c_std = _RATES[(sensor, lighting)]
+    std = TABLE1_STD_M[(sensor, lighting)]
+    if noise is not None:
+        std = noise.std_m if noise.std_m is not None else std
+        drop = noise.dropout_rate if noise.dropout_rate is not None else drop
+        false = noise.false_detection_rate if noise.false_detection_rate is not None else false
+    return SensorModel(tuple(std), drop, false, (c_mean, c_std))
+
+
+def camera_rotation(position, look_at) -> np.ndarray:
+    """R_base_cam: columns are the camera's x (right), y (down), z (optical axis) in base."""
+    z = np.asarray(look_at, float) - np.asarray(position, float)
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    if np.linalg.norm(x) < 1e-6:          # looking straight down or up
+        x = np.array([0.0, -1.0, 0.0])
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+# ------------------------------------------------------------------ the body
+@dataclass(frozen=True)
+class Arm:
+    """An arm: hanging (``wrist`` None) or with the wrist at a base-frame point.
+
+    ``hand_dir`` is the direction wrist -> fingertips (None: along the forearm).
+    """
+
+    wrist: tuple[float, float, float] | None = None
+    hand_dir: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True)
+class Pose:
+    """Everything that decides where the keypoints are at one instant."""
+
+    xy: tuple[float, float]
+    facing: tuple[float, float]      # a point the person faces
+    height: float
+    floor_z: float
+    lean_m: float = 0.0
+    right: Arm = field(default_factory=Arm)
+    left: Arm = field(default_factory=Arm)
+    visible: bool = True
+
+    def arm(self, side: str) -> Arm:
+        return self.right if side == "right" else self.left
+
+    def with_arm(self, side: str, arm: Arm) -> Pose:
+        return replace(self, **{side: arm})
+
+    def axes(self) -> tuple[np.ndarray, np.ndarray]:
+        """(forward, right) horizontal unit vectors of the person in the base frame."""
+        f = np.array([self.facing[0] - self.xy[0], self.facing[1] - self.xy[1], 0.0])
+        f /= max(np.linalg.norm(f), 1e-9)
+        return f, np.cross(f, [0.0, 0.0, 1.0])
+
+
+# Heights (fraction of body height above the floor), forward and lateral offsets
+# (fractions of height; lateral positive = the person's right) of the trunk and head.
+_TRUNK = {
+    "nose": (0.935, 0.055, 0.0), "head": (0.925, 0.02, 0.0), "neck": (0.845, 0.0, 0.0),
+    "spine_shoulder": (0.818, 0.0, 0.0), "spine_mid": (0.70, 0.0, 0.0),
+    "spine_base": (0.53, 0.0, 0.0),
+    "eye_r": (0.945, 0.05, 0.018), "eye_l": (0.945, 0.05, -0.018),
+    "ear_r": (0.935, 0.0, 0.04), "ear_l": (0.935, 0.0, -0.04),
+    "shoulder_r": (0.818, 0.0, 0.11), "shoulder_l": (0.818, 0.0, -0.11),
+    "hip_r": (0.53, 0.0, 0.055), "hip_l": (0.53, 0.0, -0.055),
+    "knee_r": (0.285, 0.01, 0.055), "knee_l": (0.285, 0.01, -0.055),
+    "ankle_r": (0.04, 0.0, 0.055), "ankle_l": (0.04, 0.0, -0.055),
+    "foot_r": (0.01, 0.13, 0.06), "foot_l": (0.01, 0.13, -0.06),
+    "small_toe_r": (0.01, 0.11, 0.09), "small_toe_l": (0.01, 0.11, -0.09),
+    "heel_r": (0.01, -0.03, 0.055), "heel_l": (0.01, -0.03, -0.055),
+}
+_UPPER_ARM, _FOREARM, _HAND_CENTRE, _HAND_TIP = 0.186, 0.146, 0.05, 0.108  # x height
+_LEANS_WITH_TRUNK = {"nose", "head", "neck", "spine_shoulder", "spine_mid", "eye_r", "eye_l",
+                     "ear_r", "ear_l", "shoulder_r", "shoulder_l"}
+
+_LAYOUT_MAP = {
+    "kinect_v2": {
+        "SpineBase": "spine_base", "SpineMid": "spine_mid", "Neck": "neck", "Head": "head",
+        "ShoulderLeft": "shoulder_l", "ElbowLeft": "elbow_l", "WristLeft": "wrist_l",
+        "HandLeft": "hand_l", "ShoulderRight": "shoulder_r", "ElbowRight": "elbow_r",
+        "WristRight": "wrist_r", "HandRight": "hand_r", "HipLeft": "hip_l",
+        "KneeLeft": "knee_l", "AnkleLeft": "ankle_l", "FootLeft": "foot_l",
+        "HipRight": "hip_r", "KneeRight": "knee_r", "AnkleRight": "ankle_r",
+        "FootRight": "foot_r", "SpineShoulder": "spine_shoulder",
+        "HandTipLeft": "handtip_l", "ThumbLeft": "thumb_l", "HandTipRight": "handtip_r",
+        "ThumbRight": "thumb_r"},
+    "body_25": {
+        "Nose": "nose", "Neck": "spine_shoulder", "RShoulder": "shoulder_r",
+        "RElbow": "elbow_r", "RWrist": "wrist_r", "LShoulder": "shoulder_l",
+        "LElbow": "elbow_l", "LWrist": "wrist_l", "MidHip": "spine_base", "RHip": "hip_r",
+        "RKnee": "knee_r", "RAnkle": "ankle_r", "LHip": "hip_l", "LKnee": "knee_l",
+        "LAnkle": "ankle_l", "REye": "eye_r", "LEye": "eye_l", "REar": "ear_r",
+        "LEar": "ear_l", "LBigToe": "foot_l", "LSmallToe": "small_toe_l",
+        "LHeel": "heel_l", "RBigToe": "foot_r", "RSmallToe": "small_toe_r",
+        "RHeel": "heel_r"},
+}
+_LAYOUT_MAP["coco_18"] = {k: v for k, v in _LAYOUT_MAP["body_25"].items()
+                          if k in keypoint_names("coco_18")}
+_ARM_KEYPOINTS = ("elbow", "wrist", "hand", "handtip")
+
+
+def body_points(pose: Pose) -> dict[str, np.ndarray]:
+    """Base-frame positions of every body point of ``pose`` (internal names)."""
+    h = pose.height
+    f, r = pose.axes()
+    up = np.array([0.0, 0.0, 1.0])
+    origin = np.array([pose.xy[0], pose.xy[1], pose.floor_z])
+    pts = {name: origin + up * (zf * h) + f * (ff * h) + r * (rf * h)
+           for name, (zf, ff, rf) in _TRUNK.items()}
+    hip = pts["spine_base"]
+    trunk = pts["spine_shoulder"][2] - hip[2]
+    angle = math.asin(min(pose.lean_m / trunk, 0.95))
+    c, s = math.cos(angle), math.sin(angle)
+    for name in _LEANS_WITH_TRUNK:          # rotate the trunk about the hips, toward f
+        d = pts[name] - hip
+        along, vert = d @ f, d[2]
+        pts[name] = hip + (d - f * along - up * vert) + f * (along * c + vert * s) \
+            + up * (vert * c - along * s)
+    for side, sign in (("right", 1.0), ("left", -1.0)):
+        pts.update(_arm_points(pts[f"shoulder_{side[0]}"], pose.arm(side), side[0], h, f,
+                               r * sign))
+    return pts
+
+
+def _arm_points(shoulder: np.ndarray, arm: Arm, tag: str, h: float, forward: np.ndarray,
+                outward: np.ndarray) -> dict[str, np.ndarray]:
+    l1, l2 = _UPPER_ARM * h, _FOREARM * h
+    down = np.array([0.0, 0.0, -1.0])
+    if arm.wrist is None:
+        elbow = shoulder + down * l1 + outward * 0.01
+        wrist = elbow + down * l2 + forward * 0.03
+    else:
+        target = np.asarray(arm.wrist, float)
+        d_vec = target - shoulder
+        d = float(np.linalg.norm(d_vec))
+        u = d_vec / max(d, 1e-9)
+        d = min(max(d, abs(l1 - l2) + 1e-3), l1 + l2 - 1e-3)
+        wrist = shoulder + u * d
+        a = (l1 * l1 - l2 * l2 + d * d) / (2 * d)
+        b = math.sqrt(max(l1 * l1 - a * a, 0.0))
+        hint = down + 0.4 * outward
+        v = hint - u * (hint @ u)
+        if np.linalg.norm(v) < 1e-6:
+            v = outward - u * (outward @ u)
+        v /= np.linalg.norm(v)
+        elbow = shoulder + u * a + v * b
+    hand_dir = (wrist - elbow) / np.linalg.norm(wrist - elbow) if arm.hand_dir is None \
+        else np.asarray(arm.hand_dir, float) / np.linalg.norm(arm.hand_dir)
+    thumb_side = np.cross(hand_dir, outward)
+    return {f"elbow_{tag}": elbow, f"wrist_{tag}": wrist,
+            f"hand_{tag}": wrist + hand_dir * (_HAND_CENTRE * h),
+            f"handtip_{tag}": wrist + hand_dir * (_HAND_TIP * h),
+            f"thumb_{tag}": wrist + hand_dir * (0.04 * h) + thumb_side * (0.03 * h)}
+
+
+def _smoothstep(x: float) -> float:
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@dataclass(frozen=True)
+class _Segment:
+    """One timeline action resolved: from ``start`` to ``end`` over [t0, t1]."""
+
+    t0: float
+    t1: float
+    start: Pose
+    end: Pose
+    walk: bool
+    held: str | None
+    action: str
+
+
+class SimulatedPerson:
+    """The scenario's person: ground truth at any time and noisy frames at ``rate_hz``."""
+
+    def __init__(self, scenario: sc.Scenario, *, seed: int | None = None) -> None:
+        self.scenario = scenario
+        self.layout = scenario.layout
+        self.sensor = sensor_model(scenario.sensor, scenario.lighting, scenario.noise)
+        self.R_base_cam = camera_rotation(scenario.camera.position, scenario.camera.look_at)
+        self._rng = np.random.default_rng(scenario.seed if seed is None else seed)
+        self._names = keypoint_names(self.layout)
+        self._internal = [_LAYOUT_MAP[self.layout][n] for n in self._names]
+        self._arm_idx = np.array([i for i, n in enumerate(self._internal)
+                                  if n.rsplit("_", 1)[0] in _ARM_KEYPOINTS])
+        self._segments = _resolve(scenario)
+        self.duration = self._segments[-1].t1
+
+    # ---------------------------------------------------------- ground truth
+    def segment_at(self, t: float) -> _Segment:
+        for seg in self._segments:
+            if t < seg.t1:
+                return seg
+        return self._segments[-1]
+
+    def action_at(self, t: float) -> str:
+        return self.segment_at(t).action
+
+    def truth(self, t: float) -> tuple[np.ndarray, bool]:
+        """(K, 3) true keypoints of the layout at ``t`` and whether the person is in view."""
+        seg = self.segment_at(t)
+        if seg.walk:
+            s = min(max((t - seg.t0) / (seg.t1 - seg.t0), 0.0), 1.0)
+            xy = tuple(np.add(np.multiply(seg.start.xy, 1 - s), np.multiply(seg.end.xy, s)))
+            moving = replace(seg.end, xy=xy, visible=True)
+            a = body_points(moving)
+            b = body_points(replace(seg.start, visible=True))
+            blend = _smoothstep((t - seg.t0) / min(TRANSITION_S, seg.t1 - seg.t0))
+            pts = {k: b[k] + (a[k] - b[k]) * blend for k in a} if blend < 1 else a
+            visible = True if t < seg.t1 else seg.end.visible
+        else:
+            a, b = body_points(seg.start), body_points(seg.end)
+            blend = _smoothstep((t - seg.t0) / min(TRANSITION_S, seg.t1 - seg.t0))
+            pts = {k: a[k] + (b[k] - a[k]) * blend for k in a}
+            visible = seg.end.visible
+        return np.array([pts[n] for n in self._internal]), visible
+
+    def hand_position(self, t: float) -> np.ndarray:
+        """True wrist position of the person's handover hand at ``t``."""
+        kp, _ = self.truth(t)
+        name = {"kinect_v2": "Wrist", "body_25": "Wrist", "coco_18": "Wrist"}[self.layout]
+        side = self.scenario.person.hand
+        wanted = (f"{name}{'Right' if side == 'right' else 'Left'}" if self.layout == "kinect_v2"
+                  else f"{'R' if side == 'right' else 'L'}{name}")
+        return kp[self._names.index(wanted)]
+
+    def expected_std_base(self) -> np.ndarray:
+        """Per base axis std the sensor noise gives a still keypoint (rotation of Table 1)."""
+        var_cam = np.square(self.sensor.std_cam)
+        return np.sqrt(np.square(self.R_base_cam) @ var_cam)
+
+    # ---------------------------------------------------------- the sensor
+    def frame(self, t: float, frame_id: int) -> SkeletonFrame:
+        """One noisy detection at time ``t`` (seconds of the scenario)."""
+        truth, visible = self.truth(t)
+        k = len(self._names)
+        if not visible:
+            return SkeletonFrame(self.layout, np.full((k, 3), np.nan), np.zeros(k),
+                                 np.zeros(k, bool), t, frame_id, "sim", "sim")
+        rng, m = self._rng, self.sensor
+        noise_cam = rng.normal(0.0, 1.0, (k, 3)) * np.asarray(m.std_cam)
+        pos = truth + noise_cam @ self.R_base_cam.T
+        conf = np.clip(rng.normal(m.confidence[0], m.confidence[1], k), 0.01, 1.0)
+        valid = rng.random(k) >= m.dropout_rate
+        if m.false_detection_rate and rng.random() < m.false_detection_rate:
+            i = int(rng.choice(self._arm_idx))
+            jump_cam = np.array([*rng.normal(0.0, 1.0, 2), 0.0])
+            jump_cam *= rng.uniform(0.10, 0.40) / max(np.linalg.norm(jump_cam), 1e-9)
+            pos[i] = truth[i] + self.R_base_cam @ jump_cam
+            conf[i] = rng.uniform(0.05, 0.5)
+            valid[i] = True
+        conf = np.where(valid, conf, 0.0)
+        return SkeletonFrame(self.layout, pos, conf, valid, t, frame_id, "sim", "sim")
+
+    def frames(self, *, start_s: float = 0.0, end_s: float | None = None
+               ) -> Iterator[SkeletonFrame]:
+        """Frames at the scenario's rate from ``start_s`` to the end of the timeline."""
+        dt = 1.0 / self.scenario.rate_hz
+        end = self.duration if end_s is None else end_s
+        n0 = int(math.ceil(start_s / dt - 1e-9))
+        for i in range(n0, int(math.floor(end / dt + 1e-9)) + 1):
+            yield self.frame(i * dt, i)
+
+
+def _resolve(scn: sc.Scenario) -> list[_Segment]:
+    """Turn the timeline into segments of poses, each action starting where the last ended."""
+    p = scn.person
+    pose = Pose(xy=tuple(p.position), facing=tuple(p.facing), height=p.height_m,
+                floor_z=scn.room.floor_z)
+    segments, t, held = [], 0.0, None
+    for action in scn.timeline:
+        duration = sc.action_duration(action, pose.xy)
+        start, walk = pose, False
+        hand = getattr(action, "hand", None) or p.hand
+        f, _ = pose.axes()
+        match action:
+            case sc.Stand():
+                pose = replace(pose, lean_m=0.0, right=Arm(), left=Arm())
+            case sc.Request():
+                shoulder = body_points(pose)[f"shoulder_{hand[0]}"]
+                wrist = shoulder + f * 0.25 + np.array([0.0, 0.0, 0.12])
+                pose = pose.with_arm(hand, Arm(tuple(wrist), (0.0, 0.0, 1.0)))
+            case sc.Reach(target=target):
+                pose = pose.with_arm(hand, Arm(tuple(target)))
+            case sc.Take():
+                held = action.object
+            case sc.RestArm(point=point, arm=arm):
+                wrist = (point[0], point[1], scn.room.table_z + 0.04)
+                pose = pose.with_arm(arm, Arm(wrist, (f[0], f[1], 0.0)))
+            case sc.LeanIn(distance_m=distance):
+                pose = replace(pose, lean_m=distance)
+            case sc.Walk(to=to) | sc.Leave(to=to):
+                walk = True
+                facing = tuple(np.add(to, f[:2])) if isinstance(action, sc.Leave) \
+                    else pose.facing
+                if isinstance(action, sc.Walk):
+                    # keep facing the same point unless walking onto it
+                    if math.dist(to, pose.facing) < 0.05:
+                        facing = tuple(np.add(to, f[:2]))
+                pose = replace(pose, xy=tuple(to), facing=facing, lean_m=0.0, right=Arm(),
+                               left=Arm(), visible=not isinstance(action, sc.Leave))
+            case sc.HandBack(target=target):
+                if target is None:
+                    shoulder = body_points(pose)[f"shoulder_{p.hand[0]}"]
+                    target = tuple(shoulder + f * 0.40 - np.array([0.0, 0.0, 0.15]))
+                pose = pose.with_arm(p.hand, Arm(tuple(target)))
+                held = None
+        segments.append(_Segment(t, t + duration, start, pose, walk, held, action.__struct_config__.tag))
+        t += duration
+    return segments
