@@ -193,11 +193,17 @@ def _witness(data: RobotData, i: int, human: HumanCapsules, j: int) -> PairWitne
     """Closest points, normal and gradient of robot capsule i and human capsule j."""
     seg_r = data.capsule_segment(i)
     seg_h = human.segments[j]
-    p0, q0 = seg_r[0], seg_h[0]
-    u, v, w = seg_r[1] - p0, seg_h[1] - q0, p0 - q0
-    s, t = _closest_parameters_scalar(float(u @ u), float(u @ v), float(v @ v), float(u @ w), float(v @ w))
-    p_robot = p0 + s * u
-    p_human = q0 + t * v
+    # Plain-float arithmetic: for one pair it is ~5x cheaper than numpy calls.
+    (p0x, p0y, p0z), (p1x, p1y, p1z) = seg_r.tolist()
+    (q0x, q0y, q0z), (q1x, q1y, q1z) = seg_h.tolist()
+    ux, uy, uz = p1x - p0x, p1y - p0y, p1z - p0z
+    vx, vy, vz = q1x - q0x, q1y - q0y, q1z - q0z
+    wx, wy, wz = p0x - q0x, p0y - q0y, p0z - q0z
+    s, t = _closest_parameters_scalar(ux * ux + uy * uy + uz * uz, ux * vx + uy * vy + uz * vz,
+                                      vx * vx + vy * vy + vz * vz, ux * wx + uy * wy + uz * wz,
+                                      vx * wx + vy * wy + vz * wz)
+    p_robot = np.array([p0x + s * ux, p0y + s * uy, p0z + s * uz])
+    p_human = np.array([q0x + t * vx, q0y + t * vy, q0z + t * vz])
     diff = p_robot - p_human
     distance = float(np.sqrt(diff @ diff)) - float(data.capsule_radii[i]) - float(human.radii[j])
     normal = _unit_normal(diff, seg_r, seg_h)
@@ -258,24 +264,28 @@ class _CoalScene:
         if human is self.human:
             return
         objects = self.geometry_model.geometryObjects
-        for j in range(len(human)):
+        for j, (seg, radius) in enumerate(zip(human.segments, human.radii.tolist(), strict=True)):
             obj = objects[self.n_robot + j]
-            geometry, placement = _coal_capsule(human.segments[j], human.radii[j])
-            obj.geometry.radius = geometry.radius
-            obj.geometry.halfLength = geometry.halfLength
-            obj.geometry.computeLocalAABB()
+            length, placement = _axis_placement(seg)
+            geometry = obj.geometry
+            geometry.radius = radius
+            geometry.halfLength = 0.5 * length
             obj.placement = placement
+        if self.human is None or len(self.human) != len(human):
+            self._activate(len(human))
+        self.human = human
+
+    def _activate(self, count: int) -> None:
         gd = self.geometry_data
         self.active = []
         for k in range(self.n_robot):
             for j in range(self.capacity):
                 pair = k * self.capacity + j
-                if j < len(human):
+                if j < count:
                     gd.activateCollisionPair(pair)
                     self.active.append(pair)
                 else:
                     gd.deactivateCollisionPair(pair)
-        self.human = human
 
     def pair(self, index: int) -> tuple[int, int]:
         return divmod(index, self.capacity)
@@ -298,52 +308,71 @@ def robot_human_distance(data: RobotData, human: HumanCapsules, k: int = 1) -> D
     pair) is filled when k > 1 (reading all pairs back costs more than the query).
     """
     import pinocchio as pin
-    segs_r = data.capsule_segments
+    n_robot = len(data.capsule_radii)
     if len(human) == 0:
-        return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((segs_r.shape[0], 0)))
+        return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((n_robot, 0)))
     scene = _scene(data, human)
     robot = data.robot
     pin.updateGeometryPlacements(robot.pin_model, data.pin_data, scene.geometry_model, scene.geometry_data)
     best = pin.computeDistances(scene.geometry_model, scene.geometry_data)
     results = scene.geometry_data.distanceResults
-    distances = None
     if k <= 1:
-        chosen = [scene.pair(best)]
+        chosen, distances = [scene.pair(best)], None
     else:
-        m = len(human)
-        distances = np.array([results[p].min_distance for p in scene.active]).reshape(segs_r.shape[0], m)
-        k = min(int(k), distances.size)
-        flat = distances.ravel()
-        top = np.argpartition(flat, k - 1)[:k]
-        chosen = [divmod(int(i), m) for i in top[np.argsort(flat[top], kind="stable")]]
-    pairs = []
-    for i, j in chosen:
-        pairs.append(_witness(data, i, human, j))
-    return DistanceResult(min_distance=pairs[0].distance, pairs=tuple(pairs), distances=distances)
+        distances = np.array([results[p].min_distance for p in scene.active]).reshape(n_robot, len(human))
+        chosen = _k_smallest(distances, k)
+    pairs = tuple(_witness(data, i, human, j) for i, j in chosen)
+    return DistanceResult(min_distance=pairs[0].distance, pairs=pairs, distances=distances)
 
 
-def robot_human_distance_numpy(data: RobotData, human: HumanCapsules) -> tuple[float, int, int]:
-    """(min distance, robot capsule, human capsule) by the vectorised numpy code alone:
-    the reference the benchmark times against the Coal path."""
-    dist, _, _ = capsule_distances(data.capsule_segments, data.capsule_radii, human.segments, human.radii)
-    i, j = divmod(int(np.argmin(dist)), dist.shape[1])
-    return float(dist[i, j]), i, j
+def robot_human_distance_numpy(data: RobotData, human: HumanCapsules, k: int = 1) -> DistanceResult:
+    """``robot_human_distance`` by the vectorised numpy code alone, every pair included.
+
+    The reference the tests compare Coal with and the benchmark times against it.
+    """
+    if len(human) == 0:
+        return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((len(data.capsule_radii), 0)))
+    distances, _, _ = capsule_distances(data.capsule_segments, data.capsule_radii, human.segments, human.radii)
+    pairs = tuple(_witness(data, i, human, j) for i, j in _k_smallest(distances, k))
+    return DistanceResult(min_distance=pairs[0].distance, pairs=pairs, distances=distances)
+
+
+def _k_smallest(distances: np.ndarray, k: int) -> list[tuple[int, int]]:
+    """(robot, human) indices of the k smallest entries, smallest first."""
+    flat = distances.ravel()
+    k = max(1, min(int(k), flat.size))
+    top = np.argpartition(flat, k - 1)[:k] if k > 1 else np.array([int(np.argmin(flat))])
+    m = distances.shape[1]
+    return [divmod(int(i), m) for i in top[np.argsort(flat[top], kind="stable")]]
+
+
+def _axis_placement(seg: np.ndarray):
+    """(length, SE3) of a segment as Coal places a capsule: centre at the midpoint,
+    local z along p0 -> p1 (any rotation about z)."""
+    import pinocchio as pin
+    axis = seg[1] - seg[0]
+    length = float(np.sqrt(axis @ axis))
+    if length <= 1e-12:
+        return 0.0, pin.SE3(np.eye(3), 0.5 * (seg[0] + seg[1]))
+    zx, zy, zz = (axis / length).tolist()
+    # x = normalise(helper x z) with helper = e_x (or e_y when z is near e_x); y = z x x
+    if abs(zx) < 0.9:
+        xx, xy, xz = 0.0, -zz, zy
+    else:
+        xx, xy, xz = zz, 0.0, -zx
+    n = (xx * xx + xy * xy + xz * xz) ** 0.5
+    xx, xy, xz = xx / n, xy / n, xz / n
+    rot = np.array([[xx, zy * xz - zz * xy, zx],
+                    [xy, zz * xx - zx * xz, zy],
+                    [xz, zx * xy - zy * xx, zz]])
+    return length, pin.SE3(rot, 0.5 * (seg[0] + seg[1]))
 
 
 def _coal_capsule(seg: np.ndarray, radius: float):
     import coal
-    import pinocchio as pin
-    axis = seg[1] - seg[0]
-    length = float(np.linalg.norm(axis))
-    rot = np.eye(3)
-    if length > 1e-12:
-        z = axis / length
-        helper = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        x = np.cross(helper, z)
-        x /= np.linalg.norm(x)
-        rot = np.column_stack([x, np.cross(z, x), z])
+    length, placement = _axis_placement(seg)
     # coal.Capsule(radius, lz): axis along local z from -lz/2 to +lz/2.
-    return coal.Capsule(float(radius), length), pin.SE3(rot, seg.mean(axis=0))
+    return coal.Capsule(float(radius), length), placement
 
 
 def _coal_pose(seg: np.ndarray, radius: float):

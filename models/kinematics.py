@@ -132,8 +132,8 @@ class RobotData:
         """(2, 3) world endpoints of one capsule (cheaper than all of ``capsule_segments``)."""
         if self._segments_fresh:
             return self._segments[capsule_index].copy()
-        h = self._joint_placements()[self._cap_slot[capsule_index]]
-        return self.robot._capsule_local[capsule_index] @ h[:3, :3].T + h[:3, 3]
+        placement = self._data.oMi[int(self.robot._capsule_joint[capsule_index])]
+        return self.robot._capsule_local[capsule_index] @ placement.rotation.T + placement.translation
 
     # ------------------------------------------------------------------ frames
     def frame_pose(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
@@ -153,8 +153,7 @@ class RobotData:
     # ------------------------------------------------------------------ points on links
     def _joint_and_offset(self, capsule_index: int, point_world) -> tuple[int, np.ndarray]:
         jid = int(self.robot._capsule_joint[capsule_index])
-        origin = self._joint_placements()[self._cap_slot[capsule_index], :3, 3]
-        return jid, np.asarray(point_world, dtype=float) - origin
+        return jid, np.asarray(point_world, dtype=float) - self._data.oMi[jid].translation
 
     def point_jacobian(self, capsule_index: int, point_world) -> np.ndarray:
         """(3, nq) Jacobian of the point at ``point_world`` moving rigidly with capsule's link."""

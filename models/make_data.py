@@ -270,7 +270,7 @@ def urdf_text(robot_id: str) -> str:
             links.append(fixed[2])
     out = ['<?xml version="1.0"?>',
            f"<!-- {spec['title']}: written by handover.models.make_data; do not edit. -->",
-           f"<!-- Source: {spec['source']} -->".replace("--", "-"),
+           "<!-- Source: " + spec["source"].replace("--", "-") + " -->",
            f'<robot name="{robot_id}">']
     out += [f'  <link name="{name}"/>' for name in links]
     for name, parent, child, xyz, rpy, axis, lower, upper, velocity in spec["joints"]:

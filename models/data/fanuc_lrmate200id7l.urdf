@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!-- FANUC LR Mate 200iD/7L: written by handover.models.make_data; do not edit. -->
-<!- Source: ros-industrial/fanuc melodic-devel 8fee5e3, fanuc_lrmate200id_support/urdf/lrmate200id7l_macro.xacro (last changed f5eaff9, 2020-08-07); limits per FANUC LR Mate 200iD Operator's Manual B-83494EN/03 as stated in package.xml. /7L lengths (joint_3 z 0.440, joint_5 x 0.420) and /7L speeds, not the base 200iD's. ->
+<!-- Source: ros-industrial/fanuc melodic-devel 8fee5e3, fanuc_lrmate200id_support/urdf/lrmate200id7l_macro.xacro (last changed f5eaff9, 2020-08-07); limits per FANUC LR Mate 200iD Operator's Manual B-83494EN/03 as stated in package.xml. /7L lengths (joint_3 z 0.440, joint_5 x 0.420) and /7L speeds, not the base 200iD's. -->
 <robot name="fanuc_lrmate200id7l">
   <link name="base_link"/>
   <link name="link_1"/>

@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!-- Kinova Gen3 7-DoF: written by handover.models.make_data; do not edit. -->
-<!- Source: Kinovarobotics/ros2_kortex 1fdbef3, kortex_description/arms/gen3/7dof/urdf/gen3_macro.xacro (use_external_cable:=false: joints 1/3/5/7 continuous); J2/J4/J6 limits per the Gen3 User Guide (ros2_kortex PR #241). The rpy values 3.1416 / 1.5708 are the xacro's own literals. ->
+<!-- Source: Kinovarobotics/ros2_kortex 1fdbef3, kortex_description/arms/gen3/7dof/urdf/gen3_macro.xacro (use_external_cable:=false: joints 1/3/5/7 continuous); J2/J4/J6 limits per the Gen3 User Guide (ros2_kortex PR #241). The rpy values 3.1416 / 1.5708 are the xacro's own literals. -->
 <robot name="kinova_gen3_7dof">
   <link name="base_link"/>
   <link name="shoulder_link"/>
