@@ -36,8 +36,21 @@ class GoalUnavailable(ValidationError):
     """The frame does not (yet) allow a goal: wrist not detected, or its std unknown."""
 
 
-_TRUNK = {"kinect_v2": ("SpineShoulder", "SpineBase"), "body_25": ("Neck", "MidHip"),
-          "coco_18": ("Neck", None)}
+# The trunk axis per layout: (top, bottom), each a keypoint or a pair to take the middle of.
+_TRUNK = {
+    "kinect_v2": ("SpineShoulder", "SpineBase"),
+    "body_25": ("Neck", "MidHip"),
+    "coco_18": ("Neck", ("RHip", "LHip")),
+    "coco_17": (("right_shoulder", "left_shoulder"), ("right_hip", "left_hip")),
+    "mediapipe_33": (("right_shoulder", "left_shoulder"), ("right_hip", "left_hip")),
+}
+
+
+def _point(frame: SkeletonFrame, spec) -> np.ndarray | None:
+    if isinstance(spec, str):
+        return frame.position(spec)
+    a, b = frame.position(spec[0]), frame.position(spec[1])
+    return None if a is None or b is None else 0.5 * (a + b)
 
 
 @dataclass(frozen=True)
@@ -89,9 +102,8 @@ class GoalAdaptation:
 def away_from_human(frame: SkeletonFrame, point: np.ndarray) -> np.ndarray | None:
     """Unit vector from the closest point of the person's trunk to ``point`` (None if no
     trunk keypoints were detected or the point is on the trunk axis)."""
-    top_name, bottom_name = _TRUNK[frame.layout]
-    top = frame.position(top_name)
-    bottom = frame.position(bottom_name) if bottom_name else None
+    top_spec, bottom_spec = _TRUNK[frame.layout]
+    top, bottom = _point(frame, top_spec), _point(frame, bottom_spec)
     if top is None:
         return None
     if bottom is None:

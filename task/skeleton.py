@@ -29,13 +29,14 @@ __all__ = ["SkeletonFrame", "StdTracker", "LAYOUT_KEYPOINTS", "keypoint_names", 
 
 # Keypoint orders of the layouts the sources produce: the models' tables (robots.md
 # section 3.3), so a frame's keypoints feed human_from_keypoints unchanged.
-LAYOUT_KEYPOINTS: dict[str, tuple[str, ...]] = {
-    name: LAYOUTS[name] for name in ("kinect_v2", "body_25", "coco_18")}
+LAYOUT_KEYPOINTS: dict[str, tuple[str, ...]] = dict(LAYOUTS)
 
 _WRISTS = {
     "kinect_v2": {"right": "WristRight", "left": "WristLeft"},
     "body_25": {"right": "RWrist", "left": "LWrist"},
     "coco_18": {"right": "RWrist", "left": "LWrist"},
+    "coco_17": {"right": "right_wrist", "left": "left_wrist"},
+    "mediapipe_33": {"right": "right_wrist", "left": "left_wrist"},
 }
 
 

@@ -1,0 +1,110 @@
+"""``handover perception``: skeleton frames from a source, published at the source's rate.
+
+Sources: ``sim`` (a scenario file's simulated person with the paper's sensor noise),
+``replay`` (a TRC or JSON-lines recording, with a camera-to-robot transform and a keypoint
+name map) and ``realsense`` (a D435i and a 2D pose model, extra ``realsense``). Frames go
+to Zenoh (``handover/<robot>/human``, connecting to ``--connect``) and/or to
+``--output FILE.jsonl``; ``--no-publish`` writes the file only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from handover.errors import ValidationError
+
+NAME = "perception"
+HELP = "run the perception process: skeleton frames + 10-frame std to Zenoh / JSON lines"
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--source", choices=("sim", "replay", "realsense"), required=True)
+    parser.add_argument("--robot", help="robot name in the key expressions "
+                        "(default: the scenario's robot id for sim)")
+    parser.add_argument("--scenario", help="sim: the scenario TOML file")
+    parser.add_argument("--seed", type=int, help="sim: noise seed (default: the scenario's)")
+    parser.add_argument("--file", help="replay: the recording (.trc or .jsonl)")
+    parser.add_argument("--layout", default="body_25",
+                        help="replay/realsense: keypoint layout of the frames (default body_25)")
+    parser.add_argument("--transform", help="replay/realsense: camera-to-robot transform "
+                        "file (TOML/JSON: rotation or quaternion, translation in m)")
+    parser.add_argument("--keypoint-map", help="replay: file marker name -> keypoint name")
+    parser.add_argument("--units", choices=("m", "cm", "mm"), default="m",
+                        help="replay JSON lines: unit of the coordinates (TRC says its own)")
+    parser.add_argument("--rate", type=float, default=30.0,
+                        help="realsense: camera frame rate (Hz)")
+    parser.add_argument("--serial", help="realsense: device serial number (default: first)")
+    parser.add_argument("--bag", help="realsense: play a recorded .db3/.bag instead of a camera")
+    parser.add_argument("--pose-model", default="mediapipe",
+                        help="realsense: 2D pose model (mediapipe)")
+    parser.add_argument("--output", help="also write the frames to this JSON-lines file")
+    parser.add_argument("--no-publish", action="store_true", help="do not open Zenoh")
+    parser.add_argument("--connect", action="append", default=None,
+                        help="Zenoh endpoint to connect to (repeatable; default "
+                        "tcp/127.0.0.1:7447)")
+    parser.add_argument("--frames", type=int, help="stop after this many frames")
+    parser.add_argument("--fast", action="store_true",
+                        help="sim/replay: do not pace frames at their rate")
+
+
+def _frames(args: argparse.Namespace):
+    """(frames iterator, layout, default robot name, live) for the chosen source."""
+    if args.source == "sim":
+        from handover.task.scenario import load_scenario
+        from handover.task.sim_human import SimulatedPerson
+        if not args.scenario:
+            raise ValidationError("--source sim needs --scenario FILE", field="scenario")
+        scenario = load_scenario(args.scenario)
+        person = SimulatedPerson(scenario, seed=args.seed)
+        return person.frames(), person.layout, scenario.robot, False
+    if args.source == "replay":
+        from handover.task import replay
+        if not args.file:
+            raise ValidationError("--source replay needs --file FILE", field="file")
+        transform = replay.load_transform(args.transform) if args.transform \
+            else replay.CameraTransform()
+        names = replay.load_keypoint_map(args.keypoint_map) if args.keypoint_map else None
+        records = replay.read_trc(args.file) if args.file.endswith(".trc") \
+            else replay.read_jsonl(args.file, units=args.units)
+        return (replay.replay_frames(records, args.layout, transform=transform,
+                                     keypoint_map=names), args.layout, None, False)
+    from handover.task import realsense, replay
+    transform = replay.load_transform(args.transform) if args.transform \
+        else replay.CameraTransform()
+    model = realsense.load_pose_model(args.pose_model, args.layout)
+    source = realsense.RealSenseSource(model, transform, fps=int(args.rate),
+                                       serial=args.serial, bag=args.bag)
+    return source.frames(), model.layout, None, True
+
+
+def run(args: argparse.Namespace) -> int:
+    from handover.task.perception import JsonlSink, ZenohSink, run_perception
+
+    frames, layout, default_robot, live = _frames(args)
+    robot = args.robot or default_robot
+    sinks, session = [], None
+    if args.output:
+        sinks.append(JsonlSink(args.output))
+    if not args.no_publish:
+        if not robot:
+            raise ValidationError("--robot NAME is needed to publish (or --no-publish)",
+                                  field="robot")
+        from handover.clients.connection import Connection, open_client_session
+        session = open_client_session(Connection.from_env(
+            connect=tuple(args.connect) if args.connect else None))
+        sinks.append(ZenohSink(session, robot))
+    if not sinks:
+        raise ValidationError("nothing to do: --no-publish without --output", field="output")
+    try:
+        stats = run_perception(frames, sinks, layout=layout, paced=not args.fast, live=live,
+                               max_frames=args.frames)
+    finally:
+        for sink in sinks:
+            sink.close()
+        if session is not None:
+            session.close()
+    print(json.dumps({"source": args.source, "layout": layout, **stats.as_dict()}),
+          file=sys.stderr)
+    return 0

@@ -1,0 +1,161 @@
+"""The perception process: a skeleton source -> 10-frame std -> Zenoh and/or JSON lines.
+
+    handover perception --source sim --scenario tests/scenarios/e1_kinova_dark.toml
+    handover perception --source replay --file walk.trc --layout body_25 --transform cam.toml
+    handover perception --source realsense --transform cam.toml --robot lab_gen3
+
+Each frame of the source goes through one ``StdTracker`` (the paper's 10-frame std per
+keypoint) and then to every sink: ``ZenohSink`` publishes ``proto.HumanFrame`` on
+``handover/<robot>/human`` and holds the ``alive/perception`` liveliness token;
+``JsonlSink`` writes one JSON object per frame (``--output``), which the replay source
+reads back.
+
+Clocks: a live camera stamps frames with ``time.monotonic()`` when they arrive. Simulated
+and replayed frames carry their own timeline; the process paces them at their rate (or
+as fast as it can with ``--fast``) and puts ``t0 + t`` on the wire, ``t0`` the monotonic
+time of the first frame, so the daemon's freshness check works on both. JSON lines keep
+the source's own time and clock name.
+
+A keypoint whose std is not known yet (fewer than 3 accepted samples in the window) is
+published with confidence 0: the wire contract requires a finite std for any detected
+keypoint, and g() could not use it anyway.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Iterable, Iterator
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+from handover.errors import ConfigError
+from handover.task.skeleton import SkeletonFrame, StdTracker
+
+__all__ = ["FrameSink", "JsonlSink", "ZenohSink", "to_message", "run_perception",
+           "PerceptionStats"]
+
+
+class FrameSink(Protocol):
+    def write(self, frame: SkeletonFrame, t_capture: float) -> None: ...
+    def close(self) -> None: ...
+
+
+class JsonlSink:
+    """One JSON object per frame (``SkeletonFrame.to_json_dict``), flushed per line."""
+
+    def __init__(self, path: str | Path) -> None:
+        try:
+            self._fh = open(path, "w", encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"cannot write the output file: {exc.strerror}",
+                              path=str(path)) from None
+
+    def write(self, frame: SkeletonFrame, t_capture: float) -> None:
+        self._fh.write(json.dumps(frame.to_json_dict()) + "\n")
+        self._fh.flush()
+
+    def close(self) -> None:
+        self._fh.close()
+
+
+def to_message(frame: SkeletonFrame, *, seq: int, t_capture: float, t_sent: float):
+    """The wire ``HumanFrame`` of a tracked frame (see the module docstring on std)."""
+    from handover.proto.messages import HumanFrame
+
+    usable = frame.valid & np.all(np.isfinite(frame.std), axis=1)
+    conf = np.where(usable, frame.confidence, 0.0)
+    nan3 = (math.nan, math.nan, math.nan)
+    keypoints = tuple(tuple(map(float, p)) if ok else nan3
+                      for p, ok in zip(frame.positions, usable))
+    std = tuple(tuple(map(float, s)) if ok else nan3 for s, ok in zip(frame.std, usable))
+    return HumanFrame(seq=seq, t_capture=t_capture, t_sent=t_sent, layout=frame.layout,
+                      keypoints=keypoints, confidence=tuple(map(float, conf)), std=std,
+                      source=frame.source)
+
+
+class ZenohSink:
+    """Publishes frames on ``handover/<robot>/human``; ``close()`` undeclares and closes."""
+
+    def __init__(self, session, robot: str) -> None:
+        import zenoh
+
+        from handover.proto.codec import HUMAN
+        from handover.proto.keys import RobotKeys
+
+        keys = RobotKeys(robot)
+        self._session = session
+        self._codec = HUMAN
+        self._publisher = session.declare_publisher(
+            keys.human, encoding=zenoh.Encoding("application/msgpack;schema=HumanFrame"),
+            congestion_control=zenoh.CongestionControl.DROP, express=True)
+        self._token = session.liveliness().declare_token(keys.alive("perception"))
+        self._seq = 0
+
+    def write(self, frame: SkeletonFrame, t_capture: float) -> None:
+        msg = to_message(frame, seq=self._seq, t_capture=t_capture, t_sent=time.monotonic())
+        self._publisher.put(self._codec.encode(msg))
+        self._seq += 1
+
+    def close(self) -> None:
+        for entity in (self._token, self._publisher):
+            try:
+                entity.undeclare()
+            except Exception:  # already gone with the session: nothing left to undo
+                pass
+
+
+class PerceptionStats:
+    """What a run did: frames in and out, frames with the wrist missing, late frames."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.late = 0
+        self.max_lateness_s = 0.0
+
+    def as_dict(self) -> dict:
+        return {"frames": self.frames, "late": self.late,
+                "max_lateness_ms": self.max_lateness_s * 1e3}
+
+
+def run_perception(frames: Iterable[SkeletonFrame], sinks: list[FrameSink], *,
+                   layout: str, paced: bool = True, live: bool = False,
+                   max_frames: int | None = None, window: int = 10) -> PerceptionStats:
+    """Track and deliver ``frames`` to ``sinks`` until the source ends or ``max_frames``.
+
+    ``paced``: sleep until each frame's own time (sim, replay) instead of running flat out.
+    ``live``: the frames already carry ``time.monotonic()`` capture times (a camera).
+    """
+    tracker = StdTracker(layout, window=window)
+    stats = PerceptionStats()
+    t0_mono: float | None = None
+    t0_src = 0.0
+    for frame in _limited(frames, max_frames):
+        if live:
+            t_capture = frame.capture_time
+        else:
+            if t0_mono is None:
+                t0_mono, t0_src = time.monotonic(), frame.capture_time
+            t_capture = t0_mono + (frame.capture_time - t0_src)
+            if paced:
+                lateness = time.monotonic() - t_capture
+                if lateness < 0:
+                    time.sleep(-lateness)
+                elif lateness > 0.5 / 30:
+                    stats.late += 1
+                    stats.max_lateness_s = max(stats.max_lateness_s, lateness)
+        tracked = tracker.update(frame)
+        for sink in sinks:
+            sink.write(tracked, t_capture)
+        stats.frames += 1
+    return stats
+
+
+def _limited(frames: Iterable[SkeletonFrame], n: int | None) -> Iterator[SkeletonFrame]:
+    for i, frame in enumerate(frames):
+        if n is not None and i >= n:
+            return
+        yield frame
