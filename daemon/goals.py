@@ -30,9 +30,20 @@ class GoalChecker:
         self._fanuc = robot_id.startswith("fanuc")
 
     @classmethod
-    def for_model(cls, model) -> GoalChecker:
-        """From a ``handover.models.robot.RobotModel``."""
-        return cls(model.id, model.joint_names, model.q_lower, model.q_upper)
+    def for_robot(cls, model, profile) -> GoalChecker:
+        """The model's joint limits (``handover.models.robot.RobotModel``), narrowed by the
+        adapter's own position limits where it has them (the FANUC client refuses any
+        command outside ``joint_lower_rad``/``joint_upper_rad``), so that a goal accepted
+        here is one the robot can reach."""
+        lower = np.asarray(model.q_lower, dtype=float)
+        upper = np.asarray(model.q_upper, dtype=float)
+        adapter = profile.adapter
+        adapter_lower = getattr(adapter, "joint_lower_rad", None)
+        adapter_upper = getattr(adapter, "joint_upper_rad", None)
+        if adapter_lower is not None and adapter_upper is not None:
+            lower = np.maximum(lower, np.asarray(adapter_lower, dtype=float))
+            upper = np.minimum(upper, np.asarray(adapter_upper, dtype=float))
+        return cls(model.id, model.joint_names, lower, upper)
 
     def check(self, q, speed_scale: float, *, v: int, what: str,
               t_sent: float | None = None, now: float | None = None,

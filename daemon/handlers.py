@@ -43,7 +43,7 @@ class Handlers:
         self.profile = profile
         self.model = model
         self.link = link
-        self.goals = GoalChecker.for_model(model)
+        self.goals = GoalChecker.for_robot(model, profile)
         self._publish_event = publish_event
         self._rt_info = rt_info
         self._ack_timeout_s = command_ack_timeout_s

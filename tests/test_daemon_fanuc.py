@@ -1,0 +1,182 @@
+"""The daemon driving the FANUC emulator: real processes, real UDP, real Zenoh on loopback.
+
+Processes: ``handover sim-robot fanuc`` (the controller), ``handover daemon`` (which
+starts the rt-loop process), a perception stand-in publishing a person 2.5 m away, and
+this test as the client, talking to the daemon only through Zenoh RPC and the state and
+event streams.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import time
+
+import pytest
+
+from daemon_support import DaemonProcess, HumanPublisher, at_rest, wait_for, write_profile
+from fanuc_support import EmulatorProcess
+from handover.clients import RequestRejected
+from handover.proto.messages import EventKind, Motion
+from handover.proto.rpc import ErrorCode
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
+
+ROBOT = "fanuc"
+HOME = (0.0, 0.0, 0.0, 0.0, -0.5, 0.0)
+GOAL_A = (0.3, 0.2, -0.1, 0.2, -0.6, 0.4)
+GOAL_B = (-0.3, 0.1, 0.1, -0.2, -0.4, -0.4)
+FAR = (1.2, 0.5, 0.4, 1.0, -1.2, 1.5)
+
+
+class Rig:
+    def __init__(self, tmp_path) -> None:
+        self.emulator = EmulatorProcess(tmp_path)
+        host, port = self.emulator.address
+        profile, endpoint = write_profile(tmp_path, "fanuc_lrmate200id7l", {
+            r'^address = "[^"]*"': f'address = "{host}"',
+            r"^port = \d+": f"port = {port}",
+            # mlockall of the whole interpreter takes longer than the controller's
+            # 3-cycle buffer on this VM; a test run needs no locked memory
+            r"^lock_memory = true": "lock_memory = false",
+        })
+        self.daemon = DaemonProcess(profile, endpoint, ROBOT, tmp_path / "daemon.log")
+        self.client = self.daemon.client()
+        self.daemon.wait_ready(self.client)
+        self.human = HumanPublisher(endpoint, ROBOT)
+
+    def close(self) -> None:
+        self.human.close()
+        self.client.close()
+        self.daemon.close()
+        self.emulator.kill()
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = Rig(tmp_path)
+    yield r
+    r.close()
+
+
+def _reached(client, goal, goal_id, timeout_s=15.0):
+    """The first state reporting ``goal_id`` reached with the robot at ``goal`` and at rest."""
+    return wait_for(client, lambda s: s.goal_id == goal_id and s.goal_reached
+                    and _close_to(s.q, goal) and at_rest(s, 1e-2), timeout_s, f"goal {goal_id}")
+
+
+def _close_to(q, goal, tol=0.02):
+    return all(abs(a - b) < tol for a, b in zip(q, goal))
+
+
+def test_moves_through_goals_rejects_bad_ones_and_stops_estops_resets(rig):
+    client = rig.client
+    for goal in (GOAL_A, GOAL_B):
+        state = _reached(client, goal, client.move(goal, speed_scale=0.5).goal_id)
+        assert state.motion is Motion.IDLE
+
+    before = wait_for(client, lambda s: at_rest(s, 1e-5), 10, "full rest")
+    bad = [((0.0, math.nan, 0.0, 0.0, 0.0, 0.0), ErrorCode.NOT_FINITE, "q[1]"),
+           ((0.0,) * 5, ErrorCode.WRONG_LENGTH, "q"),
+           ((2.5, 0.0, 0.0, 0.0, 0.0, 0.0), ErrorCode.OUT_OF_LIMITS, "q[0]")]
+    for q, code, field in bad:
+        with pytest.raises(RequestRejected) as err:
+            client.move(q)
+        assert err.value.reply.code is code and err.value.reply.field == field
+    time.sleep(0.3)
+    after = client.status().state
+    assert after.goal_id == before.goal_id and after.motion is Motion.IDLE
+    assert _close_to(after.q, before.q, 1e-5) and at_rest(after, 1e-5)
+
+    # stop mid-motion: the robot comes to rest short of the goal and holds there
+    goal = client.move(FAR, speed_scale=1.0).goal_id
+    wait_for(client, lambda s: s.motion is Motion.MOVING, 5, "motion")
+    client.stop()
+    rest = wait_for(client, lambda s: at_rest(s) and s.motion is Motion.IDLE, 5, "rest")
+    assert not _close_to(rest.q, FAR) and not rest.goal_reached
+    time.sleep(0.3)
+    assert _close_to(client.status().state.q, rest.q, 1e-4)
+
+    # estop latches: moves are refused until reset
+    client.move(GOAL_A, speed_scale=1.0)
+    wait_for(client, lambda s: s.motion is Motion.MOVING, 5, "motion")
+    client.estop()
+    wait_for(client, lambda s: s.motion is Motion.ESTOPPED and at_rest(s), 5, "estop")
+    with pytest.raises(RequestRejected) as err:
+        client.move(GOAL_B)
+    assert err.value.reply.code is ErrorCode.INVALID_OPERATION
+    client.reset()
+    wait_for(client, lambda s: s.motion is Motion.IDLE, 5, "reset")
+    state = _reached(client, GOAL_B, client.move(GOAL_B, speed_scale=0.5).goal_id)
+    assert goal < state.goal_id
+
+
+def test_stale_human_data_stops_the_robot_and_fresh_data_resumes_it(rig):
+    client = rig.client
+    events = []
+    sub = client.on_event(events.append)
+    goal = client.move(FAR, speed_scale=0.3).goal_id
+    wait_for(client, lambda s: s.motion is Motion.MOVING, 5, "motion")
+    rig.human.pause()
+    stopped = wait_for(client, lambda s: s.motion is Motion.PROTECTIVE_STOP
+                       and at_rest(s, 1e-3), 5, "protective stop")
+    assert stopped.human_age_s is None or stopped.human_age_s > 0.2
+    time.sleep(0.3)
+    held = client.status().state
+    assert held.motion is Motion.PROTECTIVE_STOP and _close_to(held.q, stopped.q, 1e-3)
+    rig.human.resume()
+    _reached(client, FAR, goal, timeout_s=20)
+    sub.close()
+    kinds = [e.kind for e in events]
+    assert EventKind.PROTECTIVE_STOP in kinds and EventKind.RESUMED in kinds
+    assert kinds.index(EventKind.PROTECTIVE_STOP) < kinds.index(EventKind.RESUMED)
+
+
+def test_sigterm_mid_motion_brings_the_robot_to_rest_and_ends_the_session_cleanly(rig):
+    client = rig.client
+    client.move(FAR, speed_scale=1.0)
+    wait_for(client, lambda s: s.motion is Motion.MOVING and max(map(abs, s.dq)) > 0.05, 5,
+             "fast motion")
+    rt_pid = client.status().rt_pid
+    assert rig.daemon.terminate() == 0
+    assert "stopping: bringing the robot to rest" in rig.daemon.log()
+    assert not _pid_alive(rt_pid)
+    report = rig.emulator.finish()
+    counters = report["counters"]
+    assert counters["clean_stops"] == 1 and counters["unclean_stops"] == 0
+    assert counters["alarms"] == 0, report["alarms"]
+    kinds = [e["kind"] for e in report["events"]]
+    assert "last_data" in kinds, kinds
+    assert kinds.index("last_data") < len(kinds) - 1
+
+
+def test_sigkill_of_the_daemon_ends_in_a_stop_by_the_rt_process(rig):
+    client = rig.client
+    client.move(FAR, speed_scale=1.0)
+    wait_for(client, lambda s: s.motion is Motion.MOVING and max(map(abs, s.dq)) > 0.05, 5,
+             "fast motion")
+    rt_pid = client.status().rt_pid
+    rig.daemon.proc.send_signal(signal.SIGKILL)
+    rig.daemon.proc.wait(timeout=5)
+    deadline = time.monotonic() + 10
+    while _pid_alive(rt_pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _pid_alive(rt_pid), "the rt process outlived its daemon"
+    report = rig.emulator.finish()
+    assert report["counters"]["alarms"] == 0, report["alarms"]
+    assert report["counters"]["clean_stops"] == 1
+    kinds = [e["kind"] for e in report["events"]]
+    assert "last_data" in kinds, kinds
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead for our purpose
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
