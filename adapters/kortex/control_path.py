@@ -1,0 +1,238 @@
+"""The Kinova control path: one ~30 Hz cycle from arm feedback to a joint-speed command.
+
+    feedback (RPC) -> unwrap -> KinovaTick: PD -> d(q, E) -> SSA on the acceleration
+                   -> joint speeds = commanded speed + safe acceleration x period
+                   -> send_joint_speeds (RPC)
+
+The math is ``handover.control.pipeline.KinovaTick`` (``PDTracker`` + distance + ``SSA``);
+this class adds only what the arm's interface needs around it:
+
+- the speed and acceleration limits handed to the tick are the model's, lowered to the
+  Gen3 firmware hard speed limit and the profile's ``[kortex]`` limits, so the viable box
+  inside the SSA projection already keeps every command legal; nothing is clipped after
+  the safety filter (a command over the hard limit would be a bug and is refused);
+- the velocity state is the commanded joint speed (what the arm is asked to hold; its
+  measured speed lags it by the 25 ms command handling) and is re-seeded from the
+  measurement at activation and after every fault or error; the positions are measured,
+  with continuous joints unwrapped cycle to cycle (the arm reports them in [0, 360) deg);
+- each cycle's wall time (feedback round trip + compute + command round trip) is measured;
+  a cycle longer than the period is an overrun: flagged in the report and counted;
+- expected outcomes are ``CycleResult`` values: a faulted arm gets no command (FAULT); a
+  failed or refused call ends in a best-effort ``stop()`` (ERROR). The backend's deadman
+  covers a loop that stops calling ``cycle`` at all.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from handover.adapters.kortex.backend import (
+    CONTINUOUS_JOINTS, GEN3_HARD_SPEED_LIMIT, N_JOINTS, Backend, Feedback,
+    KortexCommunicationError, KortexRobotError, KortexRobotInFault, validate_joint_speeds,
+)
+from handover.adapters.kortex.config import KortexConfig
+from handover.control.joint_bounds import JointLimits
+from handover.control.pipeline import HumanState, KinovaTick, TickInput, TickOutput
+from handover.control.safe_set import SafetyResult
+from handover.control.ssa import SSAParams
+from handover.errors import ConfigError
+
+__all__ = ["CycleResult", "CycleReport", "KinovaControlPath", "gen3_limits"]
+
+
+class CycleResult(enum.IntEnum):
+    OK = 0
+    OVERRUN = 1      # command sent, but the cycle took longer than the period
+    FAULT = 2        # the arm reports a fault: nothing sent
+    ERROR = 3        # a call failed or was refused: stop() attempted, error_text says why
+
+
+class CycleReport:
+    """What one cycle did (one instance, refilled every cycle). Times in seconds."""
+
+    __slots__ = ("result", "q", "dq_measured", "dq_command", "u", "u_ref", "safety",
+                 "tracking", "min_distance", "active_constraints", "feedback_s", "compute_s",
+                 "command_s", "cycle_s", "overrun", "error_text")
+
+    def __init__(self) -> None:
+        self.result = CycleResult.OK
+        self.q = np.zeros(N_JOINTS)
+        self.dq_measured = np.zeros(N_JOINTS)
+        self.dq_command = np.zeros(N_JOINTS)
+        self.u = np.zeros(N_JOINTS)
+        self.u_ref = np.zeros(N_JOINTS)
+        self.safety = SafetyResult.INACTIVE
+        self.tracking = 0
+        self.min_distance = float("inf")
+        self.active_constraints = 0
+        self.feedback_s = 0.0
+        self.compute_s = 0.0
+        self.command_s = 0.0
+        self.cycle_s = 0.0
+        self.overrun = False
+        self.error_text = ""
+
+
+def gen3_limits(robot, config: KortexConfig | None = None) -> JointLimits:
+    """The model's joint limits lowered to the Gen3 hard speed limit and the profile's."""
+    config = config or KortexConfig()
+    v = np.minimum(np.asarray(robot.v_max, float), GEN3_HARD_SPEED_LIMIT)
+    a = np.asarray(robot.a_max, float).copy()
+    if config.joint_speed_limit_rad_s is not None:
+        v = np.minimum(v, config.joint_speed_limit_rad_s)
+    if config.joint_accel_limit_rad_s2 is not None:
+        a = np.minimum(a, config.joint_accel_limit_rad_s2)
+    return JointLimits(q_lower=robot.q_lower, q_upper=robot.q_upper, v_max=v, a_max=a,
+                       j_max=robot.j_max)
+
+
+class KinovaControlPath:
+    """``activate()``, then ``cycle(goal, human)`` once per period, ``deactivate()``.
+
+    ``tick`` defaults to a ``KinovaTick`` built from ``robot``, ``ssa`` and the PD gains at
+    the profile's rate with ``gen3_limits``; a given tick must use limits within them.
+    """
+
+    def __init__(self, robot, backend: Backend, *, config: KortexConfig | None = None,
+                 ssa: SSAParams | None = None, kp: float = 4.0, kd: float = 4.0,
+                 tick: KinovaTick | None = None, human: HumanState | None = None,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        if robot.nq != N_JOINTS:
+            raise ConfigError(f"the Kinova control path needs the 7-DoF Gen3 model, got "
+                              f"{robot.id} with {robot.nq} joints", field="robot.id")
+        self.config = config or KortexConfig()
+        self.period_s = self.config.period_s
+        self.limits = gen3_limits(robot, self.config)
+        self.tick = tick or KinovaTick(robot, params=ssa, dt=self.period_s, limits=self.limits,
+                                       kp=kp, kd=kd)
+        if np.any(self.tick.limits.v_max > self.limits.v_max + 1e-12):
+            raise ConfigError("the tick's speed limits exceed the Gen3 / profile limits "
+                              f"{self.limits.v_max.tolist()} rad/s", field="kortex.joint_speed_limit_rad_s")
+        self.backend = backend
+        self._clock = clock
+        self.human = human if human is not None else HumanState(0, [])
+        self._in = TickInput(N_JOINTS, self.human)
+        self._out = TickOutput(N_JOINTS)
+        self._q_prev: np.ndarray | None = None
+        self._v_cmd = np.zeros(N_JOINTS)
+        self._reseed = True
+        self.report = CycleReport()
+        self.cycles = 0
+        self.overruns = 0
+        self.errors = 0
+        self.active = False
+
+    # --- lifecycle -----------------------------------------------------------------------
+
+    def activate(self) -> Feedback:
+        """Connect, check the arm is not in fault, seed the state from its feedback."""
+        self.backend.connect()
+        fb = self.backend.refresh_feedback()
+        if fb.in_fault:
+            raise KortexRobotInFault(f"the arm is in fault ({fb.fault_summary()}); clear the "
+                                     "faults before activating")
+        self._q_prev = None
+        self._take_feedback(fb)
+        self._seed(fb)
+        self.active = True
+        return fb
+
+    def deactivate(self) -> None:
+        """Stop the arm (speeds persist otherwise) and close the backend."""
+        self.active = False
+        try:
+            self.backend.stop()
+        finally:
+            self.backend.close()
+
+    # --- the cycle -----------------------------------------------------------------------
+
+    def cycle(self, goal_q) -> CycleReport:
+        """One period: feedback -> tick -> command, with the human in ``self.human``
+        (fill its segments/velocity/acceleration before calling)."""
+        rep = self.report
+        rep.error_text = ""
+        rep.overrun = False
+        rep.feedback_s = rep.compute_s = rep.command_s = 0.0
+        t0 = self._clock()
+        try:
+            fb = self.backend.refresh_feedback()
+            t1 = self._clock()
+            rep.feedback_s = t1 - t0
+            self._take_feedback(fb)
+            if fb.in_fault:
+                rep.result = CycleResult.FAULT
+                rep.error_text = fb.fault_summary()
+                self._reseed = True
+                return self._finish(t0)
+            if self._reseed:
+                self._seed(fb)
+            self._compute(goal_q)
+            t2 = self._clock()
+            rep.compute_s = t2 - t1
+            command = validate_joint_speeds(self._out.dq, self.limits.v_max)
+            self.backend.send_joint_speeds(command)
+            rep.command_s = self._clock() - t2
+        except (KortexCommunicationError, KortexRobotError) as exc:
+            self._fail(exc)
+            return self._finish(t0)
+        self._v_cmd[:] = command
+        rep.dq_command[:] = command
+        rep.result = CycleResult.OK
+        return self._finish(t0)
+
+    # --- internals -----------------------------------------------------------------------
+
+    def _seed(self, fb: Feedback) -> None:
+        """Velocity state from the measurement (after activation, a fault or an error)."""
+        self._v_cmd[:] = np.clip(fb.dq, -self.limits.v_max, self.limits.v_max)
+        self._reseed = False
+
+    def _take_feedback(self, fb: Feedback) -> None:
+        q = fb.q.copy()
+        if self._q_prev is not None:        # continuous joints: the branch nearest the last
+            c = CONTINUOUS_JOINTS
+            step = (q[c] - self._q_prev[c] + np.pi) % (2 * np.pi) - np.pi
+            q[c] = self._q_prev[c] + step
+        self._q_prev = q
+        self.report.q[:] = q
+        self.report.dq_measured[:] = fb.dq
+
+    def _compute(self, goal_q) -> None:
+        inp, out, rep = self._in, self._out, self.report
+        inp.q[:] = rep.q
+        inp.dq[:] = self._v_cmd
+        inp.goal[:] = goal_q
+        rep.safety = self.tick.step(inp, out)
+        rep.tracking = int(out.tracking)
+        rep.u[:] = out.u
+        rep.u_ref[:] = out.u_ref
+        rep.min_distance = float(out.min_distance)
+        rep.active_constraints = int(out.active)
+
+    def _fail(self, exc: Exception) -> None:
+        rep = self.report
+        rep.result = CycleResult.ERROR
+        rep.error_text = f"{type(exc).__name__}: {exc}"
+        self.errors += 1
+        try:
+            self.backend.stop()
+        except (KortexCommunicationError, KortexRobotError) as stop_exc:
+            rep.error_text += f"; stop failed too: {stop_exc}"
+        self._reseed = True
+        rep.dq_command[:] = 0.0
+
+    def _finish(self, t0: float) -> CycleReport:
+        rep = self.report
+        rep.cycle_s = self._clock() - t0
+        self.cycles += 1
+        if rep.cycle_s > self.period_s:
+            rep.overrun = True
+            self.overruns += 1
+            if rep.result == CycleResult.OK:
+                rep.result = CycleResult.OVERRUN
+        return rep
