@@ -1,0 +1,347 @@
+"""Jerk-bounded position control (JPC): a joint goal in, one jerk per 8 ms cycle out.
+
+Two interchangeable planners with the same ``step(inp, out) -> JPCResult``:
+
+- ``RuckigJPC`` (default): ruckig's time-optimal jerk-limited state-to-state trajectory,
+  v/a/j bounds per joint, a new goal taken on the very next cycle, optional minimum
+  duration, durations on the cycle grid (``DurationDiscretization.Discrete``).
+- ``MinNormJPC``: the lab's planner (CMU Stream_Motion_Controller ``jpc``): the
+  minimum-norm jerk sequence U = pinv(B_N) (G - A^N X) over N = T/dt cycles, played one
+  value per cycle; not time-optimal and not bound-aware (bounds come from the box).
+
+Both read the *actual* state from the input every cycle. When a safety filter (or the
+limit box) changed the jerk, the caller writes the integrated state into the input;
+ruckig sees a state that differs from the one it expects and replans from it by itself
+(``pass_to_input`` is never used, it would hide the change). ``MinNormJPC`` detects
+the same difference and replans.
+
+Joint position limits are enforced here (ruckig's community edition ignores
+``max_position``): the nominal jerk is clipped into ``JerkBox``'s viable box, and the
+box is handed on in ``out.jerk_lower``/``out.jerk_upper`` for the safety projection.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntEnum
+
+import numpy as np
+from ruckig import (ControlInterface, DurationDiscretization, InputParameter, OutputParameter,
+                    Result, Ruckig, Synchronization)
+
+from handover.control.integrator import integrate_jerk
+from handover.control.joint_bounds import JerkBox, JointLimits
+from handover.errors import ConfigError
+
+__all__ = ["JPCResult", "JPCInput", "JPCOutput", "RuckigJPC", "MinNormJPC", "BrakingProfile",
+           "min_norm_sequence_matrix", "min_norm_travel_time", "FANUC_CYCLE_S"]
+
+FANUC_CYCLE_S = 0.008
+
+
+class JPCResult(IntEnum):
+    """Outcome of one JPC cycle: >= 0 fine, < 0 the output is a braking jerk."""
+
+    WORKING = 0
+    FINISHED = 1
+    ERROR_INPUT = -1                 # state or goal not finite / wrong size
+    ERROR_GOAL_OUTSIDE_LIMITS = -2   # goal outside the joint position limits
+    ERROR_PLANNER = -3               # ruckig refused the input
+
+
+class JPCInput:
+    """Actual joint state (q, dq, ddq) and the joint goal; preallocated, filled in place."""
+
+    __slots__ = ("q", "dq", "ddq", "goal")
+
+    def __init__(self, n: int) -> None:
+        self.q = np.zeros(n)
+        self.dq = np.zeros(n)
+        self.ddq = np.zeros(n)
+        self.goal = np.zeros(n)
+
+    def set_state(self, q, dq, ddq) -> None:
+        self.q[:] = q
+        self.dq[:] = dq
+        self.ddq[:] = ddq
+
+
+class JPCOutput:
+    """Nominal jerk for the next cycle, the state it leads to, and the viable jerk box."""
+
+    __slots__ = ("jerk", "q", "dq", "ddq", "jerk_lower", "jerk_upper", "duration",
+                 "new_calculation", "limited", "calculation_duration_us")
+
+    def __init__(self, n: int) -> None:
+        self.jerk = np.zeros(n)
+        self.q = np.zeros(n)
+        self.dq = np.zeros(n)
+        self.ddq = np.zeros(n)
+        self.jerk_lower = np.zeros(n)
+        self.jerk_upper = np.zeros(n)
+        self.duration = 0.0
+        self.new_calculation = False
+        self.limited = False          # the limit box changed the planner's jerk
+        self.calculation_duration_us = 0.0
+
+
+def _finite_state(inp: JPCInput) -> bool:
+    return bool(np.isfinite(inp.q).all() and np.isfinite(inp.dq).all()
+                and np.isfinite(inp.ddq).all() and np.isfinite(inp.goal).all())
+
+
+class _JPCBase:
+    def __init__(self, limits: JointLimits, dt: float) -> None:
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ConfigError(f"dt = {dt} must be a finite period > 0 s", field="dt")
+        self.limits = limits
+        self.dt = float(dt)
+        self.n = limits.n
+        self.box = JerkBox(limits, dt)
+        self._brake = BrakingProfile(limits, dt)
+
+    def _goal_inside(self, goal: np.ndarray) -> bool:
+        return bool(((goal >= self.limits.q_lower) & (goal <= self.limits.q_upper)).all())
+
+    def _finish(self, inp: JPCInput, out: JPCOutput) -> None:
+        """Clip the nominal jerk into the viable box; re-integrate if it changed."""
+        self.box.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper)
+        clipped = np.clip(out.jerk, out.jerk_lower, out.jerk_upper)
+        out.limited = bool(np.any(clipped != out.jerk))
+        if out.limited:
+            out.jerk[:] = clipped
+            integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
+
+    def _fail(self, inp: JPCInput, out: JPCOutput, result: JPCResult) -> JPCResult:
+        """Bad input or goal: brake to rest within the bounds (a controlled stop)."""
+        if np.isfinite(inp.q).all() and np.isfinite(inp.dq).all() and np.isfinite(inp.ddq).all():
+            self._brake.step(inp.q, inp.dq, inp.ddq, out.jerk)
+            self.box.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper)
+            np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
+            integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
+        else:
+            out.jerk[:] = 0.0
+        out.new_calculation = False
+        return result
+
+
+class RuckigJPC(_JPCBase):
+    """Time-optimal jerk-limited JPC on ruckig; see the module docstring.
+
+    ``minimum_duration`` (s) mimics the lab's travel time T when given; ``discrete``
+    puts every trajectory duration on the cycle grid.
+    """
+
+    def __init__(self, limits: JointLimits, dt: float = FANUC_CYCLE_S, *,
+                 minimum_duration: float | None = None, discrete: bool = True) -> None:
+        super().__init__(limits, dt)
+        self._otg = Ruckig(self.n, self.dt)
+        self._inp = InputParameter(self.n)
+        self._out = OutputParameter(self.n)
+        self._inp.max_velocity = limits.v_max
+        self._inp.max_acceleration = limits.a_max
+        self._inp.max_jerk = limits.j_max
+        if discrete:
+            self._inp.duration_discretization = DurationDiscretization.Discrete
+        if minimum_duration is not None:
+            if not (minimum_duration >= 0 and math.isfinite(minimum_duration)):
+                raise ConfigError(f"minimum_duration = {minimum_duration} must be >= 0 s",
+                                  field="minimum_duration")
+            self._inp.minimum_duration = float(minimum_duration)
+        self._goal = np.full(self.n, np.nan)
+
+    @property
+    def trajectory(self):
+        """ruckig's current ``Trajectory`` (duration, ``at_time``, position extrema)."""
+        return self._out.trajectory
+
+    def step(self, inp: JPCInput, out: JPCOutput) -> JPCResult:
+        if not _finite_state(inp):
+            return self._fail(inp, out, JPCResult.ERROR_INPUT)
+        if not self._goal_inside(inp.goal):
+            return self._fail(inp, out, JPCResult.ERROR_GOAL_OUTSIDE_LIMITS)
+        rin = self._inp
+        rin.current_position = inp.q
+        rin.current_velocity = inp.dq
+        rin.current_acceleration = inp.ddq
+        if not np.array_equal(self._goal, inp.goal):
+            self._goal[:] = inp.goal
+            rin.target_position = inp.goal
+        rout = self._out
+        result = self._otg.update(rin, rout)
+        if result < 0:
+            return self._fail(inp, out, JPCResult.ERROR_PLANNER)
+        out.q[:] = rout.new_position
+        out.dq[:] = rout.new_velocity
+        out.ddq[:] = rout.new_acceleration
+        # the constant jerk over the cycle that lands on ruckig's acceleration
+        np.subtract(out.ddq, inp.ddq, out=out.jerk)
+        out.jerk /= self.dt
+        out.duration = rout.trajectory.duration
+        out.new_calculation = rout.new_calculation
+        out.calculation_duration_us = rout.calculation_duration
+        self._finish(inp, out)
+        return JPCResult.FINISHED if result == Result.Finished and not out.limited else JPCResult.WORKING
+
+
+def _transition(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    A = np.array([[1.0, dt, dt * dt / 2.0], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    b = np.array([dt ** 3 / 6.0, dt * dt / 2.0, dt])
+    return A, b
+
+
+def min_norm_sequence_matrix(steps: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(pinv(B_N) (N, 3), A^N (3, 3)) of the lab's JPC: U = pinv(B_N) (G - A^N X)."""
+    if steps < 3:
+        raise ConfigError(f"the min-norm JPC needs at least 3 cycles, got {steps}", field="travel_time")
+    A, b = _transition(dt)
+    cols = []
+    power = np.eye(3)
+    for _ in range(steps):                 # A^0 b, A^1 b, ..., A^(N-1) b
+        cols.append(power @ b)
+        power = A @ power
+    B = np.array(cols[::-1]).T             # [A^(N-1) b, ..., A b, b]
+    return np.linalg.pinv(B), power
+
+
+def _unit_peaks(steps: int, dt: float) -> tuple[float, float, float]:
+    """Peak |jerk|, |acc|, |vel| of the rest-to-rest min-norm profile for a 1 rad move."""
+    P, _ = min_norm_sequence_matrix(steps, dt)
+    u = P @ np.array([1.0, 0.0, 0.0])
+    v = a = 0.0
+    vmax = amax = 0.0
+    for uk in u:
+        # the velocity is quadratic inside a cycle: check its interior extremum too
+        if uk != 0.0:
+            t = -a / uk
+            if 0.0 < t < dt:
+                vmax = max(vmax, abs(v + a * t + uk * t * t / 2.0))
+        v += a * dt + uk * dt * dt / 2.0
+        a += uk * dt
+        vmax = max(vmax, abs(v))
+        amax = max(amax, abs(a))
+    return float(np.abs(u).max()), amax, vmax
+
+
+def min_norm_travel_time(delta: np.ndarray, limits: JointLimits, dt: float = FANUC_CYCLE_S) -> float:
+    """Shortest T on the cycle grid for which the min-norm rest-to-rest move by ``delta``
+    stays inside every joint's v/a/j bound (the lab used a fixed T = 1 s)."""
+    d = float(np.max(np.abs(delta)))
+    if d == 0.0:
+        return 3 * dt
+    ratio = np.abs(np.asarray(delta, float))
+    # continuous estimate, then walk the grid (peaks of the discrete profile are exact)
+    t0 = max(np.max((60.0 * ratio / limits.j_max) ** (1 / 3)),
+             np.max(np.sqrt(5.7735 * ratio / limits.a_max)), np.max(1.875 * ratio / limits.v_max))
+    n = max(3, int(math.floor(t0 / dt)) - 2)
+    while True:
+        pj, pa, pv = _unit_peaks(n, dt)
+        if (np.all(pj * ratio <= limits.j_max + 1e-9) and np.all(pa * ratio <= limits.a_max + 1e-9)
+                and np.all(pv * ratio <= limits.v_max + 1e-9)):
+            return n * dt
+        n += 1
+
+
+class MinNormJPC(_JPCBase):
+    """The lab's minimum-norm JPC (a selectable variant; ``RuckigJPC`` is the default).
+
+    Replans when the goal moves by more than ``replan_goal_change`` (lab 5 deg), when the
+    joint is idle farther than ``idle_tolerance`` (lab 1 deg) from the goal, or when the
+    actual state differs from the one the plan predicted (a safety intervention).
+    """
+
+    def __init__(self, limits: JointLimits, dt: float = FANUC_CYCLE_S, *, travel_time: float = 1.0,
+                 replan_goal_change: float = math.radians(5.0),
+                 idle_tolerance: float = math.radians(1.0)) -> None:
+        super().__init__(limits, dt)
+        self.steps = int(round(travel_time / self.dt))
+        self._P, self._AN = min_norm_sequence_matrix(self.steps, self.dt)
+        self.travel_time = self.steps * self.dt
+        self.replan_goal_change = float(replan_goal_change)
+        self.idle_tolerance = float(idle_tolerance)
+        self._U = np.zeros((self.steps, self.n))
+        self._k = self.steps                 # index into U; == steps: sequence played out
+        self._goal = np.full(self.n, np.nan)
+        self._expect = np.full((3, self.n), np.nan)
+        self._X = np.zeros((3, self.n))
+        self._G = np.zeros((3, self.n))
+
+    def _replan(self, inp: JPCInput) -> None:
+        self._X[0], self._X[1], self._X[2] = inp.q, inp.dq, inp.ddq
+        self._G[0] = inp.goal
+        self._goal[:] = inp.goal
+        np.matmul(self._P, self._G - self._AN @ self._X, out=self._U)
+        self._k = 0
+
+    def _needs_replan(self, inp: JPCInput) -> bool:
+        if not np.isfinite(self._goal).all():
+            return True
+        if np.max(np.abs(inp.goal - self._goal)) > self.replan_goal_change:
+            return True
+        e = self._expect
+        if not (np.array_equal(e[0], inp.q) and np.array_equal(e[1], inp.dq) and np.array_equal(e[2], inp.ddq)):
+            return True
+        idle = self._k >= self.steps
+        return idle and np.max(np.abs(inp.goal - inp.q)) > self.idle_tolerance
+
+    def step(self, inp: JPCInput, out: JPCOutput) -> JPCResult:
+        if not _finite_state(inp):
+            return self._fail(inp, out, JPCResult.ERROR_INPUT)
+        if not self._goal_inside(inp.goal):
+            return self._fail(inp, out, JPCResult.ERROR_GOAL_OUTSIDE_LIMITS)
+        out.new_calculation = self._needs_replan(inp)
+        if out.new_calculation:
+            self._replan(inp)
+        if self._k < self.steps:
+            out.jerk[:] = self._U[self._k]
+            self._k += 1
+        else:
+            out.jerk[:] = 0.0
+        integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
+        self._finish(inp, out)
+        self._expect[0], self._expect[1], self._expect[2] = out.q, out.dq, out.ddq
+        out.duration = (self.steps - self._k) * self.dt
+        done = self._k >= self.steps and not out.limited
+        return JPCResult.FINISHED if done else JPCResult.WORKING
+
+
+class BrakingProfile:
+    """Maximum-deceleration stop inside the bounds: every joint to rest as fast as it can.
+
+    ruckig's velocity interface with target velocity and acceleration 0 and no
+    synchronisation computes exactly that time-optimal jerk-limited stop per joint.
+    Used as the protective stop of the safety filters and for a refused goal.
+    """
+
+    def __init__(self, limits: JointLimits, dt: float) -> None:
+        n = limits.n
+        self.dt = float(dt)
+        self._otg = Ruckig(n, self.dt)
+        self._inp = InputParameter(n)
+        self._out = OutputParameter(n)
+        self._inp.control_interface = ControlInterface.Velocity
+        self._inp.synchronization = Synchronization.No
+        self._inp.max_velocity = limits.v_max
+        self._inp.max_acceleration = limits.a_max
+        self._inp.max_jerk = limits.j_max
+        self._inp.target_velocity = np.zeros(n)
+        self._inp.target_acceleration = np.zeros(n)
+        self._limits = limits
+
+    def step(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, jerk_out: np.ndarray) -> bool:
+        """Braking jerk for the next cycle into ``jerk_out``; False if ruckig refused the state."""
+        rin = self._inp
+        rin.current_position = q
+        rin.current_velocity = dq
+        # ruckig wants the current acceleration inside its bound
+        rin.current_acceleration = np.clip(ddq, -self._limits.a_max, self._limits.a_max)
+        result = self._otg.update(rin, self._out)
+        if result < 0:
+            # fall back to the plain rule: drive the acceleration against the velocity
+            target = -np.sign(dq) * self._limits.a_max
+            np.clip((target - ddq) / self.dt, -self._limits.j_max, self._limits.j_max, out=jerk_out)
+            return False
+        np.subtract(self._out.new_acceleration, ddq, out=jerk_out)
+        jerk_out /= self.dt
+        np.clip(jerk_out, -self._limits.j_max, self._limits.j_max, out=jerk_out)
+        return True

@@ -1,0 +1,100 @@
+"""JSSA: the jerk-based safe set algorithm (FANUC), one projection of the joint jerk per cycle.
+
+Per active robot/human capsule pair (phi >= 0):
+    phi = d_m^2 - d^2 - k1 d' - k2 d'',   phi' <= -eta  <=>  L u <= S   (safety_index.py)
+then u* = argmin |u - u_ref|_W^2 s.t. every L_i u <= S_i and the viable jerk box
+(``JerkBox``: jerk, acceleration, velocity and position limits) *inside* the QP.
+Infeasible: slack QP (minimal violation within the box). If that fails, or an input is
+not finite: protective stop (``BrakingProfile``: maximum-deceleration jerk within the bounds).
+
+Parameters (why not the lab's k1 = 0.1, k2 = 0.001): with k2 = 0.001 the jerk enters
+phi' with a gain of 0.001 |n^T J| ~ 1e-3 m, so cancelling a k1 d'' of only 1 m^2/s^3
+needs ~1000 rad/s^3 per joint, ten times the FANUC's bounds: the constraint is
+infeasible whenever it matters and the robot is not kept out of the margin. On the
+boundary phi = 0 the required jerk grows like |d'| (2 d + k1^2/k2) / k2, so k1^2/k2 must
+be small and k2 large enough for the bounds. ``JSSAParams()`` defaults (k1 = 0.6,
+k2 = 0.12, eta = 0.05) were chosen with the closed-loop suite in tests/test_control_sim.py:
+humans at 0.5-1.6 m/s from several directions keep the distance at or above the margin
+(docs/control.md has the numbers). The lab values stay available as ``JSSAParams.lab()``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from handover.control.jpc import BrakingProfile
+from handover.control.joint_bounds import JointLimits
+from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult, SafeSetFilter
+from handover.control.safety_index import distance_derivatives, jssa_constraint_terms, jssa_index
+from handover.errors import ConfigError
+
+__all__ = ["SafetyResult", "JSSAParams", "JSSA", "SafetyInput", "SafetyOutput"]
+
+
+@dataclass(frozen=True)
+class JSSAParams:
+    margin: float = 0.05          # d_m, surface distance (m); radii are in d already
+    k1: float = 0.6               # s
+    k2: float = 0.12              # s^2
+    eta: float = 0.05             # m^2/s
+    slack_weight: float = 1e4
+    max_pairs: int = 3            # constraints in the QP (the pairs with the largest phi >= 0)
+    candidates: int = 6           # closest pairs evaluated each tick
+
+    def __post_init__(self) -> None:
+        for name in ("margin", "k1", "k2", "eta", "slack_weight"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ConfigError(f"{name} = {v} must be finite and >= 0", field=name)
+        if self.k2 <= 0:
+            raise ConfigError(f"k2 = {self.k2} must be > 0 (the jerk enters phi' through k2)", field="k2")
+        if not 1 <= self.max_pairs <= 8:
+            raise ConfigError(f"max_pairs = {self.max_pairs} is outside 1 <= max_pairs <= 8", field="max_pairs")
+        if not self.max_pairs <= self.candidates <= 16:
+            raise ConfigError(f"candidates = {self.candidates} is outside max_pairs <= candidates <= 16",
+                              field="candidates")
+
+    @classmethod
+    def lab(cls) -> JSSAParams:
+        """CMU Stream_Motion_Controller values (k1 = 0.1, k2 = 0.001); too weak, see above."""
+        return cls(k1=0.1, k2=0.001, eta=0.05)
+
+
+class JSSA(SafeSetFilter):
+    """Jerk safe-set filter for the FANUC; ``step(inp, out) -> SafetyResult``."""
+
+    def __init__(self, params: JSSAParams, limits: JointLimits, dt: float, weights=None) -> None:
+        super().__init__(limits, dt, params.max_pairs, params.slack_weight, weights)
+        self.params = params
+        self._brake = BrakingProfile(limits, dt)
+
+    def step(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
+        pk = inp.pairs
+        c = pk.count
+        if not self._inputs_finite(inp):
+            self._stop(inp, out)
+            return SafetyResult.ERROR_INPUT
+        if c == 0:
+            out.phi[:] = -np.inf
+            out.active = 0
+            out.max_slack = 0.0
+            out.min_distance = np.inf
+            np.clip(inp.u_ref, inp.lo, inp.hi, out=out.u)
+            return SafetyResult.INACTIVE
+        P = self.params
+        d, d1, d2, d3_drift, _, _ = distance_derivatives(pk.p[:c], pk.v[:c], pk.a[:c], pk.j_drift[:c],
+                                                         pk.radius_sum[:c])
+        out.min_distance = float(d.min())
+        phi = jssa_index(d, d1, d2, P.margin, P.k1, P.k2)
+        L, S = jssa_constraint_terms(d, d1, d2, d3_drift, pk.nJ[:c], P.k1, P.k2, P.eta)
+        return self._project(inp, out, L, S, phi)
+
+    def _stop(self, inp: SafetyInput, out: SafetyOutput) -> None:
+        if np.isfinite(inp.dq).all() and np.isfinite(inp.ddq).all() and np.isfinite(inp.q).all():
+            self._brake.step(inp.q, inp.dq, inp.ddq, out.u)
+            if np.isfinite(inp.lo).all() and np.isfinite(inp.hi).all():
+                np.clip(out.u, inp.lo, inp.hi, out=out.u)
+        else:
+            out.u[:] = 0.0

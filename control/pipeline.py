@@ -1,0 +1,212 @@
+"""One control tick per robot: tracking + distance + safety filter + state update.
+
+- ``FanucTick``: ``RuckigJPC`` (or ``MinNormJPC``) -> d(q, E) -> ``JSSA`` on the jerk ->
+  the state the robot is sent. When JSSA (or the limit box) changed the jerk, the state is
+  the exact triple-integrator step with the safe jerk, and the planner reads it next tick
+  and replans from it; otherwise it is the planner's own next sample.
+- ``KinovaTick``: ``PDTracker`` -> d(q, E) -> ``SSA`` on the acceleration -> integrated
+  joint speeds (the Kortex command) and positions.
+
+Both are pure (no I/O, no allocation beyond numpy temporaries); the real-time loop and
+the closed-loop simulator (``sim.py``) call ``step(inp, out)`` once per cycle.
+The human capsules come in as arrays (segments, radii, endpoint velocity/acceleration,
+e.g. from ``HumanMotionEstimator.state_at``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from handover.control.integrator import integrate_accel, integrate_jerk
+from handover.control.jpc import FANUC_CYCLE_S, JPCInput, JPCOutput, JPCResult, RuckigJPC
+from handover.control.joint_bounds import JointLimits
+from handover.control.jssa import JSSA, JSSAParams
+from handover.control.pd import KINOVA_CYCLE_S, PDInput, PDOutput, PDResult, PDTracker
+from handover.control.relative_kinematics import PairKinematics, RelativeKinematics
+from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult
+from handover.control.ssa import SSA, SSAParams
+from handover.models import robot_human_distance
+
+__all__ = ["HumanState", "TickInput", "TickOutput", "FanucTick", "KinovaTick"]
+
+
+class HumanState:
+    """Human capsules at the tick time: segments (M, 2, 3), radii (M,), endpoint v and a."""
+
+    __slots__ = ("segments", "radii", "velocity", "acceleration")
+
+    def __init__(self, m: int, radii) -> None:
+        self.segments = np.zeros((m, 2, 3))
+        self.radii = np.array(radii, dtype=float)
+        self.velocity = np.zeros((m, 2, 3))
+        self.acceleration = np.zeros((m, 2, 3))
+
+    def __len__(self) -> int:
+        return len(self.radii)
+
+
+class _HumanView:
+    """Immutable-by-convention (segments, radii) snapshot for ``robot_human_distance``."""
+
+    __slots__ = ("segments", "radii")
+
+    def __init__(self, segments: np.ndarray, radii: np.ndarray) -> None:
+        self.segments = segments
+        self.radii = radii
+
+    def __len__(self) -> int:
+        return len(self.radii)
+
+
+class TickInput:
+    __slots__ = ("q", "dq", "ddq", "goal", "human")
+
+    def __init__(self, n: int, human: HumanState) -> None:
+        self.q = np.zeros(n)
+        self.dq = np.zeros(n)
+        self.ddq = np.zeros(n)
+        self.goal = np.zeros(n)
+        self.human = human
+
+
+class TickOutput:
+    """Next state, the applied and nominal control, and what tracking and safety did."""
+
+    __slots__ = ("q", "dq", "ddq", "u", "u_ref", "tracking", "safety", "min_distance",
+                 "phi_max", "active", "max_slack")
+
+    def __init__(self, n: int) -> None:
+        self.q = np.zeros(n)
+        self.dq = np.zeros(n)
+        self.ddq = np.zeros(n)
+        self.u = np.zeros(n)
+        self.u_ref = np.zeros(n)
+        self.tracking = 0
+        self.safety = SafetyResult.INACTIVE
+        self.min_distance = np.inf
+        self.phi_max = -np.inf
+        self.active = 0
+        self.max_slack = 0.0
+
+
+class _Tick:
+    def __init__(self, robot, k_pairs: int, with_jerk: bool) -> None:
+        self.robot = robot
+        self.n = robot.nq
+        self.k_pairs = k_pairs
+        self.data = robot.make_data()
+        self.kin = RelativeKinematics(robot, with_jerk=with_jerk)
+        self.pairs = PairKinematics(k_pairs, self.n)
+        self.s_in = SafetyInput(self.n, self.pairs)
+        self.s_out = SafetyOutput(self.n, k_pairs)
+
+    def _distance(self, inp: TickInput, ddq: np.ndarray):
+        self.data.update(inp.q, inp.dq)
+        h = inp.human
+        # a fresh read-only view each tick: models caches the human scene by identity
+        dist = robot_human_distance(self.data, _HumanView(h.segments, h.radii), k=self.k_pairs)
+        self.kin.fill(dist, h.segments, h.radii, h.velocity, h.acceleration, inp.q, inp.dq, ddq, self.pairs)
+        return dist
+
+    def _report(self, out: TickOutput, dist) -> None:
+        so = self.s_out
+        out.min_distance = dist.min_distance
+        out.phi_max = float(so.phi.max())
+        out.active = so.active
+        out.max_slack = so.max_slack
+
+
+class FanucTick(_Tick):
+    """JPC + distance + JSSA at 8 ms; ``safety=False`` runs the same tick unfiltered."""
+
+    def __init__(self, robot, *, jpc=None, params: JSSAParams | None = None, safety: bool = True,
+                 dt: float = FANUC_CYCLE_S, limits: JointLimits | None = None) -> None:
+        params = params or JSSAParams()
+        super().__init__(robot, params.candidates, with_jerk=True)
+        self.dt = dt
+        self.limits = limits or JointLimits.from_robot(robot)
+        self.jpc = jpc or RuckigJPC(self.limits, dt)
+        self.jssa = JSSA(params, self.limits, dt)
+        self.safety = safety
+        self._jin = JPCInput(self.n)
+        self._jout = JPCOutput(self.n)
+
+    def step(self, inp: TickInput, out: TickOutput) -> SafetyResult:
+        jin, jout = self._jin, self._jout
+        jin.set_state(inp.q, inp.dq, inp.ddq)
+        jin.goal[:] = inp.goal
+        out.tracking = self.jpc.step(jin, jout)
+        out.u_ref[:] = jout.jerk
+        dist = self._distance(inp, inp.ddq)
+        if self.safety and out.tracking >= 0:
+            si = self.s_in
+            si.u_ref[:] = jout.jerk
+            si.q[:] = inp.q
+            si.dq[:] = inp.dq
+            si.ddq[:] = inp.ddq
+            si.lo[:] = jout.jerk_lower
+            si.hi[:] = jout.jerk_upper
+            out.safety = self.jssa.step(si, self.s_out)
+            out.u[:] = self.s_out.u
+        else:
+            out.safety = SafetyResult.INACTIVE
+            self.s_out.phi[:] = -np.inf
+            self.s_out.active = 0
+            self.s_out.max_slack = 0.0
+            out.u[:] = jout.jerk
+        if np.array_equal(out.u, jout.jerk):
+            out.q[:] = jout.q
+            out.dq[:] = jout.dq
+            out.ddq[:] = jout.ddq
+        else:          # the filter changed the jerk: the robot goes where the safe jerk takes it
+            integrate_jerk(inp.q, inp.dq, inp.ddq, out.u, self.dt, out.q, out.dq, out.ddq)
+        self._report(out, dist)
+        return out.safety
+
+
+class KinovaTick(_Tick):
+    """PD + distance + SSA at ~30 Hz; ``out.dq`` is the joint speed command."""
+
+    def __init__(self, robot, *, params: SSAParams | None = None, safety: bool = True,
+                 dt: float = KINOVA_CYCLE_S, limits: JointLimits | None = None,
+                 kp: float = 4.0, kd: float = 4.0) -> None:
+        params = params or SSAParams()
+        super().__init__(robot, params.candidates, with_jerk=False)
+        self.dt = dt
+        self.limits = limits or JointLimits.from_robot(robot)
+        self.pd = PDTracker(self.limits, dt, kp=kp, kd=kd, continuous=robot.continuous)
+        self.ssa = SSA(params, self.limits, dt)
+        self.safety = safety
+        self._pin = PDInput(self.n)
+        self._pout = PDOutput(self.n)
+        self._zero = np.zeros(self.n)
+
+    def step(self, inp: TickInput, out: TickOutput) -> SafetyResult:
+        pin_, pout = self._pin, self._pout
+        pin_.q[:] = inp.q
+        pin_.dq[:] = inp.dq
+        pin_.goal[:] = inp.goal
+        out.tracking = self.pd.step(pin_, pout)
+        out.u_ref[:] = pout.accel
+        dist = self._distance(inp, self._zero)
+        if self.safety and out.tracking != PDResult.ERROR_INPUT:
+            si = self.s_in
+            si.u_ref[:] = pout.accel
+            si.q[:] = inp.q
+            si.dq[:] = inp.dq
+            si.ddq[:] = 0.0
+            si.lo[:] = pout.accel_lower
+            si.hi[:] = pout.accel_upper
+            out.safety = self.ssa.step(si, self.s_out)
+            out.u[:] = self.s_out.u
+        else:
+            out.safety = SafetyResult.INACTIVE
+            self.s_out.phi[:] = -np.inf
+            self.s_out.active = 0
+            self.s_out.max_slack = 0.0
+            out.u[:] = pout.accel
+        integrate_accel(inp.q, inp.dq, out.u, self.dt, out.q, out.dq)
+        out.ddq[:] = out.u
+        self._report(out, dist)
+        return out.safety
+

@@ -1,0 +1,139 @@
+"""The safety projection: the control closest to the nominal one that satisfies the
+safe-set constraints and the box, as a small dense QP.
+
+    u* = argmin (u - u_ref)^T W (u - u_ref)   s.t.  L_i u <= S_i (i < m),  lo <= u <= hi
+
+W = diag(weights). The box is *inside* the problem, never clipped afterwards.
+
+Solver: DAQP (dual active-set, dense, C, PyPI ``daqp``). Measured on this problem size
+(6 variables, 3 constraints + box, 2000 random active problems, this 2-core VM):
+DAQP median 10 us / p99 34 us, quadprog 23 / 59 us, proxsuite dense 50-90 / 124-195 us,
+OSQP 392 / 872 us (and only 1e-8 accurate). DAQP is exact (active set), handles the
+box as simple bounds natively and reports infeasibility, which we need for the slack
+fallback. Two exact shortcuts come first: nothing to do when u_ref is already feasible,
+and the single-constraint closed form when its result lies inside the box (then it is
+the QP optimum, because it is optimal without the box and feasible with it).
+
+Infeasible hard problem: a second QP with one slack per constraint, rows normalised so
+that a slack is in control units, cost slack_weight * s^2 (lab M = 1e4), s >= 0.
+If that fails too the caller gets ``FAILED`` and must fall back to a protective stop.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import daqp
+import numpy as np
+
+__all__ = ["ProjectionResult", "SafetyProjection", "project_single"]
+
+_INF = 1e30
+
+
+class ProjectionResult(IntEnum):
+    UNCHANGED = 0      # u_ref already satisfies everything
+    PROJECTED = 1      # hard constraints met (closed form or QP)
+    SLACK = 2          # hard problem infeasible inside the box; minimal violation
+    FAILED = -1        # even the slack problem failed: protective stop
+
+
+def project_single(u_ref: np.ndarray, L: np.ndarray, S: float, weights: np.ndarray) -> np.ndarray | None:
+    """Closed form for one constraint L u <= S and no box:
+    u* = u_ref - W^-1 L^T max(0, L u_ref - S) / (L W^-1 L^T); None when L = 0 and the
+    constraint is violated (no control can satisfy it)."""
+    winv_l = L / weights
+    excess = float(L @ u_ref) - S
+    if excess <= 0.0:
+        return u_ref.copy()
+    denom = float(L @ winv_l)
+    if denom <= 1e-15:
+        return None
+    return u_ref - winv_l * (excess / denom)
+
+
+class SafetyProjection:
+    """Preallocated QP for ``n`` controls and at most ``max_constraints`` constraints."""
+
+    def __init__(self, n: int, max_constraints: int, weights=None, slack_weight: float = 1e4,
+                 tolerance: float = 1e-9) -> None:
+        self.n = int(n)
+        self.max_constraints = int(max_constraints)
+        self.weights = np.ones(n) if weights is None else np.array(weights, dtype=float)
+        self.slack_weight = float(slack_weight)
+        self.tolerance = float(tolerance)
+        self._H = np.diag(self.weights)
+        self._f = np.zeros(n)
+        self.last_slack = np.zeros(max_constraints)   # slack of the last solve (control units)
+        # per active-constraint count m: preallocated hard / slack problems
+        self._hard = {}
+        self._soft = {}
+        for m in range(1, max_constraints + 1):
+            self._hard[m] = (np.zeros(n + m), np.zeros(n + m), np.zeros(n + m, dtype=np.int32))
+            hs = np.zeros((n + m, n + m))
+            hs[:n, :n] = self._H
+            hs[n:, n:] = np.eye(m) * self.slack_weight
+            A = np.zeros((m, n + m))
+            A[:, n:] = -np.eye(m)
+            self._soft[m] = (hs, np.zeros(n + m), A, np.zeros(2 * m + n), np.zeros(2 * m + n),
+                             np.zeros(2 * m + n, dtype=np.int32))
+
+    def solve(self, u_ref: np.ndarray, L: np.ndarray, S: np.ndarray, m: int,
+              lo: np.ndarray, hi: np.ndarray, u_out: np.ndarray) -> ProjectionResult:
+        """Project ``u_ref`` onto {L[:m] u <= S[:m], lo <= u <= hi} into ``u_out``."""
+        self.last_slack[:] = 0.0
+        tol = self.tolerance
+        inside_box = bool((u_ref >= lo).all() and (u_ref <= hi).all())
+        if m == 0:
+            np.clip(u_ref, lo, hi, out=u_out)          # W diagonal: the box projection
+            return ProjectionResult.UNCHANGED if inside_box else ProjectionResult.PROJECTED
+        Lm = L[:m]
+        Sm = S[:m]
+        if inside_box and bool((Lm @ u_ref <= Sm + tol).all()):
+            u_out[:] = u_ref
+            return ProjectionResult.UNCHANGED
+        if m == 1:
+            u = project_single(u_ref, Lm[0], float(Sm[0]), self.weights)
+            if u is not None and bool((u >= lo).all() and (u <= hi).all()):
+                u_out[:] = u
+                return ProjectionResult.PROJECTED
+        if self._solve_hard(u_ref, Lm, Sm, m, lo, hi, u_out):
+            return ProjectionResult.PROJECTED
+        if self._solve_slack(u_ref, Lm, Sm, m, lo, hi, u_out):
+            return ProjectionResult.SLACK
+        return ProjectionResult.FAILED
+
+    def _solve_hard(self, u_ref, Lm, Sm, m, lo, hi, u_out) -> bool:
+        n = self.n
+        bu, bl, sense = self._hard[m]
+        bu[:n] = hi
+        bl[:n] = lo
+        bu[n:] = Sm
+        bl[n:] = -_INF
+        np.multiply(self.weights, u_ref, out=self._f)
+        self._f *= -1.0
+        x, _, exitflag, _ = daqp.solve(self._H, self._f, Lm, bu, bl, sense)
+        if exitflag != 1 or not np.isfinite(x).all():
+            return False
+        u_out[:] = x
+        return True
+
+    def _solve_slack(self, u_ref, Lm, Sm, m, lo, hi, u_out) -> bool:
+        n = self.n
+        H, f, A, bu, bl, sense = self._soft[m]
+        norms = np.linalg.norm(Lm, axis=1)
+        norms[norms == 0.0] = 1.0
+        A[:, :n] = Lm / norms[:, None]                 # row i: L_i/|L_i| u - s_i <= S_i/|L_i|
+        f[:n] = -self.weights * u_ref
+        bu[:n] = hi
+        bl[:n] = lo
+        bu[n:n + m] = _INF                             # s >= 0
+        bl[n:n + m] = 0.0
+        bu[n + m:] = Sm / norms
+        bl[n + m:] = -_INF
+        x, _, exitflag, _ = daqp.solve(H, f, A, bu, bl, sense)
+        if exitflag != 1 or not np.isfinite(x).all():
+            return False
+        u_out[:] = x[:n]
+        self.last_slack[:m] = x[n:]
+        return True

@@ -1,0 +1,108 @@
+"""What SSA and JSSA share: the per-cycle input/output buffers, the result codes, and the
+projection of the nominal control onto the active safe-set constraints and the box.
+"""
+
+from __future__ import annotations
+
+from enum import IntEnum
+
+import numpy as np
+
+from handover.control.joint_bounds import JointLimits
+from handover.control.qp import ProjectionResult, SafetyProjection
+from handover.control.relative_kinematics import PairKinematics
+
+__all__ = ["SafetyResult", "SafetyInput", "SafetyOutput", "SafeSetFilter"]
+
+
+class SafetyResult(IntEnum):
+    """Outcome of one safety-filter cycle."""
+
+    INACTIVE = 0          # every phi < 0: u = u_ref
+    PROJECTED = 1         # constraints met by the projection
+    SLACK = 2             # infeasible inside the bounds: minimal violation
+    PROTECTIVE_STOP = 3   # projection failed: maximum-deceleration stop
+    ERROR_INPUT = -1      # non-finite input: protective stop
+
+
+class SafetyInput:
+    """Nominal control, joint state, the pair kinematics and the viable box (lo, hi)."""
+
+    __slots__ = ("u_ref", "q", "dq", "ddq", "pairs", "lo", "hi")
+
+    def __init__(self, n: int, pairs: PairKinematics) -> None:
+        self.u_ref = np.zeros(n)
+        self.q = np.zeros(n)
+        self.dq = np.zeros(n)
+        self.ddq = np.zeros(n)
+        self.pairs = pairs
+        self.lo = np.zeros(n)
+        self.hi = np.zeros(n)
+
+
+class SafetyOutput:
+    """Safe control and what the filter saw (phi per pair, active count, slack)."""
+
+    __slots__ = ("u", "phi", "active", "max_slack", "min_distance")
+
+    def __init__(self, n: int, k: int) -> None:
+        self.u = np.zeros(n)
+        self.phi = np.full(k, -np.inf)
+        self.active = 0
+        self.max_slack = 0.0
+        self.min_distance = np.inf
+
+
+class SafeSetFilter:
+    """What SSA and JSSA share: active-pair selection, projection and the fallbacks.
+
+    A subclass defines ``step`` (its index and constraint) and ``_stop`` (its
+    protective stop for the control it filters).
+    """
+
+    def __init__(self, limits: JointLimits, dt: float, max_pairs: int, slack_weight: float,
+                 weights=None) -> None:
+        n = limits.n
+        self.n = n
+        self.dt = float(dt)
+        self.limits = limits
+        self.max_constraints = int(max_pairs)
+        self.qp = SafetyProjection(n, max_pairs, weights=weights, slack_weight=slack_weight)
+        self._L = np.zeros((max_pairs, n))
+        self._S = np.zeros(max_pairs)
+
+    def _project(self, inp: SafetyInput, out: SafetyOutput, L: np.ndarray, S: np.ndarray,
+                 phi: np.ndarray) -> SafetyResult:
+        count = inp.pairs.count
+        out.phi[:] = -np.inf
+        out.phi[:count] = phi
+        active = phi >= 0.0
+        m = int(active.sum())
+        if m > self.max_constraints:          # keep the most violated pairs
+            order = np.argsort(-phi)[:self.max_constraints]
+            active = np.zeros(count, dtype=bool)
+            active[order] = True
+            m = self.max_constraints
+        out.active = m
+        out.max_slack = 0.0
+        if m:
+            self._L[:m] = L[active]
+            self._S[:m] = S[active]
+        res = self.qp.solve(inp.u_ref, self._L, self._S, m, inp.lo, inp.hi, out.u)
+        if res == ProjectionResult.FAILED or not np.isfinite(out.u).all():
+            self._stop(inp, out)
+            return SafetyResult.PROTECTIVE_STOP
+        if res == ProjectionResult.SLACK:
+            out.max_slack = float(self.qp.last_slack[:m].max())
+            return SafetyResult.SLACK
+        if m == 0:
+            return SafetyResult.INACTIVE
+        return SafetyResult.PROJECTED
+
+    def _inputs_finite(self, inp: SafetyInput) -> bool:
+        c = inp.pairs.count
+        pk = inp.pairs
+        return bool(np.isfinite(inp.u_ref).all() and np.isfinite(inp.q).all() and np.isfinite(inp.dq).all()
+                    and np.isfinite(inp.ddq).all() and np.isfinite(pk.p[:c]).all()
+                    and np.isfinite(pk.v[:c]).all() and np.isfinite(pk.a[:c]).all()
+                    and np.isfinite(pk.nJ[:c]).all() and np.isfinite(pk.j_drift[:c]).all())

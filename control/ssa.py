@@ -1,0 +1,88 @@
+"""SSA: the acceleration-based safe set algorithm (Kinova), one projection per cycle.
+
+Per active pair (phi >= 0):  phi = d_m^2 - d^2 - k d',  phi' = -2 d d' - k d'' <= -eta,
+i.e. L u <= S with L = -k n^T J, S = -eta + 2 d d' + k d''(u = 0)  (safety_index.py),
+then the same projection as JSSA with the viable acceleration box (``AccelBox``:
+acceleration, velocity and position limits) inside the QP, slack when infeasible and a
+protective stop (maximum deceleration, velocity to zero within a_max) when that fails.
+
+Defaults: k = 1.0 s, eta = 0.1 (algorithms.md section 1 start values, spark's simulation
+eta), margin 0.05 m. The Kinova runs at ~30 Hz, so the continuous-time condition is
+checked each 33 ms; the closed-loop tests show the distance held with these values at
+the Gen3's acceleration bounds (docs/control.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from handover.control.joint_bounds import JointLimits
+from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult, SafeSetFilter
+from handover.control.safety_index import distance_derivatives, ssa_constraint_terms, ssa_index
+from handover.errors import ConfigError
+
+__all__ = ["SSAParams", "SSA"]
+
+
+@dataclass(frozen=True)
+class SSAParams:
+    margin: float = 0.05
+    k: float = 1.0
+    eta: float = 0.1
+    slack_weight: float = 1e4
+    max_pairs: int = 3            # constraints in the QP (the pairs with the largest phi >= 0)
+    candidates: int = 6           # closest pairs evaluated each tick
+
+    def __post_init__(self) -> None:
+        for name in ("margin", "k", "eta", "slack_weight"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ConfigError(f"{name} = {v} must be finite and >= 0", field=name)
+        if self.k <= 0:
+            raise ConfigError(f"k = {self.k} must be > 0 (the acceleration enters phi' through k)", field="k")
+        if not 1 <= self.max_pairs <= 8:
+            raise ConfigError(f"max_pairs = {self.max_pairs} is outside 1 <= max_pairs <= 8", field="max_pairs")
+        if not self.max_pairs <= self.candidates <= 16:
+            raise ConfigError(f"candidates = {self.candidates} is outside max_pairs <= candidates <= 16",
+                              field="candidates")
+
+
+class SSA(SafeSetFilter):
+    """Acceleration safe-set filter for the Kinova; ``step(inp, out) -> SafetyResult``.
+
+    ``inp.ddq`` is unused (the control is the acceleration itself).
+    """
+
+    def __init__(self, params: SSAParams, limits: JointLimits, dt: float, weights=None) -> None:
+        super().__init__(limits, dt, params.max_pairs, params.slack_weight, weights)
+        self.params = params
+
+    def step(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
+        pk = inp.pairs
+        c = pk.count
+        if not self._inputs_finite(inp):
+            self._stop(inp, out)
+            return SafetyResult.ERROR_INPUT
+        if c == 0:
+            out.phi[:] = -np.inf
+            out.active = 0
+            out.max_slack = 0.0
+            out.min_distance = np.inf
+            np.clip(inp.u_ref, inp.lo, inp.hi, out=out.u)
+            return SafetyResult.INACTIVE
+        P = self.params
+        d, d1, d2_drift, _, _, _ = distance_derivatives(pk.p[:c], pk.v[:c], pk.a[:c], None,
+                                                        pk.radius_sum[:c])
+        out.min_distance = float(d.min())
+        phi = ssa_index(d, d1, P.margin, P.k)
+        L, S = ssa_constraint_terms(d, d1, d2_drift, pk.nJ[:c], P.k, P.eta)
+        return self._project(inp, out, L, S, phi)
+
+    def _stop(self, inp: SafetyInput, out: SafetyOutput) -> None:
+        """Velocity to zero as fast as a_max allows, without overshooting zero."""
+        if np.isfinite(inp.dq).all():
+            np.clip(-inp.dq / self.dt, -self.limits.a_max, self.limits.a_max, out=out.u)
+        else:
+            out.u[:] = 0.0
