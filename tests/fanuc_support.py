@@ -18,8 +18,11 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig
+from ruckig import Result as RuckigResult
 
 from handover.adapters.fanuc import codec
+from handover.adapters.fanuc.client import StreamMotionClient
 from handover.adapters.fanuc.config import FanucConfig, load_fanuc_config
 from handover.adapters.fanuc.emulator import ControllerEmulator, EmulatorOptions
 
@@ -135,3 +138,88 @@ class EmulatorProcess:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait(timeout=5)
+
+
+class RuckigStreamer:
+    """Jerk-limited motion between targets with ruckig, one sample per 8 ms status.
+
+    Limits are ``scale`` x the client's own bounds; joints 2 and 3 get half, because the
+    controller checks the coupled axis J3 = q3 - q2, whose rates add both.
+    """
+
+    def __init__(self, client, targets: list[np.ndarray], scale: float = 0.9) -> None:
+        cfg = client.config
+        self.otg = Ruckig(6, cfg.period_s)
+        self.inp = InputParameter(6)
+        self.out = OutputParameter(6)
+        share = np.array([1.0, 0.5, 0.5, 1.0, 1.0, 1.0]) * scale
+        self.inp.max_velocity = (np.array(cfg.velocity_limit) * share).tolist()
+        self.inp.max_acceleration = (np.array(cfg.acceleration_limit) * share).tolist()
+        self.inp.max_jerk = (np.array(cfg.jerk_limit) * share).tolist()
+        self.inp.current_position = client.latest.q.tolist()
+        self.inp.current_velocity = [0.0] * 6
+        self.inp.current_acceleration = [0.0] * 6
+        self.targets = [np.asarray(t, dtype=float) for t in targets]
+        self.index = 0
+        self.reached = 0
+        self.inp.target_position = self.targets[0].tolist()
+        self.stopping = False
+
+    def step(self) -> np.ndarray:
+        result = self.otg.update(self.inp, self.out)
+        if result not in (RuckigResult.Working, RuckigResult.Finished):
+            raise AssertionError(f"ruckig failed: {result}")
+        self.out.pass_to_input(self.inp)
+        if result == RuckigResult.Finished and not self.stopping:
+            self.reached += 1
+            self.index = (self.index + 1) % len(self.targets)
+            self.inp.target_position = self.targets[self.index].tolist()
+        self.finished = result == RuckigResult.Finished
+        return np.array(self.out.new_position)
+
+    def come_to_rest(self) -> None:
+        """Switch to the velocity interface with a zero target (ruckig's stop example)."""
+        self.stopping = True
+        self.inp.control_interface = ControlInterface.Velocity
+        self.inp.target_velocity = [0.0] * 6
+        self.inp.target_acceleration = [0.0] * 6
+
+
+def stream(client, streamer: RuckigStreamer, seconds: float, *, rest: bool = True) -> int:
+    """Answer every status with the next ruckig samples for ``seconds``; statuses answered.
+
+    With ``rest`` the arm is then brought to rest within the limits (for last_data).
+    """
+    answered = 0
+    end = time.monotonic() + seconds
+    while True:
+        if time.monotonic() >= end and not streamer.stopping:
+            if not rest:
+                return answered
+            streamer.come_to_rest()
+        client.wait(0.1)
+        if client.poll() is None:
+            continue
+        rows = np.array([streamer.step() for _ in client.pending])
+        result = client.answer(rows)
+        assert result, result
+        answered += 1
+        if streamer.stopping and streamer.finished:
+            return answered
+
+
+def hold_until_sigterm(host: str, port: int) -> int:
+    """A client process: bring-up, hold, and on SIGTERM end the session cleanly."""
+    cfg = msgspec.structs.replace(load_fanuc_config(PROFILE), address=host, port=port)
+    client = StreamMotionClient(cfg)
+    client.stop_on_sigterm()
+    client.configure()
+    client.activate()
+    print("active", flush=True)
+    while not client.stop_requested:
+        client.wait(0.1)
+        if client.poll() is not None:
+            assert client.hold()
+    client.cleanup()
+    print("stopped", flush=True)
+    return 0

@@ -22,14 +22,19 @@ from handover.adapters.fanuc.limits import lrmate_assumed_tables
 HOME = np.array([0.0, 0.0, 0.0, 0.0, -90.0, 0.0])
 
 
+# The tests count periods against these, whatever the shipped defaults are.
+BUFFERED = EmulatorConfig(buffer_cycles=3, servo_lag_ms=64.0)
+
+
 @pytest.fixture
 def ctl():
-    c = SteppedController(initial_joints_deg=HOME)
+    c = make()
     yield c
     c.close()
 
 
 def make(**options) -> SteppedController:
+    options.setdefault("emulator", BUFFERED)
     return SteppedController(initial_joints_deg=HOME, **options)
 
 

@@ -103,3 +103,14 @@ def test_profile_errors_name_the_field_and_range(tmp_path):
         load_fanuc_config(bad)
     with pytest.raises(ConfigError, match="fanuc.velocity_limit"):
         FanucConfig(velocity_limit=[1.0] * 5).validate()
+
+
+def test_lowest_up_to_matches_a_brute_force_minimum():
+    rng = np.random.default_rng(4)
+    mx = rng.uniform(10, 100, size=(3, 2, STAGES))
+    t = LimitTables(2000.0, mx * 1.5, mx)
+    for speed in rng.uniform(0, 2400, size=40):
+        stages = np.arange(1, STAGES + 1) * 100.0
+        grid = np.concatenate([np.linspace(0, speed, 50), stages[stages < speed]])
+        brute = np.min([t.at(s, 0.3) for s in grid], axis=0)
+        np.testing.assert_allclose(t.lowest_up_to(speed, 0.3), brute, rtol=1e-12)

@@ -47,6 +47,9 @@ __all__ = ["StreamMotionClient", "RobotStatus", "CommandResult", "Outcome", "Dig
            "LifecycleState", "ClientCounters"]
 
 
+_START_RETRY_S = 0.25
+
+
 class LifecycleState(enum.Enum):
     UNCONFIGURED = "unconfigured"   # no socket
     INACTIVE = "inactive"           # socket and limit tables, no session
@@ -138,6 +141,7 @@ class StreamMotionClient:
         self.history = MotionHistory(config.axes, config.period_s)
         self.latest: RobotStatus | None = None
         self.last_command_rad: np.ndarray | None = None
+        self._recent_rad: tuple[np.ndarray, np.ndarray, np.ndarray] = (np.zeros(6),) * 3
         self.last_result = CommandResult(Outcome.NOT_ACTIVE)
         self.last_reply_latency_s = float("nan")
         self.stop_requested = False
@@ -173,7 +177,11 @@ class StreamMotionClient:
         self.state = LifecycleState.INACTIVE
 
     def activate(self) -> RobotStatus:
-        """Start streaming; return the first READY status after answering it."""
+        """Start streaming; return the first READY status after answering it.
+
+        The Start is repeated every ``_START_RETRY_S`` until a status arrives (a lost
+        datagram must not end the bring-up).
+        """
         if self.state is LifecycleState.UNCONFIGURED:
             self.configure()
         if self.state is LifecycleState.ACTIVE:
@@ -181,17 +189,21 @@ class StreamMotionClient:
             return self.latest
         cfg = self.config
         self._answered = self._returned = 0
+        self.latest = None
         self.stop_requested = False
-        self._send(codec.encode_start(cfg.protocol_version))
         deadline = self.clock() + cfg.ready_timeout_s
+        next_start = self.clock()
         while True:
-            remaining = deadline - self.clock()
-            if remaining <= 0:
+            now = self.clock()
+            if now >= deadline:
                 self._send(codec.encode_stop(cfg.protocol_version))
                 raise CommunicationError(
                     f"robot {cfg.address}:{cfg.port} sent no status with READY (bit 0) within "
                     f"{cfg.ready_timeout_s} s; is the TP program waiting at IBGN start?")
-            self.wait(remaining)
+            if self.latest is None and now >= next_start:
+                self._send(codec.encode_start(cfg.protocol_version))
+                next_start = now + _START_RETRY_S
+            self.wait(min(deadline, next_start) - now)
             status = self.poll()
             if status is None:
                 continue
@@ -205,35 +217,55 @@ class StreamMotionClient:
     def deactivate(self) -> None:
         """last_data at the last commanded position, wait for rest, Stop.
 
-        The robot must already be at rest (the rt loop brings it there): a last_data
-        command that breaks a limit is not sent, and the session is then ended with a
-        bare Stop (the controller hard-stops) and a RobotError.
+        The last_data command is repeated with every status until READY clears (the
+        controller ignores commands after it, so a repeat is harmless and a lost one is
+        not fatal). The robot must already be at rest (the rt loop brings it there): a
+        last_data command that breaks a limit is not sent; the session is then ended
+        with a bare Stop (the controller hard-stops) and a RobotError.
         """
         if self.state is not LifecycleState.ACTIVE:
             return
         cfg = self.config
         deadline = self.clock() + cfg.stop_timeout_s
-        sent_last = False
         failure = ""
-        while self.clock() < deadline:
+        while True:
+            if self.clock() >= deadline:
+                failure = f"robot still READY or moving {cfg.stop_timeout_s} s after last_data"
+                break
             self.wait(deadline - self.clock())
             status = self.poll()
             if status is None:
                 continue
-            if not sent_last:
-                result = self.answer(self.last_command_rad, last=True)
+            if not status.ready and not status.in_motion:
+                break
+            if status.ready:
+                result = self._send_last(status)
                 if not result:
                     failure = f"last_data command refused: {result.reason}"
                     break
-                sent_last = True
-            elif not status.ready and not status.in_motion:
-                break
-        else:
-            failure = f"robot still moving or READY {cfg.stop_timeout_s} s after last_data"
-        self._send(codec.encode_stop(cfg.protocol_version))
+        self._stop_confirmed()
         self.state = LifecycleState.INACTIVE
         if failure:
             raise RobotError(failure)
+
+    def _send_last(self, status: RobotStatus) -> CommandResult:
+        assert self.last_command_rad is not None
+        if self.pending:
+            return self.answer(self.last_command_rad, last=True)
+        return CommandResult(Outcome.SENT)
+
+    def _stop_confirmed(self) -> None:
+        """Send Stop until statuses cease (a few periods of silence), at most 3 times."""
+        cfg = self.config
+        for _ in range(3):
+            self._send(codec.encode_stop(cfg.protocol_version))
+            quiet_until = self.clock() + 4 * cfg.period_s
+            got_status = False
+            while self.clock() < quiet_until:
+                if self.wait(quiet_until - self.clock()) and self.poll() is not None:
+                    got_status = True
+            if not got_status:
+                return
 
     def cleanup(self) -> None:
         """Close the socket (deactivating first if needed)."""
@@ -335,19 +367,45 @@ class StreamMotionClient:
         return status
 
     def answer(self, q_rad: np.ndarray, *, last: bool = False) -> CommandResult:
-        """Send commands for every pending status: ``q_rad`` for the newest, catch-up
-        commands interpolated from the last command for the ones before it."""
+        """Send commands for every pending status, oldest first.
+
+        ``q_rad`` is the position for the newest status, or one row per pending status.
+        With one position and several pending statuses (a status gap), the missing ones
+        are filled by ``_catch_up``. All are checked before the first is sent.
+        """
         pending = self.pending
         if self.state is not LifecycleState.ACTIVE:
             return self._result(CommandResult(Outcome.NOT_ACTIVE, reason="client not active"))
         if not pending:
             return CommandResult(Outcome.NOTHING_TO_ANSWER, reason="no status to answer")
         q_rad = np.asarray(q_rad, dtype=float)
-        assert self.last_command_rad is not None
-        n = len(pending)
-        steps = [self.last_command_rad + (q_rad - self.last_command_rad) * (i / n)
-                 for i in range(1, n + 1)]
+        if q_rad.ndim == 2:
+            if len(q_rad) != len(pending):
+                return self._result(CommandResult(
+                    Outcome.SEQUENCE, reason=f"{len(q_rad)} positions for {len(pending)} "
+                    "pending statuses"))
+            steps = list(q_rad)
+        else:
+            steps = self._catch_up(q_rad, len(pending))
         return self._send_checked(list(pending), steps, last)
+
+    def _catch_up(self, target: np.ndarray, n: int) -> list[np.ndarray]:
+        """n positions ending at target: constant jerk from the last command's position,
+        velocity and acceleration (a straight line would break the jerk limit)."""
+        if n == 1:
+            return [target]
+        q0, q1, q2 = self._recent_rad
+        dt = self.config.period_s
+        v0 = (q0 - q1) / dt
+        a0 = (q0 - 2.0 * q1 + q2) / (dt * dt)
+        horizon = n * dt
+        c = (target - q0 - v0 * horizon - 0.5 * a0 * horizon**2) / horizon**3
+        steps = []
+        for i in range(1, n):
+            t = i * dt
+            steps.append(q0 + v0 * t + 0.5 * a0 * t * t + c * t**3)
+        steps.append(target)
+        return steps
 
     def send_command(self, q_rad: np.ndarray, *, seq: int, last: bool = False) -> CommandResult:
         """Send one command for status ``seq``, which must be the oldest pending one."""
@@ -431,6 +489,9 @@ class StreamMotionClient:
         for i, (seq, q_deg) in enumerate(zip(seqs, wire)):
             self._send_command(seq, q_deg, last and i == len(seqs) - 1)
         self.counters.catch_up_commands += len(seqs) - 1
+        for q in steps:
+            self._recent_rad = (np.array(q, dtype=float), self._recent_rad[0],
+                                self._recent_rad[1])
         self.last_command_rad = np.array(steps[-1], dtype=float)
         self._answered = seqs[-1]
         if self.latest is not None and self.latest.seq == seqs[-1]:
@@ -447,6 +508,7 @@ class StreamMotionClient:
         joints = self._raw_joints_deg
         self.history.reset(joints)
         self.last_command_rad = status.q.copy()
+        self._recent_rad = (status.q.copy(), status.q.copy(), status.q.copy())
         self._send_command(status.seq, joints, False)
         self._answered = status.seq
         self.last_reply_latency_s = self.clock() - status.received_at

@@ -35,8 +35,8 @@ class EmulatorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     position. ``payload_kg``: the payload the emulated controller checks the tables at.
     """
 
-    servo_lag_ms: float = 64.0
-    buffer_cycles: int = 3
+    servo_lag_ms: float = 48.0
+    buffer_cycles: int = 5
     underflow: str = "alarm"
     coast_cycles: int = 10
     payload_kg: float = 1.0

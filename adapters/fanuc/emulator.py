@@ -272,13 +272,12 @@ class ControllerEmulator:
         """Sleep in select() until the absolute deadline, serving packets as they come."""
         while True:
             now = time.monotonic()
+            self._drain(now)               # what arrived while we were not scheduled
             self._deliver_due(now)
             if now >= deadline:
                 return
             wake = min([deadline] + [d for d, _ in self.inbox] + [d for d, _ in self.outbox])
-            readable, _, _ = select.select([self.sock], [], [], max(0.0, wake - now))
-            if readable:
-                self._drain(time.monotonic())
+            select.select([self.sock], [], [], max(0.0, wake - now))
 
     def _drain(self, now: float) -> None:
         while True:
@@ -569,8 +568,7 @@ class ControllerEmulator:
             if not later:
                 self._underflow(s, e)
                 return
-            q_next, _ = s.buffer[later[0]]
-            q = self.q_exec + (q_next - self.q_exec) / (later[0] - e + 1)
+            q = self._bridge(e, later[:2], s)
             last = False
             self.counters["missed"] += 1
         s.last_executed = e
@@ -581,6 +579,22 @@ class ControllerEmulator:
             s.left_ibgn = True
             s.buffer.clear()
             self.event("last_data", f"last_data at seq {e}: program left IBGN")
+
+    def _bridge(self, e: int, later: list[int], s: _Session) -> np.ndarray:
+        """Position for a missing seq e: the polynomial through the two executed positions
+        before it and up to two buffered ones after it (assumed; FANUC does not document
+        what fills a hole, and a straight line would itself break the jerk limit)."""
+        recent = self.history.snapshot()
+        xs = [-2.0, -1.0] + [float(k - e) for k in later]
+        ys = [recent[1], recent[0]] + [s.buffer[k][0] for k in later]
+        q = np.zeros_like(ys[0])
+        for i, (xi, yi) in enumerate(zip(xs, ys)):
+            weight = 1.0
+            for j, xj in enumerate(xs):
+                if j != i:
+                    weight *= (0.0 - xj) / (xi - xj)
+            q = q + weight * yi
+        return q
 
     def _underflow(self, s: _Session, e: int) -> None:
         self.counters["underflows"] += 1

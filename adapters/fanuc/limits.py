@@ -69,6 +69,7 @@ class LimitTables:
         self.no_payload = no_payload
         self.max_payload = max_payload
         self.axes = no_payload.shape[1]
+        self._cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
 
     @classmethod
     def from_responses(cls, responses: Mapping[tuple[int, int], ThresholdResponse],
@@ -104,26 +105,33 @@ class LimitTables:
         lo = int(math.floor(x))
         return lo, lo + 1, x - lo
 
+    def _blended(self, payload_fraction: float) -> tuple[np.ndarray, np.ndarray]:
+        """Stage table at one payload (3, axes, 20) and its running minimum over stages."""
+        key = float(np.clip(payload_fraction, 0.0, 1.0))
+        cached = self._cache.get(key)
+        if cached is None:
+            table = self.no_payload + (self.max_payload - self.no_payload) * key
+            cached = (table, np.minimum.accumulate(table, axis=2))
+            self._cache[key] = cached
+        return cached
+
     def at(self, speed_mm_s: float, payload_fraction: float = 1.0) -> np.ndarray:
         """Limits (3, axes) at one flange speed, interpolated by stage then payload."""
+        table, _ = self._blended(payload_fraction)
         lo, hi, t = self._column(speed_mm_s)
-        rows = []
-        for table in (self.no_payload, self.max_payload):
-            rows.append(table[:, :, lo] + (table[:, :, hi] - table[:, :, lo]) * t)
-        out = rows[0] + (rows[1] - rows[0]) * float(np.clip(payload_fraction, 0.0, 1.0))
-        return np.maximum(out, 0.0)
+        return np.maximum(table[:, :, lo] + (table[:, :, hi] - table[:, :, lo]) * t, 0.0)
 
     def lowest_up_to(self, speed_mm_s: float, payload_fraction: float = 1.0) -> np.ndarray:
         """Element-wise minimum of ``at(s)`` for every 0 <= s <= speed_mm_s.
 
         The table is piecewise linear in speed, so the minimum is at a stage breakpoint
-        or at the end point.
+        below the speed or at the speed itself.
         """
-        step = self.vmax_mm_s / STAGES
-        points = [s for s in np.arange(1, STAGES + 1) * step if s < speed_mm_s]
+        _, running_min = self._blended(payload_fraction)
         out = self.at(speed_mm_s, payload_fraction)
-        for s in points:
-            out = np.minimum(out, self.at(float(s), payload_fraction))
+        below = int(math.ceil(speed_mm_s / (self.vmax_mm_s / STAGES))) - 1   # stages < s
+        if below >= 1:
+            out = np.minimum(out, running_min[:, :, min(below, STAGES) - 1])
         return out
 
 
