@@ -189,10 +189,16 @@ def parse_scenario(text: str, *, path: str | None = None) -> Scenario:
     except msgspec.ValidationError as exc:
         message = str(exc)
         m = re.search(r" - at `\$(.*)`$", message)
-        dotted = _dotted(m.group(1)) if m else None
-        text_only = message[:m.start()] if m else message
-        raise ConfigError(text_only, path=path, field=dotted,
-                          line=_line_of(text, _tokens(m.group(1))) if m else None) from None
+        tokens = _tokens(m.group(1)) if m else []
+        unknown = re.search(r"unknown field `([^`]+)`", message)
+        if unknown:  # point at the offending key itself, which has a line of its own
+            tokens.append(unknown.group(1))
+        line = _line_of(text, tokens)
+        missing = re.search(r"missing required field `([^`]+)`", message)
+        if missing:  # name the absent key; the line is its table's (none at top level)
+            tokens.append(missing.group(1))
+        raise ConfigError(message[:m.start()] if m else message, path=path,
+                          field=_dotted(tokens) or None, line=line) from None
     _check_references(scenario, text, path)
     return scenario
 
@@ -230,8 +236,12 @@ def _tokens(path: str) -> list[str | int]:
             for t in re.findall(r"\[\d+\]|[^.\[\]]+", path)]
 
 
-def _dotted(path: str) -> str:
-    return path.lstrip(".")
+def _dotted(tokens: list[str | int]) -> str:
+    """['timeline', 2, 'speed_mps'] -> 'timeline[2].speed_mps'."""
+    out = ""
+    for t in tokens:
+        out += f"[{t}]" if isinstance(t, int) else (f".{t}" if out else t)
+    return out
 
 
 _HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?\s*(#.*)?$")

@@ -327,6 +327,18 @@ class SimulatedPerson:
             yield self.frame(i * dt, i)
 
 
+def _lean_to_reach(pose: Pose, side: str, point: np.ndarray) -> Pose:
+    """Lean further in (up to 0.5 m) until ``point`` is within the arm's reach: a person
+    resting a forearm on a table bends forward as far as it takes."""
+    reach = 0.97 * (_UPPER_ARM + _FOREARM) * pose.height
+    while pose.lean_m < 0.5:
+        shoulder = body_points(pose)[f"shoulder_{side[0]}"]
+        if np.linalg.norm(point - shoulder) <= reach:
+            break
+        pose = replace(pose, lean_m=min(pose.lean_m + 0.01, 0.5))
+    return pose
+
+
 def _resolve(scn: sc.Scenario) -> list[_Segment]:
     """Turn the timeline into segments of poses, each action starting where the last ended."""
     p = scn.person
@@ -351,6 +363,7 @@ def _resolve(scn: sc.Scenario) -> list[_Segment]:
                 held = action.object
             case sc.RestArm(point=point, arm=arm):
                 wrist = (point[0], point[1], scn.room.table_z + 0.04)
+                pose = _lean_to_reach(pose, arm, np.asarray(wrist))
                 pose = pose.with_arm(arm, Arm(wrist, (f[0], f[1], 0.0)))
             case sc.LeanIn(distance_m=distance):
                 pose = replace(pose, lean_m=distance)
