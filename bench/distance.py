@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import os
 import time
 from pathlib import Path
 from typing import TextIO
@@ -46,19 +47,25 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
-def _time(query, qs: np.ndarray) -> np.ndarray:
-    samples = np.empty(len(qs))
-    clock = time.perf_counter
+def _time(query, qs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Wall-clock and thread-CPU seconds of each query. On a loaded machine without a
+    real-time kernel the wall-clock tail includes preemption by other processes; the
+    CPU time is what the query itself costs."""
+    wall = np.empty(len(qs))
+    cpu = np.empty(len(qs))
+    clock, cpu_clock = time.perf_counter, time.thread_time
     gc.collect()
     gc.disable()
     try:
         for n, q in enumerate(qs):
+            c0 = cpu_clock()
             t0 = clock()
             query(q)
-            samples[n] = clock() - t0
+            wall[n] = clock() - t0
+            cpu[n] = cpu_clock() - c0
     finally:
         gc.enable()
-    return samples
+    return wall, cpu
 
 
 def run(argv: list[str], progress: TextIO | None = None) -> dict:
@@ -66,6 +73,7 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
     from handover.models.distance import capsule_distances_coal, robot_human_distance_numpy
 
     args = _parser().parse_args(argv)
+    load_before = os.getloadavg()[0]
     robot = load_robot(args.robot)
     full = load_human_file(SAMPLE_HUMAN)
     n_parts = max(1, min(args.human_capsules, len(PART_NAMES)))
@@ -106,7 +114,8 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
         query(inputs[0])                                   # warm-up (scene, caches)
         if progress:
             print(f"bench distance: {name}, {len(inputs)} queries ...", file=progress)
-        results[name] = summarize_us(_time(query, inputs), PERIOD_S)
+        wall, cpu = _time(query, inputs)
+        results[name] = {**summarize_us(wall, PERIOD_S), "cpu": summarize_us(cpu, PERIOD_S)}
     main = results["coal"]
     return {
         "robot": robot.id,
@@ -124,6 +133,10 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
         "p99_fraction_of_1ms": main["p99_fraction_of_period"],
         "target_p99_fraction": 0.10,
         "meets_target": main["p99_fraction_of_period"] < 0.10,
+        "cpu_median_us": main["cpu"]["median_us"],
+        "cpu_p99_us": main["cpu"]["p99_us"],
+        "load_average_1min_before": load_before,
+        "load_average_1min_after": os.getloadavg()[0],
         "backends_max_abs_difference_m": worst,
         "paths": results,
     }

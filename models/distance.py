@@ -24,6 +24,7 @@ Non-smooth cases (algorithms.md section 6):
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -252,13 +253,15 @@ class _CoalScene:
         for j in range(capacity):
             geometry, placement = _coal_capsule(np.zeros((2, 3)), 0.0)
             gm.addGeometryObject(pin.GeometryObject(f"human/{j}", 0, placement, geometry))
-        for k in range(self.n_robot):
-            for j in range(capacity):
+        # Human-major pair order: the pairs of the first m human slots are the first
+        # m * n_robot results, so reading them back is one contiguous pass.
+        for j in range(capacity):
+            for k in range(self.n_robot):
                 gm.addCollisionPair(pin.CollisionPair(k, self.n_robot + j))
         self.geometry_model = gm
         self.geometry_data = pin.GeometryData(gm)
         self.human: HumanCapsules | None = None
-        self.active: list[int] = []
+        self.count = 0
 
     def sync(self, human: HumanCapsules) -> None:
         if human is self.human:
@@ -277,18 +280,23 @@ class _CoalScene:
 
     def _activate(self, count: int) -> None:
         gd = self.geometry_data
-        self.active = []
-        for k in range(self.n_robot):
-            for j in range(self.capacity):
-                pair = k * self.capacity + j
-                if j < count:
-                    gd.activateCollisionPair(pair)
-                    self.active.append(pair)
-                else:
-                    gd.deactivateCollisionPair(pair)
+        for pair in range(self.capacity * self.n_robot):
+            if pair < count * self.n_robot:
+                gd.activateCollisionPair(pair)
+            else:
+                gd.deactivateCollisionPair(pair)
+        self.count = count
+
+    def all_distances(self) -> np.ndarray:
+        """(n_robot, m) surface distances of the last ``computeDistances``."""
+        results = itertools.islice(self.geometry_data.distanceResults, self.count * self.n_robot)
+        return np.fromiter((r.min_distance for r in results), float,
+                           self.count * self.n_robot).reshape(self.count, self.n_robot).T
 
     def pair(self, index: int) -> tuple[int, int]:
-        return divmod(index, self.capacity)
+        """(robot capsule, human capsule) of a pair index."""
+        j, k = divmod(index, self.n_robot)
+        return k, j
 
 
 def _scene(data: RobotData, human: HumanCapsules) -> _CoalScene:
@@ -315,11 +323,10 @@ def robot_human_distance(data: RobotData, human: HumanCapsules, k: int = 1) -> D
     robot = data.robot
     pin.updateGeometryPlacements(robot.pin_model, data.pin_data, scene.geometry_model, scene.geometry_data)
     best = pin.computeDistances(scene.geometry_model, scene.geometry_data)
-    results = scene.geometry_data.distanceResults
     if k <= 1:
         chosen, distances = [scene.pair(best)], None
     else:
-        distances = np.array([results[p].min_distance for p in scene.active]).reshape(n_robot, len(human))
+        distances = scene.all_distances()
         chosen = _k_smallest(distances, k)
     pairs = tuple(_witness(data, i, human, j) for i, j in chosen)
     return DistanceResult(min_distance=pairs[0].distance, pairs=pairs, distances=distances)

@@ -195,7 +195,7 @@ HUMAN_SOURCE = (
     "hands (robots.md 3.3); default radii = the robots.json selection among CMU human_cap.m, "
     "SaRA-shield (DIN 33402-2:2020 95th percentile) and rai human_simple; no sensor margin "
     "included (add it with HumanCapsules.with_radius_margin)")
-# part: (radius m, source of the default, alternatives)
+# part: (default radius m, where it comes from and the alternatives)
 HUMAN_PARTS = {
     "head": (0.12, "robots.json default (alternatives: CMU 0.20, SaRA/DIN 0.217, CMU Kinect mode 0.10)"),
     "torso": (0.22, "robots.json default (CMU 0.25, SaRA/DIN 0.217, CMU Kinect mode 0.10)"),
