@@ -58,6 +58,12 @@ def connect_retrying(client, attempts=100):
     raise AssertionError("the fake server never accepted the connection")
 
 
+def moving_while_sending(arm, speeds):
+    """A live control loop: send, then look; True once joint_5 moves."""
+    arm.send_joint_speeds(speeds)
+    return arm.refresh_feedback().dq[4] != 0.0
+
+
 def wait_for(predicate, attempts=200, pause=0.02):
     for _ in range(attempts):
         if predicate():
@@ -73,15 +79,22 @@ def test_feedback_crosses_the_process_boundary(arm):
     assert fb.gripper_opening == pytest.approx(0.085)
 
 
-def test_speeds_sent_remotely_move_the_arm_and_persist(arm):
-    arm.send_joint_speeds([0, 0, 0, 0, 0.5, 0, 0])
-    wait_for(lambda: arm.refresh_feedback().dq[4] == pytest.approx(0.5))
-    q1 = arm.refresh_feedback().q[4]
-    time.sleep(0.05)                     # the client keeps sending nothing; within deadman
-    arm.send_joint_speeds([0, 0, 0, 0, 0.5, 0, 0])
-    assert arm.refresh_feedback().q[4] > q1
-    arm.stop()
-    wait_for(lambda: arm.refresh_feedback().dq[4] == 0.0)
+def test_speeds_sent_remotely_move_the_arm_and_persist(server, arm):
+    arm.close()
+    # a long deadman, so that nothing but the arm's own behaviour is observed here
+    patient = RemoteFakeBackend("127.0.0.1", server[1], call_timeout_s=0.2,
+                                deadman_timeout_s=30.0)
+    connect_retrying(patient)
+    try:
+        patient.send_joint_speeds([0, 0, 0, 0, 0.5, 0, 0])      # sent once, never again
+        wait_for(lambda: patient.refresh_feedback().dq[4] == pytest.approx(0.5))
+        q1 = patient.refresh_feedback().q[4]
+        wait_for(lambda: abs(patient.refresh_feedback().q[4] - q1) > 0.05)
+        assert patient.refresh_feedback().dq[4] == pytest.approx(0.5)
+        patient.stop()
+        wait_for(lambda: patient.refresh_feedback().dq[4] == 0.0)
+    finally:
+        patient.close()
 
 
 def test_wrong_joint_count_is_refused_by_the_fake(arm):
@@ -97,13 +110,11 @@ def test_estop_rejects_commands_until_faults_are_cleared(arm):
         arm.send_joint_speeds([0.1] * 7)
     arm.clear_faults()
     arm.stop()                           # the failed command's Stop left nothing to undo
-    arm.send_joint_speeds([0, 0, 0, 0, 0.1, 0, 0])
-    wait_for(lambda: arm.refresh_feedback().dq[4] > 0.0)
+    wait_for(lambda: moving_while_sending(arm, [0, 0, 0, 0, 0.1, 0, 0]))
 
 
 def test_deadman_stops_the_fake_arm_when_the_loop_stalls(arm):
-    arm.send_joint_speeds([0, 0, 0, 0, 0.6, 0, 0])
-    wait_for(lambda: arm.refresh_feedback().dq[4] > 0.0)
+    wait_for(lambda: moving_while_sending(arm, [0, 0, 0, 0, 0.6, 0, 0]))
     # the control loop stalls: no more commands. The deadman thread must stop the arm.
     wait_for(lambda: arm.deadman.trips == 1)
     wait_for(lambda: arm.refresh_feedback().dq[4] == 0.0)
