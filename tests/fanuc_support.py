@@ -18,13 +18,12 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
-from ruckig import ControlInterface, InputParameter, OutputParameter, Ruckig
-from ruckig import Result as RuckigResult
 
 from handover.adapters.fanuc import codec
 from handover.adapters.fanuc.client import StreamMotionClient
 from handover.adapters.fanuc.config import FanucConfig, load_fanuc_config
 from handover.adapters.fanuc.emulator import ControllerEmulator, EmulatorOptions
+from handover.bench.stream import RuckigShuttle
 
 PROFILE = Path(__file__).resolve().parents[1] / "deploy" / "config" / "fanuc_lrmate200id7l.toml"
 
@@ -140,49 +139,7 @@ class EmulatorProcess:
             self.proc.wait(timeout=5)
 
 
-class RuckigStreamer:
-    """Jerk-limited motion between targets with ruckig, one sample per 8 ms status.
-
-    Limits are ``scale`` x the client's own bounds; joints 2 and 3 get half, because the
-    controller checks the coupled axis J3 = q3 - q2, whose rates add both.
-    """
-
-    def __init__(self, client, targets: list[np.ndarray], scale: float = 0.9) -> None:
-        cfg = client.config
-        self.otg = Ruckig(6, cfg.period_s)
-        self.inp = InputParameter(6)
-        self.out = OutputParameter(6)
-        share = np.array([1.0, 0.5, 0.5, 1.0, 1.0, 1.0]) * scale
-        self.inp.max_velocity = (np.array(cfg.velocity_limit) * share).tolist()
-        self.inp.max_acceleration = (np.array(cfg.acceleration_limit) * share).tolist()
-        self.inp.max_jerk = (np.array(cfg.jerk_limit) * share).tolist()
-        self.inp.current_position = client.latest.q.tolist()
-        self.inp.current_velocity = [0.0] * 6
-        self.inp.current_acceleration = [0.0] * 6
-        self.targets = [np.asarray(t, dtype=float) for t in targets]
-        self.index = 0
-        self.reached = 0
-        self.inp.target_position = self.targets[0].tolist()
-        self.stopping = False
-
-    def step(self) -> np.ndarray:
-        result = self.otg.update(self.inp, self.out)
-        if result not in (RuckigResult.Working, RuckigResult.Finished):
-            raise AssertionError(f"ruckig failed: {result}")
-        self.out.pass_to_input(self.inp)
-        if result == RuckigResult.Finished and not self.stopping:
-            self.reached += 1
-            self.index = (self.index + 1) % len(self.targets)
-            self.inp.target_position = self.targets[self.index].tolist()
-        self.finished = result == RuckigResult.Finished
-        return np.array(self.out.new_position)
-
-    def come_to_rest(self) -> None:
-        """Switch to the velocity interface with a zero target (ruckig's stop example)."""
-        self.stopping = True
-        self.inp.control_interface = ControlInterface.Velocity
-        self.inp.target_velocity = [0.0] * 6
-        self.inp.target_acceleration = [0.0] * 6
+RuckigStreamer = RuckigShuttle        # one implementation, shared with the bench
 
 
 def stream(client, streamer: RuckigStreamer, seconds: float, *, rest: bool = True) -> int:

@@ -146,6 +146,8 @@ class MotionHistory:
         self.axes = axes
         self.period_s = period_s
         self._q = np.zeros((3, axes))          # q[k-1], q[k-2], q[k-3]
+        self._flange_of: np.ndarray | None = None
+        self._flange_last = (0.0, 0.0, 0.0)
 
     def reset(self, q_deg: np.ndarray) -> None:
         self._q[:] = np.asarray(q_deg, dtype=float)[: self.axes]
@@ -184,8 +186,14 @@ class MotionHistory:
         self._q[0] = np.asarray(q_deg, dtype=float)[: self.axes]
 
     def speed_mm_s(self, q_deg: np.ndarray) -> float:
-        """Flange speed of the step from the last position to q."""
-        return flange_speed_mm_s(self._q[0], q_deg, self.period_s)
+        """Flange speed of the step from the last position to q (the last position's
+        flange point is kept, so each call runs the kinematics once)."""
+        last = self._q[0]
+        if self._flange_of is None or not np.array_equal(self._flange_of, last):
+            self._flange_last = _flange_of_fanuc_deg(last)
+            self._flange_of = last.copy()
+        p = _flange_of_fanuc_deg(q_deg)
+        return float(math.dist(p, self._flange_last) * 1000.0 / self.period_s)
 
     def check(self, q_deg: np.ndarray, limits: np.ndarray) -> LimitViolation | None:
         """The first limit that commanding q next would break, or None."""
@@ -210,19 +218,35 @@ _DH = np.array([
     (0.0, -0.080, 0.0, math.pi),
 ])
 _BASE_Z = 0.330
+_DH_ROWS = [(float(t), float(d), float(a), math.cos(al), math.sin(al)) for t, d, a, al in _DH]
 
 
 def flange_pose(q_urdf_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Flange origin (m) and rotation in base_link for URDF joint angles (rad), by DH."""
-    rot = np.eye(3)
-    pos = np.array([0.0, 0.0, _BASE_Z])
-    for (theta0, d, a, alpha), q in zip(_DH, q_urdf_rad[:6]):
-        th = theta0 + q
-        ct, st, ca, sa = math.cos(th), math.sin(th), math.cos(alpha), math.sin(alpha)
-        step_rot = np.array([[ct, -st * ca, st * sa], [st, ct * ca, -ct * sa], [0.0, sa, ca]])
-        pos = pos + rot @ np.array([a * ct, a * st, d])
-        rot = rot @ step_rot
-    return pos, rot
+    """Flange origin (m) and rotation in base_link for URDF joint angles (rad), by DH.
+
+    Plain float arithmetic: for 3x3 products numpy's per-call overhead costs more than
+    the arithmetic, and this runs for every command the client checks.
+    """
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0
+    px, py, pz = 0.0, 0.0, _BASE_Z
+    for (theta0, d, a, ca, sa), q in zip(_DH_ROWS, q_urdf_rad[:6]):
+        th = theta0 + float(q)
+        ct, st = math.cos(th), math.sin(th)
+        # p += R @ (a ct, a st, d)
+        x, y = a * ct, a * st
+        px += r00 * x + r01 * y + r02 * d
+        py += r10 * x + r11 * y + r12 * d
+        pz += r20 * x + r21 * y + r22 * d
+        # R = R @ [[ct, -st ca, st sa], [st, ct ca, -ct sa], [0, sa, ca]]
+        m01, m02, m11, m12 = -st * ca, st * sa, ct * ca, -ct * sa
+        r00, r01, r02 = r00 * ct + r01 * st, r00 * m01 + r01 * m11 + r02 * sa, \
+            r00 * m02 + r01 * m12 + r02 * ca
+        r10, r11, r12 = r10 * ct + r11 * st, r10 * m01 + r11 * m11 + r12 * sa, \
+            r10 * m02 + r11 * m12 + r12 * ca
+        r20, r21, r22 = r20 * ct + r21 * st, r20 * m01 + r21 * m11 + r22 * sa, \
+            r20 * m02 + r21 * m12 + r22 * ca
+    return (np.array([px, py, pz]),
+            np.array([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]]))
 
 
 def flange_position_m(q_urdf_rad: np.ndarray) -> np.ndarray:
@@ -230,10 +254,13 @@ def flange_position_m(q_urdf_rad: np.ndarray) -> np.ndarray:
     return flange_pose(q_urdf_rad)[0]
 
 
+def _flange_of_fanuc_deg(j_deg: np.ndarray) -> np.ndarray:
+    return flange_position_m(fanuc_to_urdf(np.deg2rad(np.asarray(j_deg, dtype=float)[:6])))
+
+
 def flange_speed_mm_s(j_prev_deg: np.ndarray, j_next_deg: np.ndarray, period_s: float) -> float:
     """Flange speed (mm/s) between two FANUC-convention joint vectors (deg)."""
-    p0 = flange_position_m(fanuc_to_urdf(np.deg2rad(np.asarray(j_prev_deg, dtype=float)[:6])))
-    p1 = flange_position_m(fanuc_to_urdf(np.deg2rad(np.asarray(j_next_deg, dtype=float)[:6])))
+    p0, p1 = _flange_of_fanuc_deg(j_prev_deg), _flange_of_fanuc_deg(j_next_deg)
     return float(np.linalg.norm(p1 - p0) * 1000.0 / period_s)
 
 
