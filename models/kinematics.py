@@ -1,8 +1,8 @@
 """Forward kinematics, point Jacobians and J-dot q-dot on Pinocchio, one pass per tick.
 
 ``RobotData.update(q, dq)`` runs Pinocchio's forward kinematics (with velocities when
-``dq`` is given, accelerations zero) and the joint Jacobians once, and places every capsule
-in the world (robot base) frame. All queries afterwards read that pass:
+``dq`` is given, accelerations zero) and the joint Jacobians once. All queries afterwards
+read that pass (capsule endpoints are placed on first use):
 
 - ``frame_pose`` / ``frame_position``: any frame of the model (links, flange, tool0, tcp);
 - ``point_jacobian(k, p)``: the 3xN Jacobian of the world point ``p`` *held fixed on the
@@ -151,18 +151,24 @@ class RobotData:
         return pin.getFrameJacobian(self._model, self._data, fid, _LWA)
 
     # ------------------------------------------------------------------ points on links
-    def _joint_and_offset(self, capsule_index: int, point_world) -> tuple[int, np.ndarray]:
-        jid = int(self.robot._capsule_joint[capsule_index])
+    # ``body`` is a capsule index (the point moves with that capsule's link) or the name
+    # of any link or frame of the model.
+    def _joint_and_offset(self, body: int | str, point_world) -> tuple[int, np.ndarray]:
+        if isinstance(body, str):
+            jid = self._model.frames[self.robot.frame_id(body)].parentJoint
+        else:
+            jid = int(self.robot._capsule_joint[body])
         return jid, np.asarray(point_world, dtype=float) - self._data.oMi[jid].translation
 
-    def point_jacobian(self, capsule_index: int, point_world) -> np.ndarray:
-        """(3, nq) Jacobian of the point at ``point_world`` moving rigidly with capsule's link."""
+    def point_jacobian(self, capsule_index: int | str, point_world) -> np.ndarray:
+        """(3, nq) Jacobian of the point at ``point_world`` moving rigidly with the link of
+        capsule ``capsule_index`` (or with the link/frame of that name)."""
         jid, r = self._joint_and_offset(capsule_index, point_world)
         j6 = pin.getJointJacobian(self._model, self._data, jid, _LWA)
         # v_point = v_origin + w x r  =>  J_point = J_v - [r]x J_w
         return j6[:3] - _skew(r) @ j6[3:]
 
-    def point_jdot_qdot(self, capsule_index: int, point_world) -> np.ndarray:
+    def point_jdot_qdot(self, capsule_index: int | str, point_world) -> np.ndarray:
         """(3,) classical acceleration of that body-fixed point at ddq = 0 (= J-dot q-dot)."""
         if self.dq is None:
             raise ValidationError("point_jdot_qdot needs the joint velocity: call update(q, dq)",
@@ -175,7 +181,7 @@ class RobotData:
         # Spatial acceleration moved to the point, plus w x v for the classical (d2p/dt2) one.
         return acc.linear + _cross(acc.angular, r) + _cross(w, v_point)
 
-    def point_velocity(self, capsule_index: int, point_world) -> np.ndarray:
+    def point_velocity(self, capsule_index: int | str, point_world) -> np.ndarray:
         """(3,) velocity of that body-fixed point (J dq); needs ``update(q, dq)``."""
         if self.dq is None:
             raise ValidationError("point_velocity needs the joint velocity: call update(q, dq)",

@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pinocchio as pin
 
-from handover.errors import ModelError, UnknownRobotError, ValidationError
+from handover.errors import KinematicsError, ModelError, UnknownRobotError, ValidationError
 from handover.models.tool import CapsuleSpec, ToolSpec
 
 if TYPE_CHECKING:
@@ -87,7 +87,6 @@ class RobotModel:
 
     def frame_id(self, frame: str) -> int:
         """Pinocchio frame index of ``frame``; ``KinematicsError`` lists the frames that exist."""
-        from handover.errors import KinematicsError
         if frame not in self.frames:
             raise KinematicsError(f"{self.id} has no frame '{frame}'; frames: {', '.join(self.frames)}")
         return self.pin_model.getFrameId(frame)

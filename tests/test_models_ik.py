@@ -8,36 +8,23 @@ from handover.models import ROBOT_IDS, load_robot, solve_ik
 
 
 @pytest.mark.parametrize("robot_id", ROBOT_IDS)
-def test_position_ik_round_trips(robot_id):
+@pytest.mark.parametrize("with_orientation", [False, True], ids=["position", "pose"])
+def test_ik_round_trips_over_random_reachable_poses(robot_id, with_orientation):
     robot = load_robot(robot_id)
     data = robot.make_data()
-    rng = np.random.default_rng(21)
-    for _ in range(15):
-        q_true = robot.random_q(rng)
-        data.update(q_true)
-        target = data.frame_position(robot.ee_frame)
-        res = solve_ik(robot, target, rng=rng)
+    rng = np.random.default_rng(21 + with_orientation)
+    for _ in range(12):
+        data.update(robot.random_q(rng))                      # a reachable pose
+        R, p = data.frame_pose(robot.ee_frame)
+        res = solve_ik(robot, p, orientation=R if with_orientation else None, restarts=16, rng=rng)
         robot.check_q(res.q)                                   # inside the limits
         data.update(res.q)
-        assert np.linalg.norm(data.frame_position(robot.ee_frame) - target) <= 1e-4
-        assert res.position_error <= 1e-4 and res.orientation_error == 0.0
-
-
-@pytest.mark.parametrize("robot_id", ROBOT_IDS)
-def test_pose_ik_round_trips(robot_id):
-    robot = load_robot(robot_id)
-    data = robot.make_data()
-    rng = np.random.default_rng(22)
-    for _ in range(10):
-        q_true = robot.random_q(rng)
-        data.update(q_true)
-        R, p = data.frame_pose(robot.ee_frame)
-        res = solve_ik(robot, p, orientation=R, restarts=16, rng=rng)
-        data.update(res.q)
         R2, p2 = data.frame_pose(robot.ee_frame)
-        assert np.linalg.norm(p2 - p) <= 1e-4
-        assert np.arccos(np.clip((np.trace(R2.T @ R) - 1) / 2, -1, 1)) <= 1e-3
-        robot.check_q(res.q)
+        assert np.linalg.norm(p2 - p) <= 1e-4 and res.position_error <= 1e-4
+        if with_orientation:
+            assert np.arccos(np.clip((np.trace(R2.T @ R) - 1) / 2, -1, 1)) <= 1e-3
+        else:
+            assert res.orientation_error == 0.0
 
 
 def test_ik_on_another_frame_from_a_nearby_start_converges_quickly():

@@ -88,6 +88,11 @@ def _place(data, joint, local):
     return M.rotation @ local + M.translation
 
 
+def _placed_at(data, joint, local, q):
+    data.update(q)
+    return _place(data, joint, local)
+
+
 @pytest.mark.parametrize("robot_id", ROBOT_IDS)
 def test_point_jacobian_matches_finite_differences(robot_id):
     robot = load_robot(robot_id)
@@ -103,13 +108,9 @@ def test_point_jacobian_matches_finite_differences(robot_id):
             J = data.point_jacobian(k, p)
             assert J.shape == (3, robot.nq)
             J_fd = np.zeros_like(J)
-            for i in range(robot.nq):
-                dq = np.zeros(robot.nq)
-                dq[i] = h
-                data.update(q + dq)
-                p_plus = _place(data, joint, local)
-                data.update(q - dq)
-                J_fd[:, i] = (p_plus - _place(data, joint, local)) / (2 * h)
+            for i, dq in enumerate(np.eye(robot.nq) * h):
+                J_fd[:, i] = (_placed_at(data, joint, local, q + dq)
+                              - _placed_at(data, joint, local, q - dq)) / (2 * h)
             assert np.allclose(J, J_fd, atol=1e-7), (robot_id, k)
 
 
@@ -128,12 +129,23 @@ def test_jdot_qdot_is_the_point_acceleration_at_zero_joint_acceleration(robot_id
         data.update(q, dq)
         a = data.point_jdot_qdot(k, p0)
         assert np.allclose(data.point_velocity(k, p0), data.point_jacobian(k, p0) @ dq)
-        pts = []
-        for step in (-h, 0.0, h):                    # p(q + t dq): second derivative at t = 0
-            data.update(q + step * dq)
-            pts.append(_place(data, joint, local))
+        # p(q + t dq): its second derivative at t = 0
+        pts = [_placed_at(data, joint, local, q + step * dq) for step in (-h, 0.0, h)]
         a_fd = (pts[0] - 2 * pts[1] + pts[2]) / h ** 2
         assert np.allclose(a, a_fd, atol=1e-5), (robot_id, k, a, a_fd)
+
+
+def test_points_can_be_named_by_link_or_frame():
+    robot, data = _data(FANUC)
+    q = robot.random_q(np.random.default_rng(4))
+    data.update(q, np.full(6, 0.3))
+    p = data.capsule_segments[4].mean(axis=0)                   # capsule 4 is on link_4
+    assert np.allclose(data.point_jacobian("link_4", p), data.point_jacobian(4, p))
+    assert np.allclose(data.point_jdot_qdot("link_4", p), data.point_jdot_qdot(4, p))
+    tcp = data.frame_position("tcp")
+    assert np.allclose(data.point_jacobian("tcp", tcp), data.frame_jacobian("tcp")[:3])
+    with pytest.raises(KinematicsError):
+        data.point_jacobian("link_9", p)
 
 
 def test_jdot_qdot_needs_the_velocity():
