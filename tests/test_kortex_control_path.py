@@ -50,6 +50,14 @@ def make_path(robot, q0=HOME, *, clock=None, human=None, ssa=None, config=None):
     return path, arm, clock
 
 
+def run_cycles(path, clock, goal, n):
+    """``n`` control periods toward ``goal``; the last report."""
+    for _ in range(n):
+        rep = path.cycle(goal)
+        clock.advance(PERIOD)
+    return rep
+
+
 def joint_error(q, goal):
     """q - goal with continuous joints compared on the circle."""
     e = np.asarray(q) - goal
@@ -133,9 +141,7 @@ def test_commands_stay_within_the_profile_speed_limit(robot):
 def test_continuous_joints_are_unwrapped_across_the_180_degree_seam(robot):
     path, arm, clock = make_path(robot)        # joint_3 starts at 180 deg, reported -180
     goal = HOME + np.radians([0, 0, 30, 0, 0, 0, 0])
-    for _ in range(150):
-        path.cycle(goal)
-        clock.advance(PERIOD)
+    run_cycles(path, clock, goal, 150)
     q3 = path.report.q[2]
     assert np.degrees(q3) == pytest.approx(-150.0, abs=1.0)     # 210 deg on the same branch
     assert np.abs(path.report.dq_command).max() < 0.05
@@ -144,18 +150,14 @@ def test_continuous_joints_are_unwrapped_across_the_180_degree_seam(robot):
 def test_a_faulted_arm_gets_no_commands_and_tracking_resumes_after_clearing(robot):
     path, arm, clock = make_path(robot)
     goal = HOME + np.radians([20, 0, 0, 0, 0, 0, 0])
-    for _ in range(10):
-        path.cycle(goal)
-        clock.advance(PERIOD)
+    run_cycles(path, clock, goal, 10)
     arm.emergency_stop()
     sent = arm.commands_received
     rep = path.cycle(goal)
     assert rep.result == CycleResult.FAULT and "IN_FAULT" in rep.error_text
     assert arm.commands_received == sent
     arm.clear_faults()
-    for _ in range(120):
-        rep = path.cycle(goal)
-        clock.advance(PERIOD)
+    rep = run_cycles(path, clock, goal, 120)
     assert rep.result == CycleResult.OK
     assert path.report.q[0] == pytest.approx(goal[0], abs=0.02)
 
@@ -173,9 +175,7 @@ def test_activation_refuses_an_arm_in_fault(robot):
 def test_a_failed_command_stops_the_arm_and_is_reported(robot):
     path, arm, clock = make_path(robot)
     goal = HOME + np.radians([30, 0, 0, 0, 0, 0, 0])
-    for _ in range(30):
-        path.cycle(goal)
-        clock.advance(PERIOD)
+    run_cycles(path, clock, goal, 30)
     stops = arm.stops
     arm.inject_timeouts(1, calls=("send_joint_speeds",))
     rep = path.cycle(goal)
@@ -203,3 +203,17 @@ def test_deactivate_stops_and_closes(robot):
     path.cycle(HOME + 0.3)
     path.deactivate()
     assert not arm.connected and arm.stops >= 1
+
+
+def test_update_without_a_goal_brings_the_arm_to_rest_where_it_is(robot):
+    path, arm, clock = make_path(robot)
+    goal = HOME + np.radians([40, 0, 0, 0, 40, 0, 0])
+    run_cycles(path, clock, goal, 30)
+    assert np.abs(path.report.dq_command).max() > 0.1
+    for _ in range(60):
+        assert path.read() == CycleResult.OK
+        path.update(None)
+        assert path.write() == CycleResult.OK
+        clock.advance(PERIOD)
+    assert np.abs(path.report.dq_command).max() < 1e-3
+    assert np.abs(joint_error(path.report.q, goal)).max() > 0.1   # stopped short of it

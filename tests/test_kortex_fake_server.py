@@ -158,3 +158,15 @@ def test_sigterm_ends_the_server_cleanly(server):
     proc.send_signal(signal.SIGTERM)
     assert proc.wait(timeout=10) == 0
     assert "fake Gen3 stopped after" in proc.stderr.read()
+
+
+def test_a_busy_port_is_a_one_line_user_error():
+    import socket
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        run = subprocess.run([sys.executable, "-m", "handover", "sim-robot", "kinova",
+                              "--port", str(port)], capture_output=True, text=True, timeout=30)
+    assert run.returncode == 2
+    assert f"cannot listen on 127.0.0.1:{port}" in run.stderr and "Traceback" not in run.stderr

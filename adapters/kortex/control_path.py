@@ -91,7 +91,8 @@ def gen3_limits(robot, config: KortexConfig | None = None) -> JointLimits:
 
 
 class KinovaControlPath:
-    """``activate()``, then ``cycle(goal, human)`` once per period, ``deactivate()``.
+    """``activate()``, then ``cycle(goal)`` once per period (or its stages ``read()``,
+    ``update(goal)``, ``write()`` for a loop that runs them apart), ``deactivate()``.
 
     ``tick`` defaults to a ``KinovaTick`` built from ``robot``, ``ssa`` and the PD gains at
     the profile's rate with ``gen3_limits``; a given tick must use limits within them.
@@ -120,6 +121,8 @@ class KinovaControlPath:
         self._q_prev: np.ndarray | None = None
         self._v_cmd = np.zeros(N_JOINTS)
         self._reseed = True
+        self._pending = False
+        self._t0 = 0.0
         self.report = CycleReport()
         self.cycles = 0
         self.overruns = 0
@@ -151,39 +154,69 @@ class KinovaControlPath:
 
     # --- the cycle -----------------------------------------------------------------------
 
-    def cycle(self, goal_q) -> CycleReport:
-        """One period: feedback -> tick -> command, with the human in ``self.human``
-        (fill its segments/velocity/acceleration before calling)."""
+    def cycle(self, goal_q=None) -> CycleReport:
+        """One period: ``read()``, ``update(goal_q)``, ``write()``; the human is read from
+        ``self.human`` (fill its segments/velocity/acceleration before calling)."""
+        if self.read() == CycleResult.OK:
+            self.update(goal_q)
+            self.write()
+        return self.report
+
+    def read(self) -> CycleResult:
+        """Start a cycle: the arm's feedback (one round trip). OK, FAULT or ERROR."""
         rep = self.report
         rep.error_text = ""
         rep.overrun = False
         rep.feedback_s = rep.compute_s = rep.command_s = 0.0
-        t0 = self._clock()
+        self._pending = False
+        self._t0 = t0 = self._clock()
         try:
             fb = self.backend.refresh_feedback()
-            t1 = self._clock()
-            rep.feedback_s = t1 - t0
-            self._take_feedback(fb)
-            if fb.in_fault:
-                rep.result = CycleResult.FAULT
-                rep.error_text = fb.fault_summary()
-                self._reseed = True
-                return self._finish(t0)
-            if self._reseed:
-                self._seed(fb)
-            self._compute(goal_q)
-            t2 = self._clock()
-            rep.compute_s = t2 - t1
-            command = validate_joint_speeds(self._out.dq, self.limits.v_max)
-            self.backend.send_joint_speeds(command)
-            rep.command_s = self._clock() - t2
         except (KortexCommunicationError, KortexRobotError) as exc:
             self._fail(exc)
-            return self._finish(t0)
+            self._finish()
+            return rep.result
+        rep.feedback_s = self._clock() - t0
+        self._take_feedback(fb)
+        if fb.in_fault:
+            rep.result = CycleResult.FAULT
+            rep.error_text = fb.fault_summary()
+            self._reseed = True
+            self._finish()
+            return rep.result
+        if self._reseed:
+            self._seed(fb)
+        rep.result = CycleResult.OK
+        return rep.result
+
+    def update(self, goal_q=None) -> None:
+        """PD + distance + SSA toward ``goal_q``; None brings the arm to rest where it is
+        (the PD goal is the measured position, so only the damping term acts)."""
+        t1 = self._clock()
+        self._compute(self.report.q if goal_q is None else goal_q)
+        self._pending = True
+        self.report.compute_s = self._clock() - t1
+
+    def write(self) -> CycleResult:
+        """Send the computed joint speeds (one round trip) and close the cycle's timing."""
+        rep = self.report
+        if not self._pending:
+            return rep.result
+        self._pending = False
+        t2 = self._clock()
+        try:
+            command = validate_joint_speeds(self._out.dq, self.limits.v_max)
+            self.backend.send_joint_speeds(command)
+        except (KortexCommunicationError, KortexRobotError) as exc:
+            self._fail(exc)
+            self._finish()
+            return rep.result
+        rep.command_s = self._clock() - t2
         self._v_cmd[:] = command
         rep.dq_command[:] = command
         rep.result = CycleResult.OK
-        return self._finish(t0)
+        self._finish()
+        return rep.result
 
     # --- internals -----------------------------------------------------------------------
 
@@ -226,13 +259,12 @@ class KinovaControlPath:
         self._reseed = True
         rep.dq_command[:] = 0.0
 
-    def _finish(self, t0: float) -> CycleReport:
+    def _finish(self) -> None:
         rep = self.report
-        rep.cycle_s = self._clock() - t0
+        rep.cycle_s = self._clock() - self._t0
         self.cycles += 1
         if rep.cycle_s > self.period_s:
             rep.overrun = True
             self.overruns += 1
             if rep.result == CycleResult.OK:
                 rep.result = CycleResult.OVERRUN
-        return rep

@@ -411,7 +411,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from handover.errors import ValidationError
+    from handover.errors import CommunicationError, ValidationError
 
     if not 0 <= args.port <= 65535:
         raise ValidationError(f"--port {args.port} is outside 0..65535", field="port",
@@ -425,7 +425,11 @@ def main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise ValidationError(f"--q0-deg: {exc}", field="q0_deg", value=args.q0_deg) from exc
     fake.inject_latency(args.latency_ms / 1e3)
-    server = FakeGen3Server(fake, args.host, args.port)
+    try:
+        server = FakeGen3Server(fake, args.host, args.port)
+    except OSError as exc:
+        raise CommunicationError(f"cannot listen on {args.host}:{args.port}: "
+                                 f"{exc.strerror or exc}") from exc
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
