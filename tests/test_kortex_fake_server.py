@@ -97,6 +97,12 @@ def test_speeds_sent_remotely_move_the_arm_and_persist(server, arm):
         patient.close()
 
 
+def test_gripper_opening_travels_the_link(arm):
+    arm.send_gripper_opening(0.04)
+    wait_for(lambda: arm.refresh_feedback().gripper_opening == pytest.approx(0.04))
+    arm.send_gripper_opening(0.085)
+
+
 def test_wrong_joint_count_is_refused_by_the_fake(arm):
     with pytest.raises(KortexInvalidParameter) as info:
         arm.send_joint_speeds([0.1] * 6)
