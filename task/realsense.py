@@ -147,11 +147,11 @@ def deproject_pinhole(intr: PinholeIntrinsics, uv: np.ndarray, z: np.ndarray) ->
 class RealSenseSource:
     """Skeleton frames from a D435i (or a recording of one, ``bag``)."""
 
-    def __init__(self, model: PoseModel2D, transform: CameraTransform = CameraTransform(), *,
+    def __init__(self, model: PoseModel2D, transform: CameraTransform | None = None, *,
                  width: int = 640, height: int = 480, fps: int = 30, serial: str | None = None,
                  bag: str | None = None, max_spread_m: float = 0.05) -> None:
         self.model = model
-        self.transform = transform
+        self.transform = transform or CameraTransform()
         self.width, self.height, self.fps = width, height, fps
         self.serial, self.bag = serial, bag
         self.max_spread_m = max_spread_m
@@ -172,7 +172,12 @@ class RealSenseSource:
         except RuntimeError as exc:
             raise ConfigError(f"cannot start the RealSense pipeline: {exc}") from None
         if self.bag:
-            profile.get_device().as_playback().set_real_time(False)
+            # Not real time: the playback waits for us instead of dropping frames. Pause
+            # first, or the frames played before the switch are lost.
+            playback = profile.get_device().as_playback()
+            playback.pause()
+            playback.set_real_time(False)
+            playback.resume()
         return pipeline
 
     def frames(self) -> Iterator[SkeletonFrame]:

@@ -23,7 +23,7 @@ import json
 import math
 import tomllib
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -41,8 +41,8 @@ _UNITS = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
 class CameraTransform:
     """p_base = R @ (scale * p_file) + t. ``R`` a rotation (checked), ``t`` in metres."""
 
-    R: np.ndarray = np.eye(3)
-    t: np.ndarray = np.zeros(3)
+    R: np.ndarray = field(default_factory=lambda: np.eye(3))
+    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         R = np.asarray(self.R, float).reshape(3, 3)
@@ -171,12 +171,13 @@ def read_jsonl(path: str | Path, *, units: str = "m") -> Iterator[RecordedFrame]
 
 
 def replay_frames(records: Iterator[RecordedFrame], layout: str, *,
-                  transform: CameraTransform = CameraTransform(),
+                  transform: CameraTransform | None = None,
                   keypoint_map: Mapping[str, str] | None = None,
                   source: str = "replay") -> Iterator[SkeletonFrame]:
     """Rename, transform and package recorded rows as frames of ``layout``."""
     names = keypoint_names(layout)
     index = {n: i for i, n in enumerate(names)}
+    transform = transform or CameraTransform()
     for frame_id, rec in enumerate(records):
         pos = np.full((len(names), 3), np.nan)
         conf = np.zeros(len(names))
