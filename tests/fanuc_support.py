@@ -18,6 +18,7 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+import pytest
 
 from handover.adapters.fanuc import codec
 from handover.adapters.fanuc.client import StreamMotionClient
@@ -180,3 +181,31 @@ def hold_until_sigterm(host: str, port: int) -> int:
     client.cleanup()
     print("stopped", flush=True)
     return 0
+
+
+HOME_DEG_ARG = "0,0,0,0,-90,0"
+
+
+@pytest.fixture
+def emulator(tmp_path):
+    """Factory fixture: ``emulator(*extra_args)`` starts an emulator process at home."""
+    started = []
+
+    def start(*extra: str) -> EmulatorProcess:
+        emu = EmulatorProcess(tmp_path, "--initial-joints-deg", HOME_DEG_ARG, *extra)
+        started.append(emu)
+        return emu
+
+    yield start
+    for emu in started:
+        emu.kill()
+
+
+def bring_up(emu: EmulatorProcess) -> StreamMotionClient:
+    """A client brought up against ``emu`` that has taken in its first unanswered status."""
+    client = StreamMotionClient(emu.config())
+    client.configure()
+    client.activate()
+    while client.poll() is None:
+        client.wait(0.1)
+    return client

@@ -241,3 +241,11 @@ def test_commands_never_run_ahead_of_the_newest_status(client, robot):
     assert result.outcome == Outcome.SEQUENCE
     assert client.answer(client.latest.q).outcome == Outcome.NOTHING_TO_ANSWER
     assert robot.nothing_more()
+
+
+def test_command_bounds_sit_inside_own_and_table_limits(client):
+    bounds = client.command_bounds_rad()
+    assert bounds.shape == (3, 6)
+    assert np.all(bounds <= client.own_limits_rad + 1e-12)
+    table = np.deg2rad(client.tables.lowest_up_to(2000.0, 1.0)) * client.config.table_fraction
+    assert np.all(bounds <= table + 1e-12) and np.all(bounds > 0)

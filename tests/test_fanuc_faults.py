@@ -12,30 +12,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fanuc_support import EmulatorProcess, RuckigStreamer, stream
+from fanuc_support import RuckigStreamer, bring_up, emulator, stream  # noqa: F401 (fixture)
 from handover.adapters.fanuc import codec
 from handover.adapters.fanuc.client import StreamMotionClient
 
 pytestmark = pytest.mark.integration
 
-HOME_DEG = "0,0,0,0,-90,0"
 HOME = np.deg2rad([0.0, 0.0, 0.0, 0.0, -90.0, 0.0])
 TARGETS = [HOME + np.array([0.4, 0.2, 0.3, 0.5, 0.3, 0.8]), HOME]
 TESTS = Path(__file__).resolve().parent
-
-
-@pytest.fixture
-def emulator(tmp_path):
-    started = []
-
-    def start(*extra: str) -> EmulatorProcess:
-        emu = EmulatorProcess(tmp_path, "--initial-joints-deg", HOME_DEG, *extra)
-        started.append(emu)
-        return emu
-
-    yield start
-    for emu in started:
-        emu.kill()
 
 
 def test_clean_last_data_shutdown(emulator):

@@ -5,32 +5,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fanuc_support import EmulatorProcess, RuckigStreamer, stream
+from fanuc_support import RuckigStreamer, bring_up, emulator, stream  # noqa: F401 (fixture)
 from handover.adapters.fanuc import codec
 from handover.adapters.fanuc.client import StreamMotionClient
 from handover.rt_loop.pipeline import Result
 
 pytestmark = pytest.mark.integration
 
-HOME_DEG = "0,0,0,0,-90,0"
 HOME = np.deg2rad([0.0, 0.0, 0.0, 0.0, -90.0, 0.0])
 TARGETS = [HOME + np.array([0.6, 0.3, 0.2, 0.8, 0.5, 1.2]),
            HOME + np.array([-0.5, -0.2, 0.4, -0.6, -0.4, -1.0]),
            HOME]
-
-
-@pytest.fixture
-def emulator(tmp_path):
-    started = []
-
-    def start(*extra: str) -> EmulatorProcess:
-        emu = EmulatorProcess(tmp_path, "--initial-joints-deg", HOME_DEG, *extra)
-        started.append(emu)
-        return emu
-
-    yield start
-    for emu in started:
-        emu.kill()
 
 
 def test_bring_up_then_ruckig_for_10_s_with_no_alarm_and_no_missed_reply(emulator):
@@ -57,11 +42,7 @@ def test_bring_up_then_ruckig_for_10_s_with_no_alarm_and_no_missed_reply(emulato
 
 def test_a_commanded_jump_is_refused_by_the_client_and_never_reaches_the_robot(emulator):
     emu = emulator()
-    client = StreamMotionClient(emu.config())
-    client.configure()
-    client.activate()
-    while client.poll() is None:
-        client.wait(0.1)
+    client = bring_up(emu)
     jump = client.latest.q + np.array([0.0, 0.0, 0.0, 0.0, 0.0, 0.2])
     result = client.answer(jump)
     assert not result and result.violation.axis == 6
@@ -76,11 +57,7 @@ def test_a_commanded_jump_is_refused_by_the_client_and_never_reaches_the_robot(e
 
 def test_crossing_limits_on_purpose_raises_the_emulator_alarm(emulator):
     emu = emulator()
-    client = StreamMotionClient(emu.config())
-    client.configure()
-    client.activate()
-    while client.poll() is None:
-        client.wait(0.1)
+    client = bring_up(emu)
     wire = np.rad2deg(client.latest.q).tolist()                    # J2 = J3 = 0: no coupling
     wire[0] += 3.0                                                 # bypass the client
     client.sock.sendto(codec.encode_command(codec.Command(

@@ -471,6 +471,21 @@ class StreamMotionClient:
         table = self.tables.lowest_up_to(speed, self.config.payload_fraction)[:, :self.config.axes]
         return np.minimum(self._own, table * self.config.table_fraction)
 
+    @property
+    def own_limits_rad(self) -> np.ndarray:
+        """(3, axes) the client's own velocity / acceleration / jerk bounds, rad units."""
+        return np.deg2rad(self._own)
+
+    def command_bounds_rad(self) -> np.ndarray:
+        """(3, axes) bounds, rad units per FANUC axis, that the client will not refuse at
+        any flange speed up to Vmax: the own bounds and ``table_fraction`` x the tables'
+        minimum over every stage. For planners that must stay inside the checks."""
+        if self.tables is None:
+            return self.own_limits_rad
+        table = self.tables.lowest_up_to(self.tables.vmax_mm_s, self.config.payload_fraction)
+        return np.deg2rad(np.minimum(self._own, table[:, :self.config.axes]
+                                     * self.config.table_fraction))
+
     def _send_checked(self, seqs: list[int], steps: list[np.ndarray], last: bool) -> CommandResult:
         snapshot = self.history.snapshot()
         wire = []
