@@ -217,3 +217,24 @@ def test_update_without_a_goal_brings_the_arm_to_rest_where_it_is(robot):
         clock.advance(PERIOD)
     assert np.abs(path.report.dq_command).max() < 1e-3
     assert np.abs(joint_error(path.report.q, goal)).max() > 0.1   # stopped short of it
+
+
+def test_after_a_failed_read_nothing_is_computed_or_sent(robot):
+    path, arm, clock = make_path(robot)
+    arm.inject_timeouts(1, calls=("refresh_feedback",))
+    sent = arm.commands_received
+    assert path.read() == CycleResult.ERROR
+    path.update(HOME + 0.2)
+    assert path.write() == CycleResult.ERROR
+    assert arm.commands_received == sent
+
+
+def test_the_human_can_be_replaced_when_its_capsule_count_changes(robot):
+    path, arm, clock = make_path(robot)
+    assert path.cycle(HOME).min_distance == np.inf            # nobody there
+    segments, radii = reaching_human(hand_tip=[0.7, 0.0, 0.45], facing=[-1, 0, 0])
+    person = HumanState(len(radii), radii)
+    person.segments[:] = segments
+    path.human = person
+    d = path.cycle(HOME).min_distance
+    assert 0.0 < d < 0.5

@@ -115,8 +115,7 @@ class KinovaControlPath:
                               f"{self.limits.v_max.tolist()} rad/s", field="kortex.joint_speed_limit_rad_s")
         self.backend = backend
         self._clock = clock
-        self.human = human if human is not None else HumanState(0, [])
-        self._in = TickInput(N_JOINTS, self.human)
+        self._in = TickInput(N_JOINTS, human if human is not None else HumanState(0, []))
         self._out = TickOutput(N_JOINTS)
         self._q_prev: np.ndarray | None = None
         self._v_cmd = np.zeros(N_JOINTS)
@@ -128,6 +127,16 @@ class KinovaControlPath:
         self.overruns = 0
         self.errors = 0
         self.active = False
+
+    @property
+    def human(self) -> HumanState:
+        """The human capsules the next ``update`` sees (fill in place, or assign a new
+        ``HumanState`` when the number of capsules changes)."""
+        return self._in.human
+
+    @human.setter
+    def human(self, value: HumanState) -> None:
+        self._in.human = value
 
     # --- lifecycle -----------------------------------------------------------------------
 
@@ -192,6 +201,8 @@ class KinovaControlPath:
     def update(self, goal_q=None) -> None:
         """PD + distance + SSA toward ``goal_q``; None brings the arm to rest where it is
         (the PD goal is the measured position, so only the damping term acts)."""
+        if self.report.result != CycleResult.OK:      # read() failed: nothing to compute
+            return
         t1 = self._clock()
         self._compute(self.report.q if goal_q is None else goal_q)
         self._pending = True

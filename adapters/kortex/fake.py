@@ -157,7 +157,7 @@ class FakeGen3(Backend):
     def refresh_feedback(self) -> Feedback:
         self._enter("refresh_feedback")
         return Feedback(
-            t=self._t_step, q=wrap_angles(self.q), dq=self.dq.copy(), tau=np.zeros(N_JOINTS),
+            t=self._clock(), q=wrap_angles(self.q), dq=self.dq.copy(), tau=np.zeros(N_JOINTS),
             arm_state=self.arm_state, base_fault_bank_a=self.base_fault_bank_a,
             gripper_opening=self.gripper_opening if self.params.has_gripper else None)
 
