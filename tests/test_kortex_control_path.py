@@ -232,7 +232,7 @@ def test_after_a_failed_read_nothing_is_computed_or_sent(robot):
 def test_the_human_can_be_replaced_when_its_capsule_count_changes(robot):
     path, arm, clock = make_path(robot)
     assert path.cycle(HOME).min_distance == np.inf            # nobody there
-    segments, radii = reaching_human(hand_tip=[0.7, 0.0, 0.45], facing=[-1, 0, 0])
+    segments, radii = reaching_human(hand_tip=[1.0, 0.0, 0.45], facing=[-1, 0, 0])
     person = HumanState(len(radii), radii)
     person.segments[:] = segments
     path.human = person
