@@ -29,6 +29,7 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from handover.models.human import HumanCapsules
 from handover.models.kinematics import RobotData
@@ -243,7 +244,6 @@ class _CoalScene:
     """
 
     def __init__(self, data: RobotData, capacity: int) -> None:
-        import pinocchio as pin
         robot = data.robot
         self.n_robot = len(robot.capsules)
         self.capacity = capacity
@@ -316,7 +316,6 @@ def robot_human_distance(data: RobotData, human: HumanCapsules, k: int = 1) -> D
     points, unit normal and gradient n^T J(p_robot) w.r.t. q. ``distances`` (every
     pair) is filled when k > 1 (reading all pairs back costs more than the query).
     """
-    import pinocchio as pin
     n_robot = len(data.capsule_radii)
     if len(human) == 0:
         return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((n_robot, 0)))
@@ -357,7 +356,6 @@ def _k_smallest(distances: np.ndarray, k: int) -> list[tuple[int, int]]:
 def _axis_placement(seg: np.ndarray):
     """(length, SE3) of a segment as Coal places a capsule: centre at the midpoint,
     local z along p0 -> p1 (any rotation about z)."""
-    import pinocchio as pin
     axis = seg[1] - seg[0]
     length = float(np.sqrt(axis @ axis))
     if length <= 1e-12:

@@ -47,6 +47,7 @@ class RobotData:
         self._rev_mask = ~cont
         self._cont_idx = robot._pin_idx_q[cont]
         self._cont_mask = cont.copy()
+        self._has_continuous = bool(cont.any())
         self._q_pin = pin.neutral(self._model)
         self._zero_v = np.zeros(self._model.nv)
         self._joints_used = np.unique(robot._capsule_joint)
@@ -70,6 +71,8 @@ class RobotData:
 
     # ------------------------------------------------------------------ update
     def _to_pin(self, q: np.ndarray) -> np.ndarray:
+        if not self._has_continuous:
+            return q                          # same layout (the FANUC): nothing to convert
         qp = self._q_pin
         qp[self._rev_idx] = q[self._rev_mask]
         qc = q[self._cont_mask]

@@ -16,6 +16,7 @@ import functools
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import MappingProxyType
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -57,7 +58,7 @@ class RobotModel:
     v_max: np.ndarray
     a_max: np.ndarray
     j_max: np.ndarray
-    limit_sources: dict
+    limit_sources: MappingProxyType
     capsules: tuple[CapsuleSpec, ...]
     capsule_set: str
     capsule_source: str
@@ -138,7 +139,7 @@ class RobotModel:
                 for n, c, lo, hi, v, a, j in zip(self.joint_names, self.continuous, self.q_lower,
                                                  self.q_upper, self.v_max, self.a_max, self.j_max,
                                                  strict=True)],
-            "limit_sources": self.limit_sources,
+            "limit_sources": dict(self.limit_sources),
             "ee_frame": self.ee_frame,
             "frames": list(self.frames),
             "capsule_set": self.capsule_set,
@@ -221,7 +222,7 @@ def _load(robot_id: str, capsule_set: str, tool: str | ToolSpec | None) -> Robot
         q_lower=_readonly(lower), q_upper=_readonly(upper), continuous=_readonly(continuous, bool),
         v_max=_readonly(limits["v_max"]), a_max=_readonly(limits["a_max"]),
         j_max=_readonly(limits["j_max"]),
-        limit_sources={k: v for k, v in limits.items() if k.endswith("_source")},
+        limit_sources=MappingProxyType({k: v for k, v in limits.items() if k.endswith("_source")}),
         capsules=tuple(capsules), capsule_set=capsule_set, capsule_source=set_spec["source"],
         tool=tool_spec, ee_frame=TCP_FRAME, frames=tuple(f.name for f in model.frames),
         pin_model=model, _pin_idx_q=_readonly(idx_q, int), _capsule_joint=_readonly(cap_joint, int),
