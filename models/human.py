@@ -262,7 +262,10 @@ def _merge_radii(radii: Mapping[str, float] | None) -> dict[str, float]:
         if part not in merged:
             raise ValidationError(f"unknown human part '{part}' in radii; parts: {', '.join(PART_NAMES)}",
                                   field=f"radii.{part}", value=part, allowed=", ".join(PART_NAMES))
-        r = float(r)
+        try:
+            r = float(r)
+        except (TypeError, ValueError):
+            r = float("nan")
         if not (np.isfinite(r) and r >= 0.0):
             raise ValidationError(f"radius of '{part}' must be finite and >= 0, got {r}",
                                   field=f"radii.{part}", value=r, allowed=">= 0")

@@ -186,6 +186,7 @@ def test_load_human_file(tmp_path):
     ('{"layout": "coco_17", "keypoints": {}, "colour": 1}', "unknown keys"),
     ('{"layout": "coco_99", "keypoints": {}}', "unknown keypoint layout"),
     ('{"layout": "coco_17", "keypoints": {"nose": [1, "a", 2]}}', "keypoint 'nose' must be"),
+    ('{"layout": "coco_17", "keypoints": {}, "radii": {"torso": "big"}}', "radius of 'torso'"),
 ])
 def test_malformed_human_files_name_the_file_and_the_problem(tmp_path, content, message):
     f = tmp_path / "bad.json"
