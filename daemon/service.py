@@ -256,10 +256,14 @@ def run_daemon(profile: RobotProfile, *, allow_non_rt: bool,
     bridge = Bridge.create(None, model.nq)
     rt = session = service = None
     try:
+        link = RtLink(bridge, profile.rt.period)
         rt = start_rt_process(profile, bridge.name, allow_non_rt=allow_non_rt)
         session = open_session(profile.zenoh, listen=listen, connect=connect)
-        service = DaemonService(profile, model, RtLink(bridge, profile.rt.period), rt,
-                                session, Notifier(), ready_timeout_s=ready_timeout_s)
+        # Opening the session can take a while on a busy machine: beat now, so the rt
+        # loop does not count that time against its heartbeat timeout.
+        link.heartbeat(time.monotonic(), os.getpid())
+        service = DaemonService(profile, model, link, rt, session, Notifier(),
+                                ready_timeout_s=ready_timeout_s)
         return uvloop.run(service.run())
     finally:
         if rt is not None and rt.is_alive():
