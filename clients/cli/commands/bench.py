@@ -37,11 +37,10 @@ def run(args: argparse.Namespace) -> int:
             f"unknown benchmark '{args.name}'; available: {', '.join(available())}",
             field="name", value=args.name)
     module = importlib.import_module(f"{_bench_pkg.__name__}.{args.name}")
-    rest = [a for a in args.rest if a != "--"]
+    # argparse hands everything after NAME to the benchmark, --json included
+    rest = [a for a in args.rest if a not in ("--", "--json")]
+    args.json = args.json or "--json" in args.rest
     result = module.run(rest, progress=None if args.json else sys.stderr)
     result = {"benchmark": args.name, "machine": machine_info(), **result}
-    if args.json:
-        print(json.dumps(result, indent=2))
-    else:
-        print(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2))
     return 0
