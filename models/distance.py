@@ -238,9 +238,10 @@ class _CoalScene:
     robot x human pair registered in a Pinocchio ``GeometryModel``.
 
     ``pinocchio.computeDistances`` then runs all pairs in C++ in one call (Coal's
-    capsule-capsule distance). Human capsules sit on the universe joint; they are
-    re-synchronised only when a different ``HumanCapsules`` object arrives (they are
-    immutable, so identity is enough), which happens at the perception rate.
+    capsule-capsule distance). Human capsules sit on the universe joint. They are
+    re-synchronised only when the human's capsules differ from the last ones (same
+    object, or equal segments and radii: nothing to do), with the placements computed
+    for all capsules at once and written into the live Coal objects.
     """
 
     def __init__(self, data: RobotData, capacity: int) -> None:
@@ -261,23 +262,35 @@ class _CoalScene:
                 gm.addCollisionPair(pin.CollisionPair(k, self.n_robot + j))
         self.geometry_model = gm
         self.geometry_data = pin.GeometryData(gm)
-        self.human: HumanCapsules | None = None
+        # References into the model's own objects: writing them moves the capsules.
+        self._objects = [gm.geometryObjects[self.n_robot + j] for j in range(capacity)]
+        self._geometries = [obj.geometry for obj in self._objects]
+        self._human = None
+        self._segments = np.zeros((0, 2, 3))
+        self._radii = np.zeros(0)
         self.count = 0
 
-    def sync(self, human: HumanCapsules) -> None:
-        if human is self.human:
+    def sync(self, human) -> None:
+        if human is self._human:
             return
-        objects = self.geometry_model.geometryObjects
-        for j, (seg, radius) in enumerate(zip(human.segments, human.radii.tolist(), strict=True)):
-            obj = objects[self.n_robot + j]
-            length, placement = _axis_placement(seg)
-            geometry = obj.geometry
+        segments, radii = human.segments, human.radii
+        m = segments.shape[0]
+        if m == self.count and np.array_equal(segments, self._segments) and np.array_equal(radii, self._radii):
+            self._human = human
+            return
+        lengths, rotations, centres = _axis_frames(segments)
+        for obj, geometry, rot, centre, radius, half in zip(
+                self._objects, self._geometries, rotations, centres, radii.tolist(),
+                (0.5 * lengths).tolist()):
+            placement = obj.placement
+            placement.rotation = rot
+            placement.translation = centre
             geometry.radius = radius
-            geometry.halfLength = 0.5 * length
-            obj.placement = placement
-        if self.human is None or len(self.human) != len(human):
-            self._activate(len(human))
-        self.human = human
+            geometry.halfLength = half
+        if m != self.count:
+            self._activate(m)
+        self._segments, self._radii = segments.copy(), radii.copy()
+        self._human = human
 
     def _activate(self, count: int) -> None:
         gd = self.geometry_data
@@ -300,10 +313,11 @@ class _CoalScene:
         return k, j
 
 
-def _scene(data: RobotData, human: HumanCapsules) -> _CoalScene:
+def _scene(data: RobotData, human) -> _CoalScene:
     scene = data.distance_scratch
-    if scene is None or len(human) > scene.capacity:
-        scene = _CoalScene(data, capacity=max(16, len(human)))
+    m = human.segments.shape[0]
+    if scene is None or m > scene.capacity:
+        scene = _CoalScene(data, capacity=max(16, m))
         data.distance_scratch = scene
     scene.sync(human)
     return scene
@@ -312,12 +326,15 @@ def _scene(data: RobotData, human: HumanCapsules) -> _CoalScene:
 def robot_human_distance(data: RobotData, human: HumanCapsules, k: int = 1) -> DistanceResult:
     """d(q, E) for the configuration of the last ``data.update`` and the given human.
 
+    ``human`` needs only ``segments`` (M, 2, 3) and ``radii`` (M,) (a ``HumanCapsules``
+    or any read-only view with those two arrays).
+
     Returns the minimum surface distance and the ``k`` closest pairs with witness
     points, unit normal and gradient n^T J(p_robot) w.r.t. q. ``distances`` (every
     pair) is filled when k > 1 (reading all pairs back costs more than the query).
     """
     n_robot = len(data.capsule_radii)
-    if len(human) == 0:
+    if human.segments.shape[0] == 0:
         return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((n_robot, 0)))
     scene = _scene(data, human)
     robot = data.robot
@@ -337,7 +354,7 @@ def robot_human_distance_numpy(data: RobotData, human: HumanCapsules, k: int = 1
 
     The reference the tests compare Coal with and the benchmark times against it.
     """
-    if len(human) == 0:
+    if human.segments.shape[0] == 0:
         return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((len(data.capsule_radii), 0)))
     distances, _, _ = capsule_distances(data.capsule_segments, data.capsule_radii, human.segments, human.radii)
     pairs = tuple(_witness(data, i, human, j) for i, j in _k_smallest(distances, k))
@@ -353,32 +370,27 @@ def _k_smallest(distances: np.ndarray, k: int) -> list[tuple[int, int]]:
     return [divmod(int(i), m) for i in top[np.argsort(flat[top], kind="stable")]]
 
 
-def _axis_placement(seg: np.ndarray):
-    """(length, SE3) of a segment as Coal places a capsule: centre at the midpoint,
-    local z along p0 -> p1 (any rotation about z)."""
-    axis = seg[1] - seg[0]
-    length = float(np.sqrt(axis @ axis))
-    if length <= 1e-12:
-        return 0.0, pin.SE3(np.eye(3), 0.5 * (seg[0] + seg[1]))
-    zx, zy, zz = (axis / length).tolist()
-    # x = normalise(helper x z) with helper = e_x (or e_y when z is near e_x); y = z x x
-    if abs(zx) < 0.9:
-        xx, xy, xz = 0.0, -zz, zy
-    else:
-        xx, xy, xz = zz, 0.0, -zx
-    n = (xx * xx + xy * xy + xz * xz) ** 0.5
-    xx, xy, xz = xx / n, xy / n, xz / n
-    rot = np.array([[xx, zy * xz - zz * xy, zx],
-                    [xy, zz * xx - zx * xz, zy],
-                    [xz, zx * xy - zy * xx, zz]])
-    return length, pin.SE3(rot, 0.5 * (seg[0] + seg[1]))
+def _axis_frames(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """How Coal places a capsule on each of the segments (M, 2, 3): lengths (M,),
+    rotations (M, 3, 3) whose z runs p0 -> p1 (any turn about z), midpoints (M, 3)."""
+    axis = segments[:, 1] - segments[:, 0]
+    lengths = np.sqrt(np.einsum("mi,mi->m", axis, axis))
+    point = lengths <= 1e-12
+    z = np.where(point[:, None], [0.0, 0.0, 1.0], axis / np.where(point, 1.0, lengths)[:, None])
+    # x = helper x z, helper e_x (or e_y where z is near e_x); y = z x x
+    near_x = np.abs(z[:, 0]) >= 0.9
+    zero = np.zeros(len(z))
+    x = np.where(near_x[:, None], np.stack([z[:, 2], zero, -z[:, 0]], 1), np.stack([zero, -z[:, 2], z[:, 1]], 1))
+    x /= np.sqrt(np.einsum("mi,mi->m", x, x))[:, None]
+    y = np.cross(z, x)
+    return np.where(point, 0.0, lengths), np.stack([x, y, z], axis=2), 0.5 * (segments[:, 0] + segments[:, 1])
 
 
 def _coal_capsule(seg: np.ndarray, radius: float):
     import coal
-    length, placement = _axis_placement(seg)
+    lengths, rotations, centres = _axis_frames(np.asarray(seg, dtype=float)[None])
     # coal.Capsule(radius, lz): axis along local z from -lz/2 to +lz/2.
-    return coal.Capsule(float(radius), length), placement
+    return coal.Capsule(float(radius), float(lengths[0])), pin.SE3(rotations[0], centres[0])
 
 
 def _coal_pose(seg: np.ndarray, radius: float):

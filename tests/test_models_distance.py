@@ -225,3 +225,25 @@ def test_changing_human_size_resyncs_the_scene(human):
             pytest.approx(robot_human_distance_numpy(data, person).min_distance, abs=1e-12)
     empty = human.subset([])
     assert robot_human_distance(data, empty).min_distance == float("inf")
+
+
+class _View:
+    """Only segments and radii, as the control pipeline passes its predicted human."""
+
+    def __init__(self, segments, radii):
+        self.segments, self.radii = segments, radii
+
+
+def test_any_view_with_segments_and_radii_works_and_in_place_changes_are_seen(human):
+    robot = load_robot(ROBOT_IDS[0])
+    data = robot.make_data()
+    data.update(np.zeros(6))
+    segments, radii = human.segments.copy(), human.radii.copy()
+    rng = np.random.default_rng(13)
+    for _ in range(20):
+        segments += rng.uniform(-0.05, 0.05, 3)                  # the same arrays, moved in place
+        radii[:] = human.radii + rng.uniform(0, 0.05)
+        res = robot_human_distance(data, _View(segments, radii), k=2)
+        ref = robot_human_distance_numpy(data, HumanCapsules(human.names, segments, radii), k=2)
+        assert res.min_distance == pytest.approx(ref.min_distance, abs=1e-12)
+        assert np.allclose(res.distances, ref.distances, atol=1e-9)
