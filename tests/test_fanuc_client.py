@@ -249,3 +249,10 @@ def test_command_bounds_sit_inside_own_and_table_limits(client):
     assert np.all(bounds <= client.own_limits_rad + 1e-12)
     table = np.deg2rad(client.tables.lowest_up_to(2000.0, 1.0)) * client.config.table_fraction
     assert np.all(bounds <= table + 1e-12) and np.all(bounds > 0)
+
+
+def test_a_silent_robot_is_an_error(client, robot):
+    assert client.read(0.0, 0.008) is Result.OK
+    time.sleep(client.config.status_timeout_s * 1.5)
+    assert client.read(0.0, 0.008) is Result.ERROR
+    assert "no status from the robot" in client.fault_text

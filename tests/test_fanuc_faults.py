@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fanuc_support import RuckigStreamer, bring_up, emulator, stream  # noqa: F401 (fixture)
+from fanuc_support import RuckigStreamer, emulator, stream  # noqa: F401 (fixture)
 from handover.adapters.fanuc import codec
 from handover.adapters.fanuc.client import StreamMotionClient
 

@@ -145,6 +145,8 @@ class StreamMotionClient:
         self.last_result = CommandResult(Outcome.NOT_ACTIVE)
         self.last_reply_latency_s = float("nan")
         self.stop_requested = False
+        self.fault_text = ""
+        self._raw_joints_deg = np.zeros(config.axes)
         self.target_rad: np.ndarray | None = None
         self.digital_output: DigitalWrite | None = None
         self._answered = 0                 # newest seq a command was sent for
@@ -424,13 +426,25 @@ class StreamMotionClient:
         return self.answer(self.last_command_rad)
 
     def read(self, t: float, period: float) -> Result:
-        """ros2_control ``read``: take in statuses; ERROR on an alarm, DEACTIVATE at session end."""
+        """ros2_control ``read``: take in statuses. ERROR on an alarm (SYSRDY cleared) or
+        when no status came for ``status_timeout_s``; DEACTIVATE when the program left
+        IBGN (READY cleared). ``fault_text`` says which."""
         status = self.poll()
-        if status is None or self.state is not LifecycleState.ACTIVE:
+        if self.state is not LifecycleState.ACTIVE:
+            return Result.OK
+        if status is None:
+            assert self.latest is not None
+            silent = self.clock() - self.latest.received_at
+            if silent > self.config.status_timeout_s:
+                self.fault_text = (f"no status from the robot for {silent * 1000:.0f} ms "
+                                   f"(status_timeout_s = {self.config.status_timeout_s})")
+                return Result.ERROR
             return Result.OK
         if not status.sysrdy:
+            self.fault_text = f"robot cleared SYSRDY at seq {status.seq} (alarm or E-stop)"
             return Result.ERROR
         if not status.ready:
+            self.fault_text = f"robot left IBGN (READY cleared) at seq {status.seq}"
             return Result.DEACTIVATE
         return Result.OK
 

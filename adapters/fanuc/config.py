@@ -23,6 +23,8 @@ from handover.errors import ConfigError
 __all__ = ["FanucConfig", "EmulatorConfig", "load_fanuc_config", "UNDERFLOW_MODES"]
 
 UNDERFLOW_MODES = ("alarm", "coast")
+MAX_PAYLOAD_KG = 7.0
+"""LR Mate 200iD/7L rated payload."""
 
 _SIX_ZEROS = [0.0] * 6
 
@@ -41,6 +43,26 @@ class EmulatorConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_f
     coast_cycles: int = 10
     payload_kg: float = 1.0
     ibgn_delay_cycles: int = 3
+
+    def validate(self, path: str | None = None, prefix: str = "") -> EmulatorConfig:
+        """Raise ConfigError naming the first field outside its range; return self."""
+        def bad(field: str, value: object, allowed: str) -> ConfigError:
+            return ConfigError(f"{value!r} is outside {allowed}", path=path,
+                               field=prefix + field)
+
+        if self.underflow not in UNDERFLOW_MODES:
+            raise bad("underflow", self.underflow, str(UNDERFLOW_MODES))
+        if not 1 <= self.buffer_cycles <= 10:
+            raise bad("buffer_cycles", self.buffer_cycles, "1..10 ($PKT_STACK)")
+        if not (math.isfinite(self.servo_lag_ms) and 0 <= self.servo_lag_ms <= 500):
+            raise bad("servo_lag_ms", self.servo_lag_ms, "[0, 500] ms")
+        if not 1 <= self.coast_cycles <= 100:
+            raise bad("coast_cycles", self.coast_cycles, "1..100")
+        if not (math.isfinite(self.payload_kg) and 0 <= self.payload_kg <= MAX_PAYLOAD_KG):
+            raise bad("payload_kg", self.payload_kg, f"[0, {MAX_PAYLOAD_KG}] kg")
+        if not 0 <= self.ibgn_delay_cycles <= 1000:
+            raise bad("ibgn_delay_cycles", self.ibgn_delay_cycles, "0..1000")
+        return self
 
 
 class FanucConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -64,7 +86,7 @@ class FanucConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     table_fraction: float = 0.9
     # The flange-speed estimate is multiplied by this before the table look-up.
     speed_margin: float = 1.25
-    max_payload_kg: float = 7.0
+    max_payload_kg: float = MAX_PAYLOAD_KG
     # Payload the client checks the tables at (the max payload is always safe).
     check_payload_kg: float = 7.0
     tool_mass_kg: float = 0.0
@@ -80,6 +102,8 @@ class FanucConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
     threshold_retries: int = 3
     ready_timeout_s: float = 2.0
     stop_timeout_s: float = 2.0
+    # A silent robot for this long is a fault (read() returns ERROR).
+    status_timeout_s: float = 0.1
     emulator: EmulatorConfig = msgspec.field(default_factory=EmulatorConfig)
 
     @property
@@ -129,6 +153,10 @@ class FanucConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
             raise bad("tool_mass_kg", self.tool_mass_kg, f"[0, {self.max_payload_kg}]")
         if len(self.tool_tcp_m) != 3:
             raise bad("tool_tcp_m", self.tool_tcp_m, "3 numbers (m, flange frame)")
+        if not (math.isfinite(self.status_timeout_s)
+                and 2 * self.period_s <= self.status_timeout_s <= 5.0):
+            raise bad("status_timeout_s", self.status_timeout_s,
+                      f"[{2 * self.period_s}, 5.0] s (at least two periods)")
         for name in ("threshold_timeout_s", "ready_timeout_s", "stop_timeout_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and 0 < v <= 60):
@@ -138,19 +166,7 @@ class FanucConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fiel
         for name in ("read_io_index", "gripper_io_index"):
             if not 0 <= getattr(self, name) <= 65535:
                 raise bad(name, getattr(self, name), "0..65535")
-        e = self.emulator
-        if e.underflow not in UNDERFLOW_MODES:
-            raise bad("emulator.underflow", e.underflow, str(UNDERFLOW_MODES))
-        if not 1 <= e.buffer_cycles <= 10:
-            raise bad("emulator.buffer_cycles", e.buffer_cycles, "1..10 ($PKT_STACK)")
-        if not 0 <= e.servo_lag_ms <= 500:
-            raise bad("emulator.servo_lag_ms", e.servo_lag_ms, "[0, 500] ms")
-        if not 1 <= e.coast_cycles <= 100:
-            raise bad("emulator.coast_cycles", e.coast_cycles, "1..100")
-        if not 0 <= e.payload_kg <= self.max_payload_kg:
-            raise bad("emulator.payload_kg", e.payload_kg, f"[0, {self.max_payload_kg}]")
-        if not 0 <= e.ibgn_delay_cycles <= 1000:
-            raise bad("emulator.ibgn_delay_cycles", e.ibgn_delay_cycles, "0..1000")
+        self.emulator.validate(path, prefix="fanuc.emulator.")
         return self
 
 

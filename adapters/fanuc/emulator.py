@@ -61,10 +61,11 @@ import numpy as np
 
 from handover.adapters.fanuc import codec
 from handover.adapters.fanuc.codec import LimitKind, PacketType, RobotStatusB, StatusBit
-from handover.adapters.fanuc.config import UNDERFLOW_MODES, EmulatorConfig, load_fanuc_config
+from handover.adapters.fanuc.config import (MAX_PAYLOAD_KG, UNDERFLOW_MODES, EmulatorConfig,
+                                            load_fanuc_config)
 from handover.adapters.fanuc.limits import (LimitTables, MotionHistory, flange_pose,
                                             lrmate_assumed_tables)
-from handover.errors import ValidationError
+from handover.errors import ConfigError, ValidationError
 from handover.models.fanuc_coupling import fanuc_to_urdf
 
 __all__ = ["add_arguments", "main", "ControllerEmulator", "EmulatorOptions", "Faults",
@@ -609,7 +610,7 @@ class ControllerEmulator:
 
     def _execute(self, s: _Session, q: np.ndarray) -> None:
         limits = self.o.tables.at(self.history.speed_mm_s(q),
-                                  self.o.emulator.payload_kg / 7.0)[:, :6]
+                                  self.o.emulator.payload_kg / MAX_PAYLOAD_KG)[:, :6]
         violation = self.history.check(q, limits)
         if violation is not None:
             if s.gen_b:
@@ -764,12 +765,10 @@ def options_from_args(args: argparse.Namespace) -> EmulatorOptions:
                                                 "ibgn_delay_cycles")
                  if getattr(args, k) is not None}
     emulator = msgspec.structs.replace(emulator, **overrides)
-    if not 1 <= emulator.buffer_cycles <= _PKT_STACK:
-        raise ValidationError(f"--buffer-cycles {emulator.buffer_cycles} is outside 1..{_PKT_STACK}",
-                              field="buffer_cycles", value=emulator.buffer_cycles)
-    if not 0 <= emulator.payload_kg <= 7.0:
-        raise ValidationError(f"--payload-kg {emulator.payload_kg} is outside [0, 7]",
-                              field="payload_kg", value=emulator.payload_kg)
+    try:
+        emulator.validate()
+    except ConfigError as exc:
+        raise ValidationError(f"--{exc.field.replace('_', '-')}: {exc}", field=exc.field) from exc
     faults = dict(drop=args.drop, duplicate=args.duplicate, reorder=args.reorder,
                   delay_prob=args.delay_prob, delay_s=args.delay_ms / 1000.0)
     return EmulatorOptions(host=args.address[0], port=args.address[1],
