@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fanuc_support import RuckigStreamer, emulator, stream  # noqa: F401 (fixture)
+from fanuc_support import RuckigStreamer, bring_up, emulator, stream  # noqa: F401 (fixture)
 from handover.adapters.fanuc import codec
 from handover.adapters.fanuc.client import StreamMotionClient
+from handover.rt_loop.pipeline import Result
 
 pytestmark = pytest.mark.integration
 
@@ -98,3 +99,21 @@ def test_five_percent_loss_and_duplicates_without_alarm(emulator):
     assert client.counters.status_gaps > 0 and client.counters.stale_statuses > 0
     assert client.counters.catch_up_commands > 0 and client.counters.rejected_commands == 0
     assert report["counters"]["missed"] > 0 and report["counters"]["underflows"] == 0
+
+
+def test_sigusr1_estops_the_emulator_and_the_client_sees_the_fault(emulator):
+    emu = emulator()
+    client = bring_up(emu)
+    assert client.hold()
+    emu.proc.send_signal(signal.SIGUSR1)
+    outcome = None
+    for _ in range(100):
+        client.wait(0.1)
+        outcome = client.read(0.0, 0.008)
+        if outcome is Result.ERROR:
+            break
+        client.write(0.0, 0.008)
+    assert outcome is Result.ERROR and "SYSRDY" in client.fault_text
+    client.cleanup()
+    report = emu.finish()
+    assert [a["code"] for a in report["alarms"]] == ["SRVO-001"]
