@@ -140,7 +140,11 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
     parser.add_argument("--period-ms", type=int, choices=(4, 8), default=8)
     parser.add_argument("--mode", choices=("tick", "event"), default="tick",
                         help="1 kHz polling loop (rt loop) or wake on the socket")
+    # `handover bench stream --json` hands its --json on with the options: accept it here.
+    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.json:
+        progress = None
     period_s = args.period_ms / 1000.0
     with tempfile.TemporaryDirectory() as tmp:
         proc, address, report_path = _start_emulator(Path(tmp), args.period_ms)
