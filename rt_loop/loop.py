@@ -131,6 +131,7 @@ class RtLoop:
     def start(self) -> None:
         """Publish ACTIVE and a STARTED event; the first deadline is one period away."""
         now = self.clock.now()
+        self.supervisor.restart_heartbeat_timer(now)
         self.supervisor.emit(now, EventKind.STARTED,
                              self.realtime.summary() if self.realtime else "started")
         self.publish_lifecycle(Lifecycle.ACTIVE)

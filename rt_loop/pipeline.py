@@ -40,7 +40,8 @@ class TickInputs:
     """What the supervisor hands the pipeline each tick (preallocated, filled in place).
 
     ``human_segments[:human_n]`` / ``human_radii[:human_n]`` are the newest human capsules
-    in the robot base frame (metres); ``human_n`` is 0 when there are none. ``goal_active``
+    in the robot base frame (metres), captured at ``human_t_capture`` (monotonic s);
+    ``human_n`` is 0 when there are none. ``goal_active``
     is False when there is no goal to track; ``goal_new`` is True on the tick a new goal
     was accepted.
     """
@@ -56,6 +57,7 @@ class TickInputs:
         self.human_radii = np.zeros(max_human_capsules)
         self.human_n = 0
         self.human_new = False
+        self.human_t_capture = float("-inf")
 
 
 class TickOutputs:

@@ -5,9 +5,10 @@ Zenoh session. The child is a fresh interpreter (``python -m handover.rt_loop.pr
 not a fork: it inherits no threads, no event loop and no Zenoh runtime, and it never
 imports zenoh. The profile travels on the child's stdin as msgspec JSON.
 
-In the child: attach the bridge, build the pipeline for the profile's robot, activate
-the robot (lifecycle STARTING -> ACTIVE, which is the daemon's readiness signal), apply
-the real-time set-up with its policy, then tick until SIGTERM (robot to rest, FANUC
+In the child: attach the bridge, build the pipeline for the profile's robot and the loop,
+apply the real-time set-up with its policy (before the robot is up: from then on every
+robot packet must be answered in its cycle), activate the robot, and start ticking at
+once (lifecycle STARTING -> ACTIVE, which is the daemon's readiness signal); then tick until SIGTERM (robot to rest, FANUC
 last-data + Stop / Kortex Stop), a lost daemon heartbeat (the same), or a failure.
 Exit codes are ``LoopEnd`` values; 2 means start-up failed (see the events).
 """
@@ -134,16 +135,18 @@ def _run_child(profile, model, bridge: Bridge, allow_non_rt: bool) -> int:
         pipeline = make_pipeline(profile, model)
     except Exception as exc:  # a profile the adapter refuses: nothing was started
         return _fail(bridge, f"{type(exc).__name__}: {exc}")
+    loop = RtLoop(pipeline, bridge, profile.rt,
+                  MonotonicClock(spin_s=profile.rt.spin_us * 1e-6),
+                  q_lower=model.q_lower, q_upper=model.q_upper)
     try:
+        # Real-time first: once the robot is activated its packets must be answered
+        # every cycle, so nothing slow (mlockall, the GC's last collection) may come after.
+        loop.realtime = setup_realtime(profile.rt, allow_non_rt=allow_non_rt)
+        print(f"handover rt: {loop.realtime.summary()}", file=sys.stderr, flush=True)
         pipeline.activate()
-        report = setup_realtime(profile.rt, allow_non_rt=allow_non_rt)
     except Exception as exc:  # start-up: report why, leave the robot where it is
         pipeline.finish()
         return _fail(bridge, f"{type(exc).__name__}: {exc}")
-    print(f"handover rt: {report.summary()}", file=sys.stderr, flush=True)
-    loop = RtLoop(pipeline, bridge, profile.rt,
-                  MonotonicClock(spin_s=profile.rt.spin_us * 1e-6),
-                  q_lower=model.q_lower, q_upper=model.q_upper, realtime=report)
     if shutdown:
         loop.request_shutdown(shutdown[0])
     return int(loop.run())

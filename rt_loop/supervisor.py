@@ -73,6 +73,11 @@ class Supervisor:
                 + b.daemon_heartbeat.torn_reads)
 
     # -- inputs ------------------------------------------------------------------------
+    def restart_heartbeat_timer(self, now: float) -> None:
+        """Count the daemon's silence from ``now`` (the loop's start, after the robot's
+        bring-up, which may take seconds)."""
+        self._heartbeat_changed_at = now
+
     def request_shutdown(self, reason: str) -> None:
         if self.shutdown_reason is None:
             self.shutdown_reason = reason
@@ -184,6 +189,7 @@ class Supervisor:
                 inp.human_radii[:n] = rec["radii"][:n]
                 inp.human_n = n
                 inp.human_new = True
+                inp.human_t_capture = t_capture
                 self.human_t_capture = t_capture
         self.human_age_s = now - self.human_t_capture
 
@@ -234,7 +240,7 @@ class Supervisor:
 
     def observe(self, now: float, result: Result, out: TickOutputs) -> None:
         """Take the pipeline's verdict on the tick: faults, goal reached."""
-        if result == Result.ERROR and self.motion != Motion.FAULT:
+        if result == Result.ERROR and self.motion not in (Motion.FAULT, Motion.ESTOPPED):
             self.motion = Motion.FAULT
             self.inputs.goal_active = False
             self.emit(now, EventKind.FAULT, out.fault_text or "pipeline error",

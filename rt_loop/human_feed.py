@@ -1,0 +1,53 @@
+"""The human as the safety filters need it: newest capsules plus their velocity and acceleration.
+
+The supervisor hands over each accepted frame of human capsules (``TickInputs``); this
+feeds them to ``HumanMotionEstimator`` (the filtered velocity / acceleration of every
+capsule endpoint) and, each control step, fills the ``HumanState`` the control ticks read
+with the state extrapolated to that step's time. A change in the number of capsules
+(a person partly out of view) starts a new estimate; that allocates, once per change.
+"""
+
+from __future__ import annotations
+
+from handover.control.human_motion import HumanMotionEstimator
+from handover.control.pipeline import HumanState
+from handover.rt_loop.pipeline import TickInputs
+
+__all__ = ["HumanFeed"]
+
+
+class HumanFeed:
+    """``take(inputs, t_capture)`` on new frames, ``state_at(t)`` once per control step."""
+
+    def __init__(self, max_age_s: float) -> None:
+        self.max_age_s = max_age_s
+        self.state = HumanState(0, [])
+        self._estimator: HumanMotionEstimator | None = None
+        self.ignored_frames = 0
+
+    def take(self, inputs: TickInputs, t_capture: float) -> None:
+        """Add the frame in ``inputs`` (call when ``inputs.human_new``)."""
+        n = inputs.human_n
+        if n == 0:
+            self.state = HumanState(0, [])
+            self._estimator = None
+            return
+        est = self._estimator
+        if est is None or est.m != n or any(self.state.radii != inputs.human_radii[:n]):
+            self.state = HumanState(n, inputs.human_radii[:n])
+            est = self._estimator = HumanMotionEstimator(n, max_age=self.max_age_s)
+        if t_capture <= est.t_last:        # not newer than what we have: keep the estimate
+            self.ignored_frames += 1
+            return
+        est.update(t_capture, inputs.human_segments[:n])
+
+    def state_at(self, t: float) -> bool:
+        """Fill ``state`` for time ``t``; False (and an empty state) when there is no fresh
+        human: the supervisor then holds the robot anyway."""
+        est = self._estimator
+        s = self.state
+        if est is None:
+            return False
+        if not est.state_at(t, s.segments, s.velocity, s.acceleration):
+            return False
+        return True
