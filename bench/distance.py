@@ -90,8 +90,8 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
         data.update(q)
         return robot_human_distance_numpy(data, human, k=args.k)
 
-    # The human changes every query: a new (equal) HumanCapsules object forces a re-sync.
-    humans = [human.translated(np.zeros(3)) for _ in range(2)]
+    # The human moves every query (1 mm back and forth): a full re-sync of the Coal scene.
+    humans = [human.translated([0.001 * i, 0.0, 0.0]) for i in range(2)]
 
     def coal_query_new_human(q, _state=[0]):
         _state[0] ^= 1

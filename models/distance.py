@@ -372,18 +372,27 @@ def _k_smallest(distances: np.ndarray, k: int) -> list[tuple[int, int]]:
 
 def _axis_frames(segments: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """How Coal places a capsule on each of the segments (M, 2, 3): lengths (M,),
-    rotations (M, 3, 3) whose z runs p0 -> p1 (any turn about z), midpoints (M, 3)."""
+    rotations (M, 3, 3) taking local z onto the axis, midpoints (M, 3).
+
+    A capsule is symmetric about its midpoint and its axis, so the axis direction is
+    taken with z >= 0 and the rotation is the shortest one from e_z (Rodrigues, no
+    singularity for z >= 0): a dozen array operations for all capsules at once.
+    """
     axis = segments[:, 1] - segments[:, 0]
     lengths = np.sqrt(np.einsum("mi,mi->m", axis, axis))
-    point = lengths <= 1e-12
-    z = np.where(point[:, None], [0.0, 0.0, 1.0], axis / np.where(point, 1.0, lengths)[:, None])
-    # x = helper x z, helper e_x (or e_y where z is near e_x); y = z x x
-    near_x = np.abs(z[:, 0]) >= 0.9
-    zero = np.zeros(len(z))
-    x = np.where(near_x[:, None], np.stack([z[:, 2], zero, -z[:, 0]], 1), np.stack([zero, -z[:, 2], z[:, 1]], 1))
-    x /= np.sqrt(np.einsum("mi,mi->m", x, x))[:, None]
-    y = np.cross(z, x)
-    return np.where(point, 0.0, lengths), np.stack([x, y, z], axis=2), 0.5 * (segments[:, 0] + segments[:, 1])
+    safe = np.where(lengths > 1e-12, lengths, np.inf)          # point capsule: z = e_z
+    z = axis * (np.where(axis[:, 2] < 0.0, -1.0, 1.0) / safe)[:, None]
+    z[:, 2] = np.where(lengths > 1e-12, z[:, 2], 1.0)
+    zx, zy, zz = z[:, 0], z[:, 1], z[:, 2]
+    f = 1.0 / (1.0 + zz)
+    rot = np.empty((len(z), 3, 3))
+    rot[:, 0, 0] = 1.0 - zx * zx * f
+    rot[:, 0, 1] = rot[:, 1, 0] = -zx * zy * f
+    rot[:, 1, 1] = 1.0 - zy * zy * f
+    rot[:, 2, 0] = -zx
+    rot[:, 2, 1] = -zy
+    rot[:, :, 2] = z
+    return np.where(lengths > 1e-12, lengths, 0.0), rot, 0.5 * (segments[:, 0] + segments[:, 1])
 
 
 def _coal_capsule(seg: np.ndarray, radius: float):

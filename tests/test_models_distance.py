@@ -247,3 +247,18 @@ def test_any_view_with_segments_and_radii_works_and_in_place_changes_are_seen(hu
         ref = robot_human_distance_numpy(data, HumanCapsules(human.names, segments, radii), k=2)
         assert res.min_distance == pytest.approx(ref.min_distance, abs=1e-12)
         assert np.allclose(res.distances, ref.distances, atol=1e-9)
+
+
+def test_coal_placements_are_rotations_with_z_along_the_axis():
+    from handover.models.distance import _axis_frames
+    rng = np.random.default_rng(14)
+    segs = rng.normal(size=(60, 2, 3))
+    segs[3, 1] = segs[3, 0]                                   # a point
+    segs[5, 1] = segs[5, 0] + [0, 0, -1]                      # straight down
+    lengths, rot, centres = _axis_frames(segs)
+    assert lengths[3] == 0.0 and np.allclose(centres, segs.mean(axis=1))
+    for m in range(len(segs)):
+        assert np.allclose(rot[m].T @ rot[m], np.eye(3)) and np.linalg.det(rot[m]) == pytest.approx(1.0)
+        if lengths[m] > 0:
+            axis = (segs[m, 1] - segs[m, 0]) / lengths[m]
+            assert abs(rot[m][:, 2] @ axis) == pytest.approx(1.0)
