@@ -7,15 +7,18 @@ then u* = argmin |u - u_ref|_W^2 s.t. every L_i u <= S_i and the viable jerk box
 Infeasible: slack QP (minimal violation within the box). If that fails, or an input is
 not finite: protective stop (``BrakingProfile``: maximum-deceleration jerk within the bounds).
 
-Parameters (why not the lab's k1 = 0.1, k2 = 0.001): with k2 = 0.001 the jerk enters
-phi' with a gain of 0.001 |n^T J| ~ 1e-3 m, so cancelling a k1 d'' of only 1 m^2/s^3
-needs ~1000 rad/s^3 per joint, ten times the FANUC's bounds: the constraint is
-infeasible whenever it matters and the robot is not kept out of the margin. On the
-boundary phi = 0 the required jerk grows like |d'| (2 d + k1^2/k2) / k2, so k1^2/k2 must
-be small and k2 large enough for the bounds. ``JSSAParams()`` defaults (k1 = 0.6,
-k2 = 0.12, eta = 0.05) were chosen with the closed-loop suite in tests/test_control_sim.py:
-humans at 0.5-1.6 m/s from several directions keep the distance at or above the margin
-(docs/control.md has the numbers). The lab values stay available as ``JSSAParams.lab()``.
+Parameters (why not the lab's k1 = 0.1, k2 = 0.001): the jerk enters phi' only through
+k2 n^T J u, so with k2 = 0.001 and |n^T J| < 1 m/rad a whole FANUC jerk bound (47-290
+rad/s^3) moves phi' by < 0.3 m^2/s^2 while k1 d'' alone reaches several m^2/s^2 as soon as
+the arm brakes or the human accelerates: the constraint is infeasible exactly when it
+matters, and the index reacts only at d ~ sqrt(k1 |d'|), i.e. 0.4 m at 1.6 m/s, too late
+for a jerk-limited arm. The lab values stay available as ``JSSAParams.lab()`` and the
+closed-loop tests show them failing. ``JSSAParams()`` (k1 = 2.0 s, k2 = 0.6 s^2,
+eta = 0.5 m^2/s) react early (d ~ 1.8 m at 1.6 m/s closing speed), give the jerk a gain
+the bounds can use, and recover quickly from phi > 0 (pair switches, 30 Hz perception
+steps); they were chosen with the closed-loop suite (tests/test_control_sim.py): humans
+at 0.5/1.0/1.6 m/s from four directions keep the distance above the margin
+(docs/control.md has the numbers).
 """
 
 from __future__ import annotations
@@ -36,9 +39,9 @@ __all__ = ["SafetyResult", "JSSAParams", "JSSA", "SafetyInput", "SafetyOutput"]
 @dataclass(frozen=True)
 class JSSAParams:
     margin: float = 0.05          # d_m, surface distance (m); radii are in d already
-    k1: float = 0.6               # s
-    k2: float = 0.12              # s^2
-    eta: float = 0.05             # m^2/s
+    k1: float = 2.0               # s
+    k2: float = 0.6               # s^2
+    eta: float = 0.5              # m^2/s
     slack_weight: float = 1e4
     max_pairs: int = 3            # constraints in the QP (the pairs with the largest phi >= 0)
     candidates: int = 6           # closest pairs evaluated each tick
@@ -66,7 +69,7 @@ class JSSA(SafeSetFilter):
     """Jerk safe-set filter for the FANUC; ``step(inp, out) -> SafetyResult``."""
 
     def __init__(self, params: JSSAParams, limits: JointLimits, dt: float, weights=None) -> None:
-        super().__init__(limits, dt, params.max_pairs, params.slack_weight, weights)
+        super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights)
         self.params = params
         self._brake = BrakingProfile(limits, dt)
 

@@ -60,13 +60,16 @@ class SafeSetFilter:
     protective stop for the control it filters).
     """
 
+    min_gradient = 0.02   # m/rad: sum |n^T J| below which a pair counts as immovable
+
     def __init__(self, limits: JointLimits, dt: float, max_pairs: int, slack_weight: float,
-                 weights=None) -> None:
+                 margin: float, weights=None) -> None:
         n = limits.n
         self.n = n
         self.dt = float(dt)
         self.limits = limits
         self.max_constraints = int(max_pairs)
+        self.margin = float(margin)
         self.qp = SafetyProjection(n, max_pairs, weights=weights, slack_weight=slack_weight)
         self._L = np.zeros((max_pairs, n))
         self._S = np.zeros(max_pairs)
@@ -76,10 +79,20 @@ class SafeSetFilter:
         count = inp.pairs.count
         out.phi[:] = -np.inf
         out.phi[:count] = phi
-        active = phi >= 0.0
+        # A pair whose robot capsule the joints cannot move along the normal (the base,
+        # the shoulder for a radial approach) gives a row L ~ 0 that no control can
+        # satisfy; in the slack QP it would drive u to the box for nothing. Such pairs
+        # are left out of the projection and watched: inside the margin they stop the robot.
+        movable = np.abs(inp.pairs.nJ[:count]).sum(axis=1) >= self.min_gradient
+        if bool((~movable & (inp.pairs.distance[:count] < self.margin)).any()):
+            self._stop(inp, out)
+            out.active = 0
+            out.max_slack = 0.0
+            return SafetyResult.PROTECTIVE_STOP
+        active = (phi >= 0.0) & movable
         m = int(active.sum())
         if m > self.max_constraints:          # keep the most violated pairs
-            order = np.argsort(-phi)[:self.max_constraints]
+            order = np.argsort(-np.where(active, phi, -np.inf))[:self.max_constraints]
             active = np.zeros(count, dtype=bool)
             active[order] = True
             m = self.max_constraints

@@ -47,8 +47,9 @@ class LinearApproach:
         object.__setattr__(self, "radii", np.asarray(self.radii, float))
 
     def travelled(self, t: float) -> float:
+        """Path length covered at ``t``; negative before ``start_time`` (walking already)."""
         v, a, D = self.speed, self.deceleration, self.distance
-        t = max(0.0, t - self.start_time)
+        t = t - self.start_time
         brake = v * v / (2 * a)
         t_cruise = max(0.0, (D - brake) / v)
         if t <= t_cruise:
@@ -121,7 +122,8 @@ def simulate(tick, q0, goal, human: LinearApproach, duration: float, *,
     log_u = np.zeros((steps, n))
     log_slack = np.zeros(steps)
     frame_dt = 1.0 / human_rate_hz
-    next_frame = 0.0
+    # perception was already running before t = 0: the estimator starts warm
+    next_frame = -est.window * frame_dt
     for k in range(steps):
         t = k * dt
         if t >= goal_time:
@@ -176,3 +178,46 @@ def reaching_human(hand_tip, facing) -> tuple[np.ndarray, np.ndarray]:
         [mid + np.array([0, 0, 0.22]), mid + np.array([0, 0, 0.22])],
     ])
     return segs, np.array(HUMAN_RADII)
+
+
+APPROACH_DIRECTIONS = {            # walking direction of the person (robot base frame)
+    "front": (-1.0, 0.0, 0.0),
+    "front-left": (-1.0, -1.0, 0.0),
+    "left": (0.0, -1.0, 0.0),
+    "front-right": (-1.0, 1.0, 0.0),
+}
+
+# The arm sweeps joint 1 from -1.2 to +1.2 rad in front of itself; the person walks
+# 1.5 m and stops with the hand in the middle of the sweep, at the forearm's height,
+# just before the arm gets there: without a safety filter the arm hits the hand.
+_SWEEPS = {
+    "fanuc_lrmate200id7l": dict(q0=(-1.2, 0.3, -0.2, 0.0, -1.2, 0.0), hand=(0.66, 0.0, 0.55),
+                                t_pass=1.0, settle=3.0),
+    "kinova_gen3_7dof": dict(q0=(-1.2, 0.5, 0.0, 1.8, 0.0, 0.8, 0.0), hand=(0.50, 0.0, 0.25),
+                             t_pass=1.9, settle=3.0),
+}
+
+
+def sweep_scenario(robot_id: str, direction: str, speed: float) -> dict:
+    """The closed-loop test case: q0, goal, the walking person and the run length."""
+    spec = _SWEEPS[robot_id]
+    q0 = np.array(spec["q0"])
+    goal = q0.copy()
+    goal[0] = -q0[0]
+    segs, radii = reaching_human(spec["hand"], (-1.0, 0.0, 0.0))
+    walk = np.array(APPROACH_DIRECTIONS[direction])
+    probe = LinearApproach(segs, radii, walk, speed, distance=1.5)
+    arrival = probe.arrival_time()
+    lead = spec["t_pass"] - 0.2                 # the hand is there 0.2 s before the arm
+    human = LinearApproach(segs, radii, walk, speed, distance=1.5, start_time=max(0.0, lead - arrival))
+    goal_time = max(0.0, arrival - lead)
+    return dict(q0=q0, goal=goal, human=human, goal_time=goal_time,
+                duration=goal_time + spec["settle"])
+
+
+def run_sweep(tick, robot_id: str, direction: str, speed: float, *,
+              human_rate_hz: float = 30.0) -> SimLog:
+    """``sweep_scenario`` run closed-loop with ``tick`` (a FanucTick or KinovaTick)."""
+    sc = sweep_scenario(robot_id, direction, speed)
+    return simulate(tick, sc["q0"], sc["goal"], sc["human"], sc["duration"],
+                    human_rate_hz=human_rate_hz, goal_time=sc["goal_time"])

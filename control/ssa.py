@@ -6,10 +6,11 @@ then the same projection as JSSA with the viable acceleration box (``AccelBox``:
 acceleration, velocity and position limits) inside the QP, slack when infeasible and a
 protective stop (maximum deceleration, velocity to zero within a_max) when that fails.
 
-Defaults: k = 1.0 s, eta = 0.1 (algorithms.md section 1 start values, spark's simulation
-eta), margin 0.05 m. The Kinova runs at ~30 Hz, so the continuous-time condition is
-checked each 33 ms; the closed-loop tests show the distance held with these values at
-the Gen3's acceleration bounds (docs/control.md).
+Defaults: k = 1.5 s, eta = 0.5 m^2/s (spark's real-robot eta), margin 0.05 m. The
+algorithms.md start values (k = 1, eta = 0.1) let a 1.6 m/s human reach the margin
+(0.002 m worst case in the closed-loop suite): with the Gen3's 1 rad/s^2 on J1-J4 the
+arm needs the earlier reaction of a larger k, and eta = 0.5 recovers from the phi > 0
+steps that 30 Hz perception and pair switches cause. Worst cases in docs/control.md.
 """
 
 from __future__ import annotations
@@ -29,8 +30,8 @@ __all__ = ["SSAParams", "SSA"]
 @dataclass(frozen=True)
 class SSAParams:
     margin: float = 0.05
-    k: float = 1.0
-    eta: float = 0.1
+    k: float = 1.5
+    eta: float = 0.5
     slack_weight: float = 1e4
     max_pairs: int = 3            # constraints in the QP (the pairs with the largest phi >= 0)
     candidates: int = 6           # closest pairs evaluated each tick
@@ -56,7 +57,7 @@ class SSA(SafeSetFilter):
     """
 
     def __init__(self, params: SSAParams, limits: JointLimits, dt: float, weights=None) -> None:
-        super().__init__(limits, dt, params.max_pairs, params.slack_weight, weights)
+        super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights)
         self.params = params
 
     def step(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
