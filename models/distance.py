@@ -205,21 +205,24 @@ def _witness(data: RobotData, i: int, human: HumanCapsules, j: int) -> PairWitne
     s, t = _closest_parameters_scalar(ux * ux + uy * uy + uz * uz, ux * vx + uy * vy + uz * vz,
                                       vx * vx + vy * vy + vz * vz, ux * wx + uy * wy + uz * wz,
                                       vx * wx + vy * wy + vz * wz)
-    p_robot = np.array([p0x + s * ux, p0y + s * uy, p0z + s * uz])
-    p_human = np.array([q0x + t * vx, q0y + t * vy, q0z + t * vz])
-    diff = p_robot - p_human
-    distance = float(np.sqrt(diff @ diff)) - float(data.capsule_radii[i]) - float(human.radii[j])
-    normal = _unit_normal(diff, seg_r, seg_h)
-    return PairWitness(robot_capsule=i, human_capsule=j, distance=distance, p_robot=p_robot,
-                       p_human=p_human, normal=normal,
-                       gradient=normal @ data.point_jacobian(i, p_robot))
-
-
-def _unit_normal(diff: np.ndarray, seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
-    """Unit vector of ``diff`` (B witness toward A witness), with the rho -> 0 fallbacks."""
-    rho = float(np.sqrt(diff @ diff))
+    prx, pry, prz = p0x + s * ux, p0y + s * uy, p0z + s * uz
+    phx, phy, phz = q0x + t * vx, q0y + t * vy, q0z + t * vz
+    dx, dy, dz = prx - phx, pry - phy, prz - phz
+    rho = (dx * dx + dy * dy + dz * dz) ** 0.5
+    distance = rho - float(data.capsule_radii[i]) - float(human.radii[j])
     if rho > _TOUCHING:
-        return diff / rho
+        normal = np.array([dx / rho, dy / rho, dz / rho])
+    else:
+        normal = _touching_normal(seg_r, seg_h)
+    p_robot = np.array([prx, pry, prz])
+    return PairWitness(robot_capsule=i, human_capsule=j, distance=distance, p_robot=p_robot,
+                       p_human=np.array([phx, phy, phz]), normal=normal,
+                       gradient=data.point_gradient(i, p_robot, normal))
+
+
+def _touching_normal(seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:
+    """A unit normal for axes that touch (rho -> 0): from B's centre toward A's, else
+    normal to A's axis, else (two identical points) +z."""
     centres = seg_a.mean(axis=0) - seg_b.mean(axis=0)
     n = float(np.linalg.norm(centres))
     if n > _TOUCHING:

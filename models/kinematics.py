@@ -135,8 +135,8 @@ class RobotData:
         """(2, 3) world endpoints of one capsule (cheaper than all of ``capsule_segments``)."""
         if self._segments_fresh:
             return self._segments[capsule_index].copy()
-        placement = self._data.oMi[int(self.robot._capsule_joint[capsule_index])]
-        return self.robot._capsule_local[capsule_index] @ placement.rotation.T + placement.translation
+        h = self._data.oMi[int(self.robot._capsule_joint[capsule_index])].homogeneous
+        return self._local_h[capsule_index] @ h[:3].T
 
     # ------------------------------------------------------------------ frames
     def frame_pose(self, frame: str) -> tuple[np.ndarray, np.ndarray]:
@@ -170,6 +170,18 @@ class RobotData:
         j6 = pin.getJointJacobian(self._model, self._data, jid, _LWA)
         # v_point = v_origin + w x r  =>  J_point = J_v - [r]x J_w
         return j6[:3] - _skew(r) @ j6[3:]
+
+    def point_gradient(self, capsule_index: int | str, point_world, direction) -> np.ndarray:
+        """(nq,) direction^T J(point): the rate of the point's motion along ``direction``
+        per joint, i.e. the distance gradient n^T J for a unit normal n.
+
+        Same value as ``direction @ point_jacobian(...)`` with one (6,) x (6, nq) product:
+        n^T (J_v - [r]x J_w) = n^T J_v + (r x n)^T J_w.
+        """
+        jid, r = self._joint_and_offset(capsule_index, point_world)
+        j6 = pin.getJointJacobian(self._model, self._data, jid, _LWA)
+        n = np.asarray(direction, dtype=float)
+        return np.concatenate([n, _cross(r, n)]) @ j6
 
     def point_jdot_qdot(self, capsule_index: int | str, point_world) -> np.ndarray:
         """(3,) classical acceleration of that body-fixed point at ddq = 0 (= J-dot q-dot)."""

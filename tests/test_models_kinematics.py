@@ -148,6 +148,16 @@ def test_points_can_be_named_by_link_or_frame():
         data.point_jacobian("link_9", p)
 
 
+def test_point_gradient_is_direction_times_the_point_jacobian():
+    robot, data = _data(GEN3)
+    rng = np.random.default_rng(6)
+    for _ in range(10):
+        data.update(robot.random_q(rng))
+        k = int(rng.integers(len(robot.capsules)))
+        p, n = data.capsule_segments[k].mean(axis=0) + rng.normal(size=3) * 0.05, rng.normal(size=3)
+        assert np.allclose(data.point_gradient(k, p, n), n @ data.point_jacobian(k, p))
+
+
 def test_jdot_qdot_needs_the_velocity():
     _, data = _data(FANUC)
     with pytest.raises(ValidationError, match="update\\(q, dq\\)"):
