@@ -68,8 +68,8 @@ class PairWitness:
 @dataclass(frozen=True)
 class DistanceResult:
     """d(q, E): ``min_distance`` (m, negative = penetration), the ``k`` closest ``pairs``
-    (closest first) and, when k > 1, every pair's surface distance in ``distances``
-    (K robot x M human capsules; None for k = 1)."""
+    (closest first) and, when asked for (``all_pairs=True``), every pair's surface
+    distance in ``distances`` (K robot x M human capsules; otherwise None)."""
 
     min_distance: float
     pairs: tuple[PairWitness, ...]
@@ -326,29 +326,39 @@ def _scene(data: RobotData, human) -> _CoalScene:
     return scene
 
 
-def robot_human_distance(data: RobotData, human: HumanCapsules, k: int = 1) -> DistanceResult:
+def robot_human_distance(data: RobotData, human: HumanCapsules, k: int = 1,
+                         all_pairs: bool = False) -> DistanceResult:
     """d(q, E) for the configuration of the last ``data.update`` and the given human.
 
     ``human`` needs only ``segments`` (M, 2, 3) and ``radii`` (M,) (a ``HumanCapsules``
     or any read-only view with those two arrays).
 
     Returns the minimum surface distance and the ``k`` closest pairs with witness
-    points, unit normal and gradient n^T J(p_robot) w.r.t. q. ``distances`` (every
-    pair) is filled when k > 1 (reading all pairs back costs more than the query).
+    points, unit normal and gradient n^T J(p_robot) w.r.t. q. With ``all_pairs`` every
+    pair's distance is returned in ``distances`` too (reading all pairs back from Coal
+    costs more than the query itself, so it is opt-in).
     """
     n_robot = len(data.capsule_radii)
-    if human.segments.shape[0] == 0:
+    m = human.segments.shape[0]
+    if m == 0:
         return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((n_robot, 0)))
     scene = _scene(data, human)
-    robot = data.robot
-    pin.updateGeometryPlacements(robot.pin_model, data.pin_data, scene.geometry_model, scene.geometry_data)
-    best = pin.computeDistances(scene.geometry_model, scene.geometry_data)
-    if k <= 1:
-        chosen, distances = [scene.pair(best)], None
-    else:
-        distances = scene.all_distances()
-        chosen = _k_smallest(distances, k)
-    pairs = tuple(_witness(data, i, human, j) for i, j in chosen)
+    gm, gd = scene.geometry_model, scene.geometry_data
+    pin.updateGeometryPlacements(data.robot.pin_model, data.pin_data, gm, gd)
+    order = [pin.computeDistances(gm, gd)]
+    distances = scene.all_distances() if all_pairs else None
+    k = min(max(int(k), 1), n_robot * m)
+    if k > 1:
+        # The next closest pairs: switch off the pairs found so far and let Coal find the
+        # minimum of the rest again (k C++ passes are far cheaper than reading all pairs).
+        try:
+            while len(order) < k:
+                gd.deactivateCollisionPair(order[-1])
+                order.append(pin.computeDistances(gm, gd))
+        finally:
+            for index in order:
+                gd.activateCollisionPair(index)
+    pairs = tuple(_witness(data, i, human, j) for i, j in map(scene.pair, order))
     return DistanceResult(min_distance=pairs[0].distance, pairs=pairs, distances=distances)
 
 

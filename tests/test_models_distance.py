@@ -134,7 +134,7 @@ def test_coal_query_equals_numpy_and_per_pair_coal(robot_id, human):
     for n in range(60):
         data.update(robot.random_q(rng))
         person = human.translated(rng.uniform(-0.4, 0.2, 3))      # re-synced every query
-        res = robot_human_distance(data, person, k=4)
+        res = robot_human_distance(data, person, k=4, all_pairs=True)
         ref = robot_human_distance_numpy(data, person, k=4)
         assert res.distances.shape == (len(robot.capsules), len(person))
         assert np.allclose(res.distances, ref.distances, atol=1e-9)
@@ -151,13 +151,18 @@ def test_k_closest_pairs_are_sorted_and_consistent(human):
     robot = load_robot(ROBOT_IDS[0])
     data = robot.make_data()
     data.update(np.zeros(6))
-    res = robot_human_distance(data, human, k=5)
+    res = robot_human_distance(data, human, k=5, all_pairs=True)
     dists = [p.distance for p in res.pairs]
     assert dists == sorted(dists) and len(dists) == 5
     assert res.min_distance == dists[0] == pytest.approx(res.distances.min())
     assert np.sort(res.distances.ravel())[:5] == pytest.approx(dists)
     one = robot_human_distance(data, human)
     assert one.distances is None and one.closest.distance == pytest.approx(dists[0])
+    # the passes that found pairs 2..k leave every pair active for the next query
+    again = robot_human_distance(data, human, k=5)
+    assert [p.distance for p in again.pairs] == pytest.approx(dists)
+    many = robot_human_distance(data, human, k=10_000)
+    assert len(many.pairs) == len(robot.capsules) * len(human)
     for p in res.pairs:
         assert np.linalg.norm(p.normal) == pytest.approx(1.0)
         assert p.axis_distance - data.capsule_radii[p.robot_capsule] - human.radii[p.human_capsule] == \
@@ -243,10 +248,10 @@ def test_any_view_with_segments_and_radii_works_and_in_place_changes_are_seen(hu
     for _ in range(20):
         segments += rng.uniform(-0.05, 0.05, 3)                  # the same arrays, moved in place
         radii[:] = human.radii + rng.uniform(0, 0.05)
-        res = robot_human_distance(data, _View(segments, radii), k=2)
-        ref = robot_human_distance_numpy(data, HumanCapsules(human.names, segments, radii), k=2)
-        assert res.min_distance == pytest.approx(ref.min_distance, abs=1e-12)
-        assert np.allclose(res.distances, ref.distances, atol=1e-9)
+        res = robot_human_distance(data, _View(segments, radii), k=3)
+        ref = robot_human_distance_numpy(data, HumanCapsules(human.names, segments, radii), k=3)
+        assert res.distances is None
+        assert [p.distance for p in res.pairs] == pytest.approx([p.distance for p in ref.pairs], abs=1e-12)
 
 
 def test_coal_placements_are_rotations_with_z_along_the_axis():
