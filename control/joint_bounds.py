@@ -116,11 +116,13 @@ class JerkBox:
       q+ + peak_displacement(v+, a+) <= q_upper - position_pad (and the mirror).
     All are monotone in u: the velocity bound has a closed form, the position bound is
     found by bisection only for joints whose unrestricted bound fails (near a limit).
+    ``position_pad`` (1e-3 rad) absorbs the difference between the continuous braking
+    profile and its zero-order-hold version on the cycle grid (measured up to ~1e-4 rad).
     When even maximal braking cannot satisfy a bound (state already outside the viable
     set), the box collapses onto that braking jerk.
     """
 
-    def __init__(self, limits: JointLimits, dt: float, position_pad: float = 1e-4) -> None:
+    def __init__(self, limits: JointLimits, dt: float, position_pad: float = 1e-3) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ConfigError(f"dt = {dt} must be a finite period > 0 s", field="dt")
         self.limits = limits
@@ -212,7 +214,7 @@ class AccelBox:
     (and the mirror); every side has a closed form.
     """
 
-    def __init__(self, limits: JointLimits, dt: float, position_pad: float = 1e-4) -> None:
+    def __init__(self, limits: JointLimits, dt: float, position_pad: float = 1e-3) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ConfigError(f"dt = {dt} must be a finite period > 0 s", field="dt")
         self.limits = limits

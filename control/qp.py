@@ -115,7 +115,7 @@ class SafetyProjection:
         x, _, exitflag, _ = daqp.solve(self._H, self._f, Lm, bu, bl, sense)
         if exitflag != 1 or not np.isfinite(x).all():
             return False
-        u_out[:] = x
+        np.clip(x, lo, hi, out=u_out)      # only the solver's ~1e-9 tolerance on the box
         return True
 
     def _solve_slack(self, u_ref, Lm, Sm, m, lo, hi, u_out) -> bool:
@@ -134,6 +134,6 @@ class SafetyProjection:
         x, _, exitflag, _ = daqp.solve(H, f, A, bu, bl, sense)
         if exitflag != 1 or not np.isfinite(x).all():
             return False
-        u_out[:] = x[:n]
+        np.clip(x[:n], lo, hi, out=u_out)  # only the solver's ~1e-9 tolerance on the box
         self.last_slack[:m] = x[n:]
         return True

@@ -1,0 +1,52 @@
+"""Human capsule velocity/acceleration from 30 Hz frames; staleness."""
+
+import numpy as np
+import pytest
+
+from handover.control.human_motion import HumanMotionEstimator
+from handover.errors import ValidationError
+
+
+def _segments(t, v, a):
+    base = np.array([[[0.0, 0.0, 1.0], [0.0, 0.0, 0.5]], [[0.5, 0.2, 1.0], [0.8, 0.2, 1.0]]])
+    return base + (v * t + 0.5 * a * t * t)[None, None, :]
+
+
+def test_recovers_velocity_and_acceleration_of_a_smooth_motion():
+    v = np.array([1.2, -0.4, 0.1])
+    a = np.array([-2.0, 0.5, 0.0])
+    est = HumanMotionEstimator(2)
+    for k in range(10):
+        est.update(k / 30, _segments(k / 30, v, a))
+    t = 9 / 30
+    assert np.allclose(est.velocity, v + a * t, atol=1e-9)
+    assert np.allclose(est.acceleration, a, atol=1e-9)
+    seg, vel, acc = np.zeros((2, 2, 3)), np.zeros((2, 2, 3)), np.zeros((2, 2, 3))
+    assert est.state_at(t + 0.01, seg, vel, acc)
+    assert np.allclose(seg, _segments(t + 0.01, v, a), atol=1e-9)
+
+
+def test_noise_is_filtered_and_glitches_are_capped():
+    rng = np.random.default_rng(0)
+    est = HumanMotionEstimator(2)
+    v = np.array([0.5, 0.0, 0.0])
+    errors = []
+    for k in range(60):
+        est.update(k / 30, _segments(k / 30, v, np.zeros(3)) + rng.normal(scale=0.003, size=(2, 2, 3)))
+        if k > 10:
+            errors.append(np.abs(est.velocity - v).max())
+    assert np.median(errors) < 0.25          # 3 mm noise, 6-frame quadratic fit
+    est.update(61 / 30, _segments(61 / 30, v, np.zeros(3)) + 1.0)     # a 1 m tracking jump
+    assert np.linalg.norm(est.velocity, axis=2).max() <= est.max_speed + 1e-9
+
+
+def test_stale_and_bad_frames():
+    est = HumanMotionEstimator(2, max_age=0.2)
+    seg = np.zeros((2, 2, 3))
+    assert not est.state_at(0.0, seg, seg.copy(), seg.copy())
+    est.update(0.0, _segments(0.0, np.zeros(3), np.zeros(3)))
+    assert est.is_fresh(0.1) and not est.is_fresh(0.3)
+    with pytest.raises(ValidationError):
+        est.update(0.0, _segments(0.0, np.zeros(3), np.zeros(3)))     # not after the last
+    with pytest.raises(ValidationError):
+        est.update(0.1, np.full((2, 2, 3), np.nan))
