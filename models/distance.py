@@ -193,13 +193,24 @@ def _clamp01f(x: float) -> float:
 
 
 def _witness(data: RobotData, i: int, human: HumanCapsules, j: int) -> PairWitness:
-    """Closest points, normal and gradient of robot capsule i and human capsule j."""
-    seg_r = data.capsule_segment(i)
-    seg_h = human.segments[j]
-    # Plain-float arithmetic: for one pair it is ~5x cheaper than numpy calls.
-    (p0x, p0y, p0z), (p1x, p1y, p1z) = seg_r.tolist()
-    (q0x, q0y, q0z), (q1x, q1y, q1z) = seg_h.tolist()
-    ux, uy, uz = p1x - p0x, p1y - p0y, p1z - p0z
+    """Closest points, normal and gradient of robot capsule i and human capsule j.
+
+    Plain-float arithmetic throughout: for one pair it is several times cheaper than
+    numpy calls, and this runs k times per control tick. The result equals
+    ``segment_closest_points`` + ``data.point_gradient`` (a test checks it).
+    """
+    robot = data.robot
+    jid = int(robot._capsule_joint[i])
+    (r0, r1, r2) = data.pin_data.oMi[jid].homogeneous[:3].tolist()
+    (a0x, a0y, a0z), (a1x, a1y, a1z) = robot._capsule_local[i].tolist()
+    # capsule endpoints in the world: H_joint @ local
+    p0x = r0[0] * a0x + r0[1] * a0y + r0[2] * a0z + r0[3]
+    p0y = r1[0] * a0x + r1[1] * a0y + r1[2] * a0z + r1[3]
+    p0z = r2[0] * a0x + r2[1] * a0y + r2[2] * a0z + r2[3]
+    ux = r0[0] * (a1x - a0x) + r0[1] * (a1y - a0y) + r0[2] * (a1z - a0z)
+    uy = r1[0] * (a1x - a0x) + r1[1] * (a1y - a0y) + r1[2] * (a1z - a0z)
+    uz = r2[0] * (a1x - a0x) + r2[1] * (a1y - a0y) + r2[2] * (a1z - a0z)
+    (q0x, q0y, q0z), (q1x, q1y, q1z) = human.segments[j].tolist()
     vx, vy, vz = q1x - q0x, q1y - q0y, q1z - q0z
     wx, wy, wz = p0x - q0x, p0y - q0y, p0z - q0z
     s, t = _closest_parameters_scalar(ux * ux + uy * uy + uz * uz, ux * vx + uy * vy + uz * vz,
@@ -209,15 +220,19 @@ def _witness(data: RobotData, i: int, human: HumanCapsules, j: int) -> PairWitne
     phx, phy, phz = q0x + t * vx, q0y + t * vy, q0z + t * vz
     dx, dy, dz = prx - phx, pry - phy, prz - phz
     rho = (dx * dx + dy * dy + dz * dz) ** 0.5
-    distance = rho - float(data.capsule_radii[i]) - float(human.radii[j])
     if rho > _TOUCHING:
-        normal = np.array([dx / rho, dy / rho, dz / rho])
+        nx, ny, nz = dx / rho, dy / rho, dz / rho
     else:
-        normal = _touching_normal(seg_r, seg_h)
-    p_robot = np.array([prx, pry, prz])
-    return PairWitness(robot_capsule=i, human_capsule=j, distance=distance, p_robot=p_robot,
-                       p_human=np.array([phx, phy, phz]), normal=normal,
-                       gradient=data.point_gradient(i, p_robot, normal))
+        seg_r = np.array([[p0x, p0y, p0z], [p0x + ux, p0y + uy, p0z + uz]])
+        nx, ny, nz = _touching_normal(seg_r, human.segments[j]).tolist()
+    # gradient n^T J(p) = n^T J_v + (r x n)^T J_w, r = p - joint origin (point_gradient)
+    rx, ry, rz = prx - r0[3], pry - r1[3], prz - r2[3]
+    j6 = pin.getJointJacobian(robot.pin_model, data.pin_data, jid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+    weights = np.array([nx, ny, nz, ry * nz - rz * ny, rz * nx - rx * nz, rx * ny - ry * nx])
+    return PairWitness(robot_capsule=i, human_capsule=j,
+                       distance=rho - float(data.capsule_radii[i]) - float(human.radii[j]),
+                       p_robot=np.array([prx, pry, prz]), p_human=np.array([phx, phy, phz]),
+                       normal=np.array([nx, ny, nz]), gradient=weights @ j6)
 
 
 def _touching_normal(seg_a: np.ndarray, seg_b: np.ndarray) -> np.ndarray:

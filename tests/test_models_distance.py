@@ -267,3 +267,17 @@ def test_coal_placements_are_rotations_with_z_along_the_axis():
         if lengths[m] > 0:
             axis = (segs[m, 1] - segs[m, 0]) / lengths[m]
             assert abs(rot[m][:, 2] @ axis) == pytest.approx(1.0)
+
+
+def test_the_plain_float_witness_equals_the_array_formulas(human):
+    robot = load_robot(ROBOT_IDS[1])
+    data = robot.make_data()
+    rng = np.random.default_rng(15)
+    for _ in range(20):
+        data.update(robot.random_q(rng))
+        for p in robot_human_distance(data, human, k=3).pairs:
+            seg, hs = data.capsule_segments[p.robot_capsule], human.segments[p.human_capsule]
+            s, t = segment_closest_points(seg[0], seg[1], hs[0], hs[1])
+            assert np.allclose(p.p_robot, seg[0] + s * (seg[1] - seg[0]), atol=1e-12)
+            assert np.allclose(p.p_human, hs[0] + t * (hs[1] - hs[0]), atol=1e-12)
+            assert np.allclose(p.gradient, data.point_gradient(p.robot_capsule, p.p_robot, p.normal), atol=1e-12)
