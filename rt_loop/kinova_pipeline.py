@@ -62,6 +62,7 @@ class KinovaPipeline(Pipeline):
         self.human = HumanFeed(human_max_age_s)
         self.outputs = TickOutputs(self.nq)
         self._estopped = False
+        self._activated = False
         self._finished = False
         self._result = CycleResult.OK
         self._continuous = np.asarray(model.continuous, dtype=bool)
@@ -79,11 +80,13 @@ class KinovaPipeline(Pipeline):
     # -- lifecycle ---------------------------------------------------------------------
     def activate(self) -> None:
         self.path.activate()
+        self._activated = True
         self._publish()
 
     def finish(self) -> None:
-        """Stop (speeds persist otherwise) and close the backend; once."""
-        if not self._finished:
+        """Stop (speeds persist otherwise) and close the backend; once, and only if the
+        arm was ever activated."""
+        if self._activated and not self._finished:
             self._finished = True
             self.path.deactivate()
 

@@ -144,9 +144,13 @@ def _run_child(profile, model, bridge: Bridge, allow_non_rt: bool) -> int:
         loop.realtime = setup_realtime(profile.rt, allow_non_rt=allow_non_rt)
         print(f"handover rt: {loop.realtime.summary()}", file=sys.stderr, flush=True)
         pipeline.activate()
-    except Exception as exc:  # start-up: report why, leave the robot where it is
-        pipeline.finish()
-        return _fail(bridge, f"{type(exc).__name__}: {exc}")
+    except Exception as exc:  # start-up: report why, release whatever was brought up
+        text = f"{type(exc).__name__}: {exc}"
+        try:
+            pipeline.finish()
+        except Exception as finish_exc:  # the first cause is the one to report
+            text += f"; releasing the robot failed too: {finish_exc}"
+        return _fail(bridge, text)
     if shutdown:
         loop.request_shutdown(shutdown[0])
     return int(loop.run())
