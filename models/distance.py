@@ -4,9 +4,10 @@ All robot-capsule x human-capsule pairs are solved by Coal in one C++ call: the 
 and human capsules live in a Pinocchio ``GeometryModel`` and ``pinocchio.computeDistances``
 runs Coal's capsule-capsule distance over every pair and returns the closest. Why Coal:
 measured by ``handover bench distance``, which times both paths, the full query with one
-Coal call for all pairs takes about a third of the time of the vectorised numpy
-segment-segment code (median ~30-40 us vs ~110-150 us, FANUC 8 x 11 human capsules, 2-core
-VM), whose ~60 small-array operations each cost about a microsecond of numpy overhead. The numpy code
+Coal call for all pairs takes a fifth to a third of the time of the vectorised numpy
+segment-segment code (median ~20-30 us vs ~100-150 us, FANUC 8 x 11 human capsules,
+2-core VM), whose ~60 small-array operations each cost about a microsecond of numpy
+overhead; Coal called pair by pair from Python is slower still (~1 ms). The numpy code
 (``capsule_distances``, the classic clamped segment-segment closest points, Ericson /
 Sunday, as both lab codes use) stays as the independent reference the tests compare
 Coal against, and it computes the witness points of the chosen pairs, where our
