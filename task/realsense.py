@@ -145,57 +145,51 @@ def deproject_pinhole(intr: PinholeIntrinsics, uv: np.ndarray, z: np.ndarray) ->
 
 
 class RealSenseSource:
-    """Skeleton frames from a D435i (or a recording of one, ``bag``)."""
+    """Skeleton frames from a D435i; ``frames_from`` takes framesets from elsewhere (a
+    software device in the tests, a recording played by the caller)."""
 
     def __init__(self, model: PoseModel2D, transform: CameraTransform | None = None, *,
                  width: int = 640, height: int = 480, fps: int = 30, serial: str | None = None,
-                 bag: str | None = None, max_spread_m: float = 0.05) -> None:
+                 max_spread_m: float = 0.05) -> None:
         self.model = model
         self.transform = transform or CameraTransform()
         self.width, self.height, self.fps = width, height, fps
-        self.serial, self.bag = serial, bag
+        self.serial = serial
         self.max_spread_m = max_spread_m
 
-    def _start(self, rs):
+    def _framesets(self, rs) -> Iterator:
+        """Depth + colour framesets from the camera (``serial``, or the first one)."""
         pipeline, config = rs.pipeline(), rs.config()
-        if self.bag:
-            config.enable_device_from_file(self.bag, repeat_playback=False)
-        else:
-            if self.serial:
-                config.enable_device(self.serial)
-            config.enable_stream(rs.stream.depth, self.width, self.height, rs.format.z16,
-                                 self.fps)
-            config.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8,
-                                 self.fps)
+        if self.serial:
+            config.enable_device(self.serial)
+        config.enable_stream(rs.stream.depth, self.width, self.height, rs.format.z16, self.fps)
+        config.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
         try:
-            profile = pipeline.start(config)
+            pipeline.start(config)
         except RuntimeError as exc:
             raise ConfigError(f"cannot start the RealSense pipeline: {exc}") from None
-        if self.bag:
-            # Not real time: the playback waits for us instead of dropping frames. Pause
-            # first, or the frames played before the switch are lost.
-            playback = profile.get_device().as_playback()
-            playback.pause()
-            playback.set_real_time(False)
-            playback.resume()
-        return pipeline
-
-    def frames(self) -> Iterator[SkeletonFrame]:
-        rs = import_realsense()
-        pipeline = self._start(rs)
-        align = rs.align(rs.stream.color)
         try:
-            frame_id = 0
             while True:
                 ok, frameset = pipeline.try_wait_for_frames(2000)
                 if not ok:
-                    return
-                frame = self._skeleton(rs, align.process(frameset), frame_id)
-                if frame is not None:
-                    frame_id += 1
-                    yield frame
+                    raise ConfigError("the RealSense camera sent no frames for 2 s")
+                yield frameset
         finally:
             pipeline.stop()
+
+    def frames(self) -> Iterator[SkeletonFrame]:
+        rs = import_realsense()
+        yield from self.frames_from(rs, self._framesets(rs))
+
+    def frames_from(self, rs, framesets) -> Iterator[SkeletonFrame]:
+        """Skeleton frames from any source of librealsense framesets (depth + colour)."""
+        align = rs.align(rs.stream.color)
+        frame_id = 0
+        for frameset in framesets:
+            frame = self._skeleton(rs, align.process(frameset), frame_id)
+            if frame is not None:
+                frame_id += 1
+                yield frame
 
     def _skeleton(self, rs, frameset, frame_id: int) -> SkeletonFrame | None:
         depth, color = frameset.get_depth_frame(), frameset.get_color_frame()

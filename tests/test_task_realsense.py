@@ -1,5 +1,5 @@
-"""RealSense source: depth sampling, deprojection, and a recorded software device replayed
-through the real librealsense pipeline (align to colour, depth units, intrinsics)."""
+"""RealSense source: depth sampling, deprojection, and a software D435i whose framesets go
+through librealsense's syncer and align (depth units, intrinsics) to base-frame keypoints."""
 
 import numpy as np
 import pytest
@@ -68,65 +68,78 @@ def test_pinhole_deprojection_matches_librealsense():
     np.testing.assert_allclose(ours, theirs, atol=1e-6)
 
 
-def _record(path, frames=5):
-    """Write a D435i-like recording (z16 depth + rgb8 colour) from a software device."""
+class SoftwareD435i:
+    """A software-only D435i: z16 depth + rgb8 colour, same intrinsics, identity extrinsics;
+    ``framesets(n)`` injects n frame pairs and yields what librealsense's syncer makes of
+    them."""
+
+    def __init__(self):
+        rs = self.rs = import_realsense()
+        self.dev = rs.software_device()
+        self.sensors = (self.dev.add_sensor("Depth"), self.dev.add_sensor("Color"))
+        intr = rs.intrinsics()
+        intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy = W, H, 50.0, 52.0, 31.5, 23.5
+        intr.model, intr.coeffs = rs.distortion.none, [0.0] * 5
+        self.profiles = []
+        for sensor, stream, fmt, bpp, uid in ((self.sensors[0], rs.stream.depth, rs.format.z16, 2, 0),
+                                              (self.sensors[1], rs.stream.color, rs.format.rgb8, 3, 1)):
+            vs = rs.video_stream()
+            vs.type, vs.index, vs.uid, vs.width, vs.height = stream, 0, uid, W, H
+            vs.fps, vs.bpp, vs.fmt, vs.intrinsics = 30, bpp, fmt, intr
+            self.profiles.append(sensor.add_video_stream(vs))
+        self.sensors[0].add_read_only_option(rs.option.depth_units, 0.001)
+        identity = rs.extrinsics()
+        identity.rotation, identity.translation = [1, 0, 0, 0, 1, 0, 0, 0, 1], [0, 0, 0]
+        self.profiles[0].register_extrinsics_to(self.profiles[1], identity)
+
+    def framesets(self, n):
+        rs = self.rs
+        syncer = rs.syncer()
+        for sensor, profile in zip(self.sensors, self.profiles):
+            sensor.open(profile)
+            sensor.start(syncer)
+        depth = np.round(_depth_image() * 1000).astype(np.uint16)
+        color = np.zeros((H, W, 3), np.uint8)
+        try:
+            for i in range(n):
+                for sensor, profile, pixels, bpp in ((self.sensors[0], self.profiles[0], depth, 2),
+                                                     (self.sensors[1], self.profiles[1], color, 3)):
+                    f = rs.software_video_frame()
+                    f.pixels, f.bpp, f.stride = pixels, bpp, W * bpp
+                    f.timestamp, f.frame_number = i * 1000 / 30, i
+                    f.domain = rs.timestamp_domain.hardware_clock
+                    f.profile = profile.as_video_stream_profile()
+                    if bpp == 2:
+                        f.depth_units = 0.001
+                    sensor.on_video_frame(f)
+                yield syncer.wait_for_frames(1000)
+        finally:
+            for sensor in self.sensors:
+                sensor.stop()
+                sensor.close()
+
+
+def _check(frames, model, transform):
+    for f in frames:
+        assert f.layout == "body_25" and f.source == "realsense" and f.clock == "monotonic"
+        for i in (1, 4):
+            u, v = model.uv[i]
+            z = 1.2 + 0.002 * round(u)           # the window's median on the tilted plane
+            cam = deproject_pinhole(INTR, np.array([[u, v]]), np.array([z]))[0]
+            np.testing.assert_allclose(f.positions[i], transform.apply(cam), atol=2e-3)
+            assert f.confidence[i] == pytest.approx(model.conf[i])
+        assert not f.valid[7] and f.confidence[7] == 0.0     # depth edge rejected
+        assert not f.valid[0]                                # no depth
+        assert not f.valid[2]                                # not detected at all
+
+
+TRANSFORM = CameraTransform(R=[[0, 0, 1], [-1, 0, 0], [0, -1, 0]], t=[1.5, 0.0, 0.4])
+
+
+def test_camera_framesets_through_align_to_base_frame_keypoints():
     rs = import_realsense()
-    dev = rs.software_device()
-    depth_sensor, color_sensor = dev.add_sensor("Depth"), dev.add_sensor("Color")
-    intr = rs.intrinsics()
-    intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy = W, H, 50.0, 52.0, 31.5, 23.5
-    intr.model, intr.coeffs = rs.distortion.none, [0.0] * 5
-    profiles = []
-    for sensor, stream, fmt, bpp, uid in ((depth_sensor, rs.stream.depth, rs.format.z16, 2, 0),
-                                          (color_sensor, rs.stream.color, rs.format.rgb8, 3, 1)):
-        vs = rs.video_stream()
-        vs.type, vs.index, vs.uid, vs.width, vs.height = stream, 0, uid, W, H
-        vs.fps, vs.bpp, vs.fmt, vs.intrinsics = 30, bpp, fmt, intr
-        profiles.append(sensor.add_video_stream(vs))
-    depth_sensor.add_read_only_option(rs.option.depth_units, 0.001)
-    identity = rs.extrinsics()
-    identity.rotation, identity.translation = [1, 0, 0, 0, 1, 0, 0, 0, 1], [0, 0, 0]
-    profiles[0].register_extrinsics_to(profiles[1], identity)
-    recorder = rs.recorder(str(path), dev)
-    syncer = rs.syncer()
-    for sensor, profile in zip((depth_sensor, color_sensor), profiles):
-        sensor.open(profile)
-        sensor.start(syncer)
-    depth = np.round(_depth_image() * 1000).astype(np.uint16)
-    color = np.zeros((H, W, 3), np.uint8)
-    for i in range(frames):
-        for sensor, profile, pixels, bpp in ((depth_sensor, profiles[0], depth, 2),
-                                             (color_sensor, profiles[1], color, 3)):
-            f = rs.software_video_frame()
-            f.pixels, f.bpp, f.stride = pixels, bpp, W * bpp
-            f.timestamp, f.frame_number = i * 1000 / 30, i
-            f.domain = rs.timestamp_domain.hardware_clock
-            f.profile = profile.as_video_stream_profile()
-            if bpp == 2:
-                f.depth_units = 0.001
-            sensor.on_video_frame(f)
-        syncer.wait_for_frames(1000)
-    for sensor in (depth_sensor, color_sensor):
-        sensor.stop()
-        sensor.close()
-    del recorder
-
-
-def test_recorded_device_through_the_pipeline(tmp_path):
-    bag = tmp_path / "d435i.db3"
-    _record(bag)
-    transform = CameraTransform(R=[[0, 0, 1], [-1, 0, 0], [0, -1, 0]], t=[1.5, 0.0, 0.4])
     model = FixedPose()
-    frames = list(RealSenseSource(model, transform, bag=str(bag)).frames())
-    assert len(frames) == 5
-    f = frames[-1]
-    assert f.layout == "body_25" and f.source == "realsense" and f.clock == "monotonic"
-    for i in (1, 4):
-        u, v = model.uv[i]
-        z = 1.2 + 0.002 * round(u)           # the window's median on the tilted plane
-        cam = deproject_pinhole(INTR, np.array([[u, v]]), np.array([z]))[0]
-        np.testing.assert_allclose(f.positions[i], transform.apply(cam), atol=2e-3)
-        assert f.confidence[i] == pytest.approx(model.conf[i])
-    assert not f.valid[7] and f.confidence[7] == 0.0     # depth edge rejected
-    assert not f.valid[0]                                # no depth
-    assert not f.valid[2]                                # not detected at all
+    frames = list(RealSenseSource(model, TRANSFORM).frames_from(rs, SoftwareD435i().framesets(5)))
+    # the syncer hands the very first depth frame over alone (no colour yet): skipped
+    assert [f.frame_id for f in frames] == list(range(len(frames))) and len(frames) >= 4
+    _check(frames, model, TRANSFORM)

@@ -36,7 +36,6 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=30.0,
                         help="realsense: camera frame rate (Hz)")
     parser.add_argument("--serial", help="realsense: device serial number (default: first)")
-    parser.add_argument("--bag", help="realsense: play a recorded .db3/.bag instead of a camera")
     parser.add_argument("--pose-model", default="mediapipe",
                         help="realsense: 2D pose model (mediapipe)")
     parser.add_argument("--output", help="also write the frames to this JSON-lines file")
@@ -75,7 +74,7 @@ def _frames(args: argparse.Namespace):
         else replay.CameraTransform()
     model = realsense.load_pose_model(args.pose_model, args.layout)
     source = realsense.RealSenseSource(model, transform, fps=int(args.rate),
-                                       serial=args.serial, bag=args.bag)
+                                       serial=args.serial)
     return source.frames(), model.layout, None, True
 
 
