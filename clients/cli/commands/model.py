@@ -12,8 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 
-import numpy as np
-
 from handover.errors import ValidationError
 
 NAME = "model"
@@ -43,8 +41,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     dist.add_argument("--k", type=int, default=1, help="number of closest pairs (default: 1)")
 
 
-def parse_q(text: str) -> np.ndarray:
+def parse_q(text: str):
     """'0.1, -0.2, ...' -> array; a clear error for anything that is not a number."""
+    import numpy as np
     parts = [p.strip() for p in text.split(",")]
     try:
         return np.array([float(p) for p in parts])
@@ -76,6 +75,7 @@ def _info(args: argparse.Namespace) -> tuple[dict, str]:
 
 
 def _fk(args: argparse.Namespace) -> tuple[dict, str]:
+    import numpy as np
     robot = _load(args)
     q = robot.check_q(parse_q(args.q), what="q")
     frame = args.frame or robot.ee_frame
@@ -91,6 +91,8 @@ def _fk(args: argparse.Namespace) -> tuple[dict, str]:
 
 
 def _distance(args: argparse.Namespace) -> tuple[dict, str]:
+    import numpy as np
+
     from handover.models import load_human_file, robot_human_distance
     robot = _load(args)
     q = robot.check_q(parse_q(args.q), what="q")
