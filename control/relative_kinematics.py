@@ -43,12 +43,13 @@ class PairKinematics:
         self.distance = np.zeros(k)
 
 
-def _segment_parameter(point: np.ndarray, seg: np.ndarray) -> float:
-    axis = seg[1] - seg[0]
-    length2 = float(axis @ axis)
-    if length2 <= 1e-12:
-        return 0.0
-    return min(1.0, max(0.0, float((point - seg[0]) @ axis) / length2))
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (K, 3) arrays; np.cross costs ~10x more at this size."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 class RelativeKinematics:
@@ -70,6 +71,7 @@ class RelativeKinematics:
         self._va = np.zeros(self.model.nv)
         self._q_ahead = np.zeros(robot.nq)
         self._dq_ahead = np.zeros(robot.nq)
+
         if len(self._idx_q) != robot.nq or self.model.nv != robot.nq:
             raise ValueError("RelativeKinematics expects one 1-DoF joint per robot joint")
 
@@ -99,39 +101,56 @@ class RelativeKinematics:
             pin.forwardKinematics(model, self._ahead, self._to_pin(self._q_ahead), self._dq_ahead, ddq)
         count = min(len(dist.pairs), out.k)
         out.count = count
-        for i in range(count):
-            w = dist.pairs[i]
-            kr, kh = w.robot_capsule, w.human_capsule
-            jid = self._joint[kr]
-            p_r = w.p_robot
-            v_r, a_r = self._point_motion(self._now, jid, p_r)
-            th = _segment_parameter(w.p_human, human_segments[kh])
-            v_h = (1.0 - th) * human_vel[kh, 0] + th * human_vel[kh, 1]
-            a_h = (1.0 - th) * human_acc[kh, 0] + th * human_acc[kh, 1]
-            out.p[i] = p_r - w.p_human
-            out.v[i] = v_r - v_h
-            out.a[i] = a_r - a_h
-            if self.with_jerk:
-                p_ahead = self._point_on_link(self._ahead, jid, self._now, p_r)
-                _, a_ahead = self._point_motion(self._ahead, jid, p_ahead)
-                out.j_drift[i] = (a_ahead - a_r) / self.eps
-            out.radius_sum[i] = self._radii[kr] + human_radii[kh]
-            out.nJ[i] = w.gradient
-            out.robot_capsule[i] = kr
-            out.human_capsule[i] = kh
-            out.distance[i] = w.distance
+        if count == 0:
+            return
+        pairs = dist.pairs[:count]
+        kr = [w.robot_capsule for w in pairs]
+        kh = [w.human_capsule for w in pairs]
+        p_r = np.array([w.p_robot for w in pairs])
+        p_h = np.array([w.p_human for w in pairs])
+        joints = [self._joint[k] for k in kr]
+        points = list(p_r)
+        datas = [self._now] * count
+        if self.with_jerk:
+            # the same body-fixed points at the configuration eps later
+            points += [self._ahead.oMi[j].act(self._now.oMi[j].actInv(p)) for j, p in zip(joints, p_r)]
+            datas += [self._ahead] * count
+            joints = joints + joints
+        R, W, V, AL, AO = self._gather(datas, joints, points)
+        # v = v_o + w x r,  a = a_o + alpha x r + w x (w x r), all pairs at once
+        wr = _cross(W, R)
+        vel = V + wr
+        acc = AO + _cross(AL, R) + _cross(W, wr)
+        # the human witness moves with its capsule's endpoints (linear interpolation)
+        seg = human_segments[kh]
+        axis = seg[:, 1] - seg[:, 0]
+        length2 = np.einsum("ki,ki->k", axis, axis)
+        th = np.einsum("ki,ki->k", p_h - seg[:, 0], axis) / np.maximum(length2, 1e-12)
+        th = np.where(length2 > 1e-12, np.clip(th, 0.0, 1.0), 0.0)[:, None]
+        v_h = (1.0 - th) * human_vel[kh, 0] + th * human_vel[kh, 1]
+        a_h = (1.0 - th) * human_acc[kh, 0] + th * human_acc[kh, 1]
+        out.p[:count] = p_r - p_h
+        out.v[:count] = vel[:count] - v_h
+        out.a[:count] = acc[:count] - a_h
+        if self.with_jerk:
+            np.subtract(acc[count:], acc[:count], out=out.j_drift[:count])
+            out.j_drift[:count] /= self.eps
+        out.radius_sum[:count] = self._radii[kr] + human_radii[kh]
+        out.nJ[:count] = [w.gradient for w in pairs]
+        out.robot_capsule[:count] = kr
+        out.human_capsule[:count] = kh
+        out.distance[:count] = [w.distance for w in pairs]
 
-    def _point_motion(self, data, jid: int, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(velocity, classical acceleration) of world point p fixed on joint jid's body."""
-        r = p - data.oMi[jid].translation
-        vel = pin.getVelocity(self.model, data, jid, _LWA)
-        acc = pin.getClassicalAcceleration(self.model, data, jid, _LWA)
-        w = vel.angular
-        wr = np.cross(w, r)
-        return vel.linear + wr, acc.linear + np.cross(acc.angular, r) + np.cross(w, wr)
-
-    @staticmethod
-    def _point_on_link(data_new, jid: int, data_old, p: np.ndarray) -> np.ndarray:
-        """Where the body-fixed point p (world, at data_old) is at data_new's configuration."""
-        local = data_old.oMi[jid].actInv(p)
-        return data_new.oMi[jid].act(local)
+    def _gather(self, datas, joints, points):
+        """Lever arms, joint angular/linear velocity and classical acceleration (LWA)."""
+        model = self.model
+        r, w, v, al, ao = [], [], [], [], []
+        for data, jid, p in zip(datas, joints, points):
+            vel = pin.getVelocity(model, data, jid, _LWA)
+            acc = pin.getClassicalAcceleration(model, data, jid, _LWA)
+            r.append(p - data.oMi[jid].translation)
+            w.append(vel.angular)
+            v.append(vel.linear)
+            al.append(acc.angular)
+            ao.append(acc.linear)
+        return np.array(r), np.array(w), np.array(v), np.array(al), np.array(ao)
