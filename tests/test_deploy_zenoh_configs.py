@@ -15,8 +15,7 @@ from importlib import resources
 from pathlib import Path
 
 import pytest
-
-zenoh = pytest.importorskip("zenoh")
+import zenoh
 
 ROBOT = "fanuc_lrmate200id7l"
 

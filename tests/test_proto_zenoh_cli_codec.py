@@ -19,8 +19,8 @@ from handover.proto.messages import Lifecycle, Motion, RobotState
 from handover.proto.rpc import StatusReply
 from handover.proto.zenoh_cli_codec import decode, encode
 
-ZENOH = shutil.which("zenoh", path=str(Path(sys.executable).parent)) or shutil.which("zenoh")
-pytestmark = pytest.mark.skipif(ZENOH is None, reason="zenoh-cli is part of the test extra")
+# zenoh-cli is in the test extra; its command sits beside this interpreter
+ZENOH = shutil.which("zenoh", path=str(Path(sys.executable).parent)) or "zenoh"
 
 
 def _state(seq: int) -> RobotState:
