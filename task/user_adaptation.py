@@ -200,16 +200,21 @@ class AdaptationProblem:
         """Minimum-norm step J^T (J J^T + mu^2 I)^-1 err over the joints that can move:
         a joint at its limit that the step pushes outward is frozen and the step re-solved
         (clipping it afterwards would turn the quadratic convergence into a crawl)."""
+        step = J.T @ _solve_spd3(J @ J.T, mu2, err)
+        out = (q + step < self._lo) | (q + step > self._hi)
+        if not out.any():
+            return step
         free = np.ones(q.size, bool)
-        eye = np.eye(3)
         for _ in range(3):
+            free &= ~out
+            if free.sum() < 3:
+                return step
             Jf = J[:, free]
             step = np.zeros(q.size)
-            step[free] = Jf.T @ np.linalg.solve(Jf @ Jf.T + mu2 * eye, err)
+            step[free] = Jf.T @ _solve_spd3(Jf @ Jf.T, mu2, err)
             out = ((q + step < self._lo) | (q + step > self._hi)) & free
-            if not out.any() or free.sum() - out.sum() < 3:
+            if not out.any():
                 return step
-            free &= ~out
         return step
 
     def distances(self) -> np.ndarray:
@@ -274,6 +279,25 @@ class AdaptationProblem:
     def _nominal_eval(self) -> _Eval:
         self.data.update(self.q_nominal)
         return self.evaluate(self.q_nominal.copy())
+
+
+def _solve_spd3(A: np.ndarray, mu2: float, b: np.ndarray) -> np.ndarray:
+    """(A + mu2 I)^-1 b for a symmetric 3x3 A by Cramer's rule on Python floats: this runs
+    a few hundred times per solve, where numpy.linalg.solve's call overhead (~20 us)
+    would be most of the cost."""
+    a00, a01, a02 = A[0, 0] + mu2, A[0, 1], A[0, 2]
+    a11, a12, a22 = A[1, 1] + mu2, A[1, 2], A[2, 2] + mu2
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    b0, b1, b2 = b
+    return np.array([c00 * b0 + c01 * b1 + c02 * b2,
+                     c01 * b0 + c11 * b1 + c12 * b2,
+                     c02 * b0 + c12 * b1 + c22 * b2]) / det
 
 
 def build_adaptation(robot: RobotModel, human: HumanCapsules, goal, *, orientation=None,

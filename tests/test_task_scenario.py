@@ -92,3 +92,10 @@ def test_cross_field_checks():
     err = _error(GOOD.replace('[person]', '[camera]\nposition = [1.0, 0.0, 0.5]\n'
                               'look_at = [1.0, 0.0, 0.5]\n\n[person]'))
     assert err.field == "camera.look_at"
+
+
+def test_the_documented_example_is_valid():
+    doc = (Path(__file__).parents[1] / "docs" / "scenarios.md").read_text()
+    block = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    scenario = sc.parse_scenario(block)
+    assert scenario.robot == "fanuc_lrmate200id7l" and len(scenario.timeline) == 6
