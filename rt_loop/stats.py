@@ -13,9 +13,6 @@ Counters: ``overruns`` (ticks whose work ended after the next deadline) and
 ``missed_deadlines`` (periods skipped because of them: the loop does not try to catch
 up with a burst of late ticks, it counts them and goes on with the next future deadline,
 as ros2_control does).
-
-``samples`` > 0 additionally keeps the raw samples of the last ticks in a ring, for
-benchmarks that want exact percentiles.
 """
 
 from __future__ import annotations
@@ -99,16 +96,13 @@ class LoopFigures(msgspec.Struct, frozen=True, kw_only=True):
 class LoopStats:
     """Timing of one loop: call ``record(wake_latency_s, compute_s)`` once per tick."""
 
-    def __init__(self, period_s: float, samples: int = 0) -> None:
+    def __init__(self, period_s: float) -> None:
         self.period_s = period_s
         self.wake = LogHistogram()
         self.compute = LogHistogram()
         self.reply = LogHistogram()
         self.overruns = 0
         self.missed_deadlines = 0
-        self._wake_ring = np.zeros(samples)
-        self._compute_ring = np.zeros(samples)
-        self._ring_n = 0
 
     @property
     def ticks(self) -> int:
@@ -117,12 +111,6 @@ class LoopStats:
     def record(self, wake_latency_s: float, compute_s: float) -> None:
         self.wake.record(wake_latency_s)
         self.compute.record(compute_s)
-        size = self._wake_ring.size
-        if size:
-            i = self._ring_n % size
-            self._wake_ring[i] = wake_latency_s
-            self._compute_ring[i] = compute_s
-            self._ring_n += 1
 
     def record_reply(self, latency_s: float) -> None:
         self.reply.record(latency_s)
@@ -130,15 +118,6 @@ class LoopStats:
     def record_overrun(self, missed_periods: int) -> None:
         self.overruns += 1
         self.missed_deadlines += missed_periods
-
-    def raw_samples(self) -> tuple[np.ndarray, np.ndarray]:
-        """(wake latency, compute) of the last ``samples`` ticks, oldest first, seconds."""
-        size = self._wake_ring.size
-        n = min(self._ring_n, size)
-        if n < size:
-            return self._wake_ring[:n].copy(), self._compute_ring[:n].copy()
-        k = self._ring_n % size
-        return (np.roll(self._wake_ring, -k), np.roll(self._compute_ring, -k))
 
     def figures(self) -> LoopFigures:
         """Percentiles so far (allocates: call outside the tick or at a low rate)."""
@@ -158,4 +137,3 @@ class LoopStats:
         self.reply.reset()
         self.overruns = 0
         self.missed_deadlines = 0
-        self._ring_n = 0

@@ -8,10 +8,7 @@ the final spin; every loop is bounded in ticks and nothing asserts wall-clock ti
 
 from __future__ import annotations
 
-import json
 import os
-import subprocess
-import sys
 import time
 
 import msgspec
@@ -23,6 +20,8 @@ from handover.models import load_robot
 from handover.rt_loop.bridge import Bridge, EventKind, Lifecycle, Motion, Verb
 from handover.rt_loop.clock import MonotonicClock
 from handover.rt_loop.loop import LoopEnd, RtLoop
+
+from rt_helpers import Emulator
 
 pytestmark = pytest.mark.integration
 
@@ -72,6 +71,17 @@ def run_until(loop: RtLoop, daemon: Daemon, done, max_ticks: int, human: bool = 
     return daemon.state()
 
 
+def shut_down(loop: RtLoop, daemon: Daemon, max_ticks: int):
+    """SIGTERM's path: tick until the loop has the robot at rest; the LoopEnd (or None)."""
+    loop.request_shutdown("SIGTERM")
+    for _ in range(max_ticks):
+        daemon.beat()
+        end = loop.tick()
+        if end is not None:
+            return end
+    return None
+
+
 def make_loop(profile, pipeline, model, nq):
     bridge = Bridge.create(None, nq)
     rt = msgspec.structs.replace(profile.rt, policy="ignore", priority=0, lock_memory=False)
@@ -84,37 +94,14 @@ def make_loop(profile, pipeline, model, nq):
 
 @pytest.fixture
 def emulator(tmp_path):
-    ready, report = tmp_path / "ready", tmp_path / "report.json"
-    proc = subprocess.Popen([sys.executable, "-m", "handover", "sim-robot", "fanuc",
-                             "--address", "127.0.0.1:0", "--ready-file", str(ready),
-                             "--report", str(report)])
-    for _ in range(400):
-        if ready.exists() and ready.read_text().strip():
-            break
-        time.sleep(0.025)
-    host, port = ready.read_text().strip().rsplit(":", 1)
-
-    def finish() -> dict:
-        proc.terminate()
-        proc.wait(timeout=20)
-        return json.loads(report.read_text())
-
-    yield host, int(port), finish
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
-
-
-def fanuc_profile(host: str, port: int):
-    profile = load_profile("fanuc_lrmate200id7l")
-    return msgspec.structs.replace(
-        profile, fanuc=msgspec.structs.replace(profile.fanuc, address=host, port=port))
+    emu = Emulator(tmp_path)
+    yield emu
+    emu.kill()
 
 
 def test_fanuc_tracks_holds_on_stale_human_data_resumes_and_ends_cleanly(emulator):
     from handover.rt_loop.fanuc_pipeline import FanucPipeline
-    host, port, finish = emulator
-    profile = fanuc_profile(host, port)
+    profile = emulator.profile()
     model = load_robot(profile.robot.id)
     pipeline = FanucPipeline.from_profile(profile, model)
     bridge, loop = make_loop(profile, pipeline, model, 6)
@@ -143,13 +130,7 @@ def test_fanuc_tracks_holds_on_stale_human_data_resumes_and_ends_cleanly(emulato
         kinds = [e.kind for e in bridge.events.drain()]
         assert kinds.count(EventKind.PROTECTIVE_STOP) == 1
         assert EventKind.RESUMED in kinds and EventKind.GOAL_REACHED in kinds
-        loop.request_shutdown("SIGTERM")
-        end = None
-        for _ in range(3000):
-            daemon.beat()
-            end = loop.tick()
-            if end is not None:
-                break
+        end = shut_down(loop, daemon, 3000)
         assert end == LoopEnd.SHUTDOWN
         loop.end_session(end)
         assert daemon.state()["lifecycle"] == Lifecycle.FINALIZED
@@ -157,7 +138,7 @@ def test_fanuc_tracks_holds_on_stale_human_data_resumes_and_ends_cleanly(emulato
         pipeline.finish()
         bridge.close()
         bridge.unlink()
-    report = finish()
+    report = emulator.finish()
     assert report["alarms"] == []
     assert report["counters"]["clean_stops"] == 1 and report["counters"]["unclean_stops"] == 0
     assert report["counters"]["underflows"] == 0
@@ -212,13 +193,7 @@ def test_kinova_estop_latches_the_arm_until_reset(kinova):
     state = run_until(loop, daemon, lambda s: s["motion"] != Motion.ESTOPPED, 5)
     assert state["motion"] == Motion.IDLE
     assert pipeline.backend.arm_state.name != "IN_FAULT"
-    loop.request_shutdown("SIGTERM")
-    end = None
-    for _ in range(100):
-        daemon.beat()
-        end = loop.tick()
-        if end is not None:
-            break
+    end = shut_down(loop, daemon, 100)
     assert end == LoopEnd.SHUTDOWN
     stops = pipeline.backend.stops
     loop.end_session(end)

@@ -6,7 +6,6 @@ the fake Gen3 inside the child and the FANUC emulator in a third process over UD
 
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -22,6 +21,8 @@ from handover.errors import CommunicationError
 from handover.rt_loop.bridge import Bridge, EventKind, Lifecycle, Motion
 from handover.rt_loop.loop import LoopEnd
 from handover.rt_loop.process import start_rt_process
+
+from rt_helpers import Emulator, wait_for
 
 pytestmark = pytest.mark.integration
 
@@ -46,16 +47,6 @@ class DaemonSide(threading.Thread):
     def silence(self) -> None:
         self.quiet.set()
         self.join()
-
-
-def wait_for(predicate, timeout_s: float, step_s: float = 0.02):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(step_s)
-    return predicate()
 
 
 def rt_profile(robot_id: str, **rt):
@@ -148,29 +139,13 @@ def test_the_rt_process_never_imports_zenoh():
 
 @pytest.fixture
 def emulator(tmp_path):
-    ready, report = tmp_path / "ready", tmp_path / "report.json"
-    proc = subprocess.Popen([sys.executable, "-m", "handover", "sim-robot", "fanuc",
-                             "--address", "127.0.0.1:0", "--ready-file", str(ready),
-                             "--report", str(report)])
-    assert wait_for(lambda: ready.exists() and ready.read_text().strip(), 30)
-    host, port = ready.read_text().strip().rsplit(":", 1)
-
-    def finish() -> dict:
-        proc.terminate()
-        proc.wait(timeout=20)
-        return json.loads(report.read_text())
-
-    yield host, int(port), finish
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait()
+    emu = Emulator(tmp_path)
+    yield emu
+    emu.kill()
 
 
 def test_fanuc_daemon_death_ends_in_rest_last_data_and_stop_at_the_robot(emulator):
-    host, port, finish = emulator
-    profile = rt_profile("fanuc_lrmate200id7l", heartbeat_timeout_s=0.3)
-    profile = msgspec.structs.replace(
-        profile, fanuc=msgspec.structs.replace(profile.fanuc, address=host, port=port))
+    profile = emulator.profile(priority=0, lock_memory=False, cpu=None, heartbeat_timeout_s=0.3)
     bridge = Bridge.create(None, 6)
     daemon = DaemonSide(bridge)
     daemon.start()
@@ -189,7 +164,7 @@ def test_fanuc_daemon_death_ends_in_rest_last_data_and_stop_at_the_robot(emulato
         rt.kill()
         bridge.close()
         bridge.unlink()
-    report = finish()
+    report = emulator.finish()
     assert report["alarms"] == []
     assert report["counters"]["clean_stops"] == 1
     assert report["counters"]["ignored_after_last"] >= 0 and report["counters"]["underflows"] == 0

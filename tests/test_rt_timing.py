@@ -72,17 +72,19 @@ def test_histogram_handles_zero_and_out_of_range_samples():
     assert h.n == 0 and h.quantile(0.5) == 0.0
 
 
-def test_loop_stats_keep_a_ring_of_raw_samples_oldest_first():
-    s = LoopStats(0.001, samples=4)
-    for i in range(6):
+def test_loop_stats_count_ticks_overruns_and_replies():
+    s = LoopStats(0.001)
+    for i in range(1, 7):
         s.record(i * 1e-6, i * 2e-6)
-    wake, compute = s.raw_samples()
-    np.testing.assert_allclose(wake, [2e-6, 3e-6, 4e-6, 5e-6])
-    np.testing.assert_allclose(compute, [4e-6, 6e-6, 8e-6, 10e-6])
+    s.record_reply(300e-6)
     s.record_overrun(3)
     f = s.figures()
     assert f.ticks == 6 and f.overruns == 1 and f.missed_deadlines == 3
-    assert f.compute_max_us == pytest.approx(10.0)
+    assert f.compute_max_us == pytest.approx(12.0) and f.wake_max_us == pytest.approx(6.0)
+    assert f.replies == 1 and f.reply_p50_us == pytest.approx(300.0)
+    assert len(f.timing()) == 12
+    s.reset()
+    assert s.figures().ticks == 0 and s.overruns == 0
 
 
 def test_rt_config_names_the_bad_field_and_range():
