@@ -27,7 +27,7 @@ def _fanuc_states(robot, seconds):
 
     limits = JointLimits.from_robot(robot)
     tick = FanucTick(robot, jpc=RuckigJPC(limits))
-    segs, radii = reaching_human([0.62, 0.0, 0.55], (-1.0, 0.0, 0.0))
+    segs, radii = reaching_human([0.70, 0.0, 0.55], (-1.0, 0.0, 0.0))
     hs = HumanState(len(radii), radii)
     hs.segments[:] = segs
     hs.velocity[:] = np.array([-1.0, 0.0, 0.0])     # walking in at 1 m/s
@@ -55,15 +55,17 @@ def _kinova_states(robot):
 
 
 def _time_ticks(tick, inp, out, iterations: int, deadline: float):
-    """Time ``tick.step`` on the same input (a fixed, representative state)."""
+    """Time ``tick.step`` on a fixed, representative state; the state alternates by 1e-9 rad
+    so that ruckig recalculates every tick, as it does after every JSSA intervention."""
     q, dq, ddq = inp.q.copy(), inp.dq.copy(), inp.ddq.copy()
     samples = []
     active = []
     gc.collect()
     gc.disable()
     try:
-        for _ in range(iterations):
+        for i in range(iterations):
             inp.q[:] = q
+            inp.q[0] += 1e-9 * (i % 2)
             inp.dq[:] = dq
             inp.ddq[:] = ddq
             t0 = time.perf_counter()

@@ -82,6 +82,11 @@ class JointLimits:
         return ok
 
 
+def _check_period(dt: float) -> None:
+    if not (dt > 0 and math.isfinite(dt)):
+        raise ConfigError(f"dt = {dt} must be a finite period > 0 s", field="dt")
+
+
 def peak_displacement(v: float, a: float, a_max: float, j_max: float) -> float:
     """How far a jerk-limited joint still moves in +q when braking as hard as it can.
 
@@ -123,8 +128,7 @@ class JerkBox:
     """
 
     def __init__(self, limits: JointLimits, dt: float, position_pad: float = 1e-3) -> None:
-        if not (dt > 0 and math.isfinite(dt)):
-            raise ConfigError(f"dt = {dt} must be a finite period > 0 s", field="dt")
+        _check_period(dt)
         self.limits = limits
         self.dt = float(dt)
         self.position_pad = float(position_pad)
@@ -215,8 +219,7 @@ class AccelBox:
     """
 
     def __init__(self, limits: JointLimits, dt: float, position_pad: float = 1e-3) -> None:
-        if not (dt > 0 and math.isfinite(dt)):
-            raise ConfigError(f"dt = {dt} must be a finite period > 0 s", field="dt")
+        _check_period(dt)
         self.limits = limits
         self.dt = float(dt)
         self.position_pad = float(position_pad)

@@ -73,26 +73,13 @@ class JSSA(SafeSetFilter):
         self.params = params
         self._brake = BrakingProfile(limits, dt)
 
-    def step(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
-        pk = inp.pairs
-        c = pk.count
-        if not self._inputs_finite(inp):
-            self._stop(inp, out)
-            return SafetyResult.ERROR_INPUT
-        if c == 0:
-            out.phi[:] = -np.inf
-            out.active = 0
-            out.max_slack = 0.0
-            out.min_distance = np.inf
-            np.clip(inp.u_ref, inp.lo, inp.hi, out=out.u)
-            return SafetyResult.INACTIVE
+    def _constraints(self, pk, c: int):
         P = self.params
         d, d1, d2, d3_drift, _, _ = distance_derivatives(pk.p[:c], pk.v[:c], pk.a[:c], pk.j_drift[:c],
                                                          pk.radius_sum[:c])
-        out.min_distance = float(d.min())
         phi = jssa_index(d, d1, d2, P.margin, P.k1, P.k2)
         L, S = jssa_constraint_terms(d, d1, d2, d3_drift, pk.nJ[:c], P.k1, P.k2, P.eta)
-        return self._project(inp, out, L, S, phi)
+        return d, phi, L, S
 
     def _stop(self, inp: SafetyInput, out: SafetyOutput) -> None:
         if np.isfinite(inp.dq).all() and np.isfinite(inp.ddq).all() and np.isfinite(inp.q).all():

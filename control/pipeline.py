@@ -108,6 +108,25 @@ class _Tick:
         self.kin.fill(dist, h.segments, h.radii, h.velocity, h.acceleration, inp.q, inp.dq, ddq, self.pairs)
         return dist
 
+    def _filter(self, safety_filter, inp: TickInput, ddq, u_ref, lo, hi, out: TickOutput) -> None:
+        """Run the safety filter on u_ref inside [lo, hi] (or pass u_ref when disabled)."""
+        if self.safety and safety_filter is not None:
+            si = self.s_in
+            si.u_ref[:] = u_ref
+            si.q[:] = inp.q
+            si.dq[:] = inp.dq
+            si.ddq[:] = ddq
+            si.lo[:] = lo
+            si.hi[:] = hi
+            out.safety = safety_filter.step(si, self.s_out)
+            out.u[:] = self.s_out.u
+        else:
+            out.safety = SafetyResult.INACTIVE
+            self.s_out.phi[:] = -np.inf
+            self.s_out.active = 0
+            self.s_out.max_slack = 0.0
+            out.u[:] = u_ref
+
     def _report(self, out: TickOutput, dist) -> None:
         so = self.s_out
         out.min_distance = dist.min_distance
@@ -138,22 +157,8 @@ class FanucTick(_Tick):
         out.tracking = self.jpc.step(jin, jout)
         out.u_ref[:] = jout.jerk
         dist = self._distance(inp, inp.ddq)
-        if self.safety and out.tracking >= 0:
-            si = self.s_in
-            si.u_ref[:] = jout.jerk
-            si.q[:] = inp.q
-            si.dq[:] = inp.dq
-            si.ddq[:] = inp.ddq
-            si.lo[:] = jout.jerk_lower
-            si.hi[:] = jout.jerk_upper
-            out.safety = self.jssa.step(si, self.s_out)
-            out.u[:] = self.s_out.u
-        else:
-            out.safety = SafetyResult.INACTIVE
-            self.s_out.phi[:] = -np.inf
-            self.s_out.active = 0
-            self.s_out.max_slack = 0.0
-            out.u[:] = jout.jerk
+        self._filter(self.jssa if out.tracking >= 0 else None, inp, inp.ddq, jout.jerk,
+                     jout.jerk_lower, jout.jerk_upper, out)
         if np.array_equal(out.u, jout.jerk):
             out.q[:] = jout.q
             out.dq[:] = jout.dq
@@ -189,22 +194,8 @@ class KinovaTick(_Tick):
         out.tracking = self.pd.step(pin_, pout)
         out.u_ref[:] = pout.accel
         dist = self._distance(inp, self._zero)
-        if self.safety and out.tracking != PDResult.ERROR_INPUT:
-            si = self.s_in
-            si.u_ref[:] = pout.accel
-            si.q[:] = inp.q
-            si.dq[:] = inp.dq
-            si.ddq[:] = 0.0
-            si.lo[:] = pout.accel_lower
-            si.hi[:] = pout.accel_upper
-            out.safety = self.ssa.step(si, self.s_out)
-            out.u[:] = self.s_out.u
-        else:
-            out.safety = SafetyResult.INACTIVE
-            self.s_out.phi[:] = -np.inf
-            self.s_out.active = 0
-            self.s_out.max_slack = 0.0
-            out.u[:] = pout.accel
+        self._filter(self.ssa if out.tracking != PDResult.ERROR_INPUT else None, inp, self._zero,
+                     pout.accel, pout.accel_lower, pout.accel_upper, out)
         integrate_accel(inp.q, inp.dq, out.u, self.dt, out.q, out.dq)
         out.ddq[:] = out.u
         self._report(out, dist)

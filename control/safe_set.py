@@ -56,7 +56,7 @@ class SafetyOutput:
 class SafeSetFilter:
     """What SSA and JSSA share: active-pair selection, projection and the fallbacks.
 
-    A subclass defines ``step`` (its index and constraint) and ``_stop`` (its
+    A subclass defines ``_constraints`` (its index and rows) and ``_stop`` (its
     protective stop for the control it filters).
     """
 
@@ -73,6 +73,24 @@ class SafeSetFilter:
         self.qp = SafetyProjection(n, max_pairs, weights=weights, slack_weight=slack_weight)
         self._L = np.zeros((max_pairs, n))
         self._S = np.zeros(max_pairs)
+
+    def step(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
+        """One cycle: check the input, build the rows of the active pairs, project."""
+        pk = inp.pairs
+        count = pk.count
+        if not self._inputs_finite(inp):
+            self._stop(inp, out)
+            return SafetyResult.ERROR_INPUT
+        if count == 0:
+            out.phi[:] = -np.inf
+            out.active = 0
+            out.max_slack = 0.0
+            out.min_distance = np.inf
+            np.clip(inp.u_ref, inp.lo, inp.hi, out=out.u)
+            return SafetyResult.INACTIVE
+        d, phi, L, S = self._constraints(pk, count)
+        out.min_distance = float(d.min())
+        return self._project(inp, out, L, S, phi)
 
     def _project(self, inp: SafetyInput, out: SafetyOutput, L: np.ndarray, S: np.ndarray,
                  phi: np.ndarray) -> SafetyResult:

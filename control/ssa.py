@@ -60,26 +60,13 @@ class SSA(SafeSetFilter):
         super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights)
         self.params = params
 
-    def step(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
-        pk = inp.pairs
-        c = pk.count
-        if not self._inputs_finite(inp):
-            self._stop(inp, out)
-            return SafetyResult.ERROR_INPUT
-        if c == 0:
-            out.phi[:] = -np.inf
-            out.active = 0
-            out.max_slack = 0.0
-            out.min_distance = np.inf
-            np.clip(inp.u_ref, inp.lo, inp.hi, out=out.u)
-            return SafetyResult.INACTIVE
+    def _constraints(self, pk, c: int):
         P = self.params
         d, d1, d2_drift, _, _, _ = distance_derivatives(pk.p[:c], pk.v[:c], pk.a[:c], None,
                                                         pk.radius_sum[:c])
-        out.min_distance = float(d.min())
         phi = ssa_index(d, d1, P.margin, P.k)
         L, S = ssa_constraint_terms(d, d1, d2_drift, pk.nJ[:c], P.k, P.eta)
-        return self._project(inp, out, L, S, phi)
+        return d, phi, L, S
 
     def _stop(self, inp: SafetyInput, out: SafetyOutput) -> None:
         """Velocity to zero as fast as a_max allows, without overshooting zero."""
