@@ -8,7 +8,11 @@
   joint speeds (the Kortex command) and positions.
 
 Both are pure (no I/O, no allocation beyond numpy temporaries); the real-time loop and
-the closed-loop simulator (``sim.py``) call ``step(inp, out)`` once per cycle.
+the closed-loop simulator (``sim.py``) call ``step(inp, out)`` once per cycle. A
+non-finite robot state returns ``SafetyResult.ERROR_INPUT`` with zero control and
+``min_distance = -inf``: the caller (rt loop) must stop the robot. The human arrays must
+be fresh (``HumanMotionEstimator.state_at`` returned True); stale perception is the
+caller's controlled stop too.
 The human capsules come in as arrays (segments, radii, endpoint velocity/acceleration,
 e.g. from ``HumanMotionEstimator.state_at``).
 """
@@ -110,7 +114,7 @@ class _Tick:
 
     def _filter(self, safety_filter, inp: TickInput, ddq, u_ref, lo, hi, out: TickOutput) -> None:
         """Run the safety filter on u_ref inside [lo, hi] (or pass u_ref when disabled)."""
-        if self.safety and safety_filter is not None:
+        if self.safety:
             si = self.s_in
             si.u_ref[:] = u_ref
             si.q[:] = inp.q
@@ -126,6 +130,14 @@ class _Tick:
             self.s_out.active = 0
             self.s_out.max_slack = 0.0
             out.u[:] = u_ref
+
+    @staticmethod
+    def _bad_state(out: TickOutput) -> SafetyResult:
+        """A non-finite robot state: nothing here can be trusted; the caller stops the robot."""
+        out.u[:] = 0.0
+        out.safety = SafetyResult.ERROR_INPUT
+        out.min_distance = -np.inf
+        return out.safety
 
     def _report(self, out: TickOutput, dist) -> None:
         so = self.s_out
@@ -156,8 +168,11 @@ class FanucTick(_Tick):
         jin.goal[:] = inp.goal
         out.tracking = self.jpc.step(jin, jout)
         out.u_ref[:] = jout.jerk
+        if out.tracking == JPCResult.ERROR_INPUT:
+            return self._bad_state(out)
         dist = self._distance(inp, inp.ddq)
-        self._filter(self.jssa if out.tracking >= 0 else None, inp, inp.ddq, jout.jerk,
+        # a refused goal gives a braking jerk: it is filtered like any other nominal jerk
+        self._filter(self.jssa, inp, inp.ddq, jout.jerk,
                      jout.jerk_lower, jout.jerk_upper, out)
         if np.array_equal(out.u, jout.jerk):
             out.q[:] = jout.q
@@ -193,8 +208,10 @@ class KinovaTick(_Tick):
         pin_.goal[:] = inp.goal
         out.tracking = self.pd.step(pin_, pout)
         out.u_ref[:] = pout.accel
+        if out.tracking == PDResult.ERROR_INPUT:
+            return self._bad_state(out)
         dist = self._distance(inp, self._zero)
-        self._filter(self.ssa if out.tracking != PDResult.ERROR_INPUT else None, inp, self._zero,
+        self._filter(self.ssa, inp, self._zero,
                      pout.accel, pout.accel_lower, pout.accel_upper, out)
         integrate_accel(inp.q, inp.dq, out.u, self.dt, out.q, out.dq)
         out.ddq[:] = out.u

@@ -205,3 +205,22 @@ def test_relative_kinematics_match_finite_differences(robot_id):
     assert np.allclose(pk.v[0], v, atol=1e-5)
     assert np.allclose(pk.a[0], a, atol=1e-3)
     assert np.allclose(pk.j_drift[0], j, atol=2e-2)
+
+
+def test_tick_rejects_a_non_finite_state_and_filters_a_refused_goal():
+    from handover.control.pipeline import FanucTick, HumanState, TickInput, TickOutput
+    robot = load_robot("fanuc_lrmate200id7l")
+    segs, radii = reaching_human([0.7, 0.0, 0.55], (-1, 0, 0))
+    hs = HumanState(len(radii), radii)
+    hs.segments[:] = segs
+    tick = FanucTick(robot)
+    inp, out = TickInput(6, hs), TickOutput(6)
+    inp.q[:] = [-0.3, 0.3, -0.2, 0, -1.2, 0]
+    inp.dq[0] = 1.0
+    inp.goal[:] = 9.0                                # outside the limits: braking
+    res = tick.step(inp, out)
+    assert out.tracking < 0 and res != SafetyResult.ERROR_INPUT
+    assert out.dq[0] < 1.0 and np.isfinite(out.q).all()
+    inp.q[2] = np.nan
+    assert tick.step(inp, out) == SafetyResult.ERROR_INPUT
+    assert (out.u == 0).all() and out.min_distance == -np.inf
