@@ -32,6 +32,7 @@ import msgspec
 import numpy as np
 
 from handover.daemon.profile import load_profile
+from handover.errors import ValidationError
 from handover.rt_loop.bridge import STATE_TIMING, Bridge, EventKind
 from handover.rt_loop.process import start_rt_process
 
@@ -49,7 +50,8 @@ def _options(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--goal-every", type=float, default=2.0, help="seconds between goals")
     args = p.parse_args(argv)
     if not (math.isfinite(args.seconds) and 1.0 <= args.seconds <= 3600.0):
-        p.error(f"--seconds {args.seconds} is outside [1, 3600]")
+        raise ValidationError(f"--seconds {args.seconds} is outside [1, 3600] s",
+                              field="seconds", value=args.seconds, allowed="[1, 3600]")
     return args
 
 

@@ -198,3 +198,22 @@ def test_kinova_estop_latches_the_arm_until_reset(kinova):
     stops = pipeline.backend.stops
     loop.end_session(end)
     assert pipeline.backend.stops > stops and not pipeline.backend.connected
+
+
+def test_fanuc_command_limits_keep_the_coupled_forearm_axis_within_its_budget():
+    from handover.adapters.fanuc.client import StreamMotionClient
+    from handover.rt_loop.fanuc_pipeline import command_limits
+    profile = load_profile("fanuc_lrmate200id7l")
+    model = load_robot(profile.robot.id)
+    client = StreamMotionClient(profile.fanuc)          # not configured: own bounds only
+    limits = command_limits(client, model)
+    own = np.array([profile.fanuc.velocity_limit, profile.fanuc.acceleration_limit,
+                    profile.fanuc.jerk_limit])
+    ours = np.array([limits.v_max, limits.a_max, limits.j_max])
+    # |rate(J3_fanuc)| = |rate(q3) - rate(q2)| <= rate bound of q2 + that of q3
+    assert np.all(ours[:, 1] + ours[:, 2] <= own[:, 2] + 1e-12)
+    assert np.all(ours <= own + 1e-12)
+    model_limits = np.array([model.v_max, model.a_max, model.j_max])
+    assert np.all(ours <= model_limits + 1e-12)
+    assert np.all(limits.q_lower >= np.array(profile.fanuc.joint_lower_rad) - 1e-12)
+    assert np.all(limits.q_upper <= np.array(profile.fanuc.joint_upper_rad) + 1e-12)
