@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 import msgspec
+import pytest
 
 from handover.daemon.profile import load_profile
 
@@ -53,3 +54,11 @@ class Emulator:
         if self.proc.poll() is None:
             self.proc.kill()
             self.proc.wait()
+
+
+@pytest.fixture
+def emulator(tmp_path):
+    """A running FANUC emulator (killed after the test if still up)."""
+    emu = Emulator(tmp_path)
+    yield emu
+    emu.kill()

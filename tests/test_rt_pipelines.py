@@ -21,7 +21,7 @@ from handover.rt_loop.bridge import Bridge, EventKind, Lifecycle, Motion, Verb
 from handover.rt_loop.clock import MonotonicClock
 from handover.rt_loop.loop import LoopEnd, RtLoop
 
-from rt_helpers import Emulator
+from rt_helpers import emulator  # noqa: F401 - a fixture
 
 pytestmark = pytest.mark.integration
 
@@ -91,13 +91,6 @@ def make_loop(profile, pipeline, model, nq):
 
 
 # --- FANUC ----------------------------------------------------------------------------
-
-@pytest.fixture
-def emulator(tmp_path):
-    emu = Emulator(tmp_path)
-    yield emu
-    emu.kill()
-
 
 def test_fanuc_tracks_holds_on_stale_human_data_resumes_and_ends_cleanly(emulator):
     from handover.rt_loop.fanuc_pipeline import FanucPipeline

@@ -22,7 +22,7 @@ from handover.rt_loop.bridge import Bridge, EventKind, Lifecycle, Motion
 from handover.rt_loop.loop import LoopEnd
 from handover.rt_loop.process import start_rt_process
 
-from rt_helpers import Emulator, wait_for
+from rt_helpers import emulator, wait_for  # noqa: F401 - emulator is a fixture
 
 pytestmark = pytest.mark.integration
 
@@ -135,13 +135,6 @@ def test_the_rt_process_never_imports_zenoh():
             "import handover.daemon.profile, handover.models\n"
             "sys.exit(3 if 'zenoh' in sys.modules else 0)\n")
     assert subprocess.run([sys.executable, "-c", code], timeout=120).returncode == 0
-
-
-@pytest.fixture
-def emulator(tmp_path):
-    emu = Emulator(tmp_path)
-    yield emu
-    emu.kill()
 
 
 def test_fanuc_daemon_death_ends_in_rest_last_data_and_stop_at_the_robot(emulator):
