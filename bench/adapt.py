@@ -6,6 +6,8 @@ point), the delivery goal from g()'s nominal offset, the nominal IK from the rob
 configuration, then both solvers on the same problem. Reports the fast solver's time
 (IK + search, p50/p95/max), the lab procedure's time, and the distance each gains over
 plain IK, and how the fast solver's final distance compares with the lab's on every case.
+Times are wall clock (``*_ms``, what the planner waits) and this thread's CPU time
+(``*_cpu_ms``, which other load on a shared machine does not inflate).
 
     handover bench adapt --json [-- --cases 200 --seed 1 --robots fanuc_lrmate200id7l]
 """
@@ -13,6 +15,7 @@ plain IK, and how the fast solver's final distance compares with the lab's on ev
 from __future__ import annotations
 
 import argparse
+import time
 from typing import TextIO
 
 import numpy as np
@@ -72,17 +75,24 @@ def bench_robot(robot_id: str, cases: int, rng: np.random.Generator,
     robot = load_robot(robot_id)
     data = robot.make_data()
     fast_ms, search_ms, lab_ms, gain_fast, gain_lab, vs_lab = [], [], [], [], [], []
+    fast_cpu_ms, lab_cpu_ms = [], []
     unreachable = 0
     while len(fast_ms) < cases:
         layout, keypoints, goal = random_person(robot_id, rng)
         human = human_from_keypoints(layout, keypoints)
+        c0 = time.thread_time()
         try:
             problem = build_adaptation(robot, human, goal, q0=HOME[robot_id], data=data)
         except NoSolutionFound:
             unreachable += 1
             continue
+        c1 = time.thread_time()
         fast = solve_adaptation(problem)
+        c2 = time.thread_time()
         lab = solve_lab_procedure(problem)
+        c3 = time.thread_time()
+        fast_cpu_ms.append((c2 - c0) * 1e3)
+        lab_cpu_ms.append((c1 - c0 + c3 - c2) * 1e3)
         fast_ms.append(fast.solve_s * 1e3)
         search_ms.append(fast.search_s * 1e3)
         lab_ms.append(lab.solve_s * 1e3)
@@ -96,6 +106,7 @@ def bench_robot(robot_id: str, cases: int, rng: np.random.Generator,
         "cases": cases, "unreachable_skipped": unreachable,
         "fast_solve_ms": _pct(fast_ms), "fast_search_ms": _pct(search_ms),
         "lab_solve_ms": _pct(lab_ms),
+        "fast_solve_cpu_ms": _pct(fast_cpu_ms), "lab_solve_cpu_ms": _pct(lab_cpu_ms),
         "fast_distance_gain_m": _pct(gain_fast), "lab_distance_gain_m": _pct(gain_lab),
         "fast_minus_lab_distance_m": _pct(vs_lab),
         "fast_not_worse_than_lab_fraction": float(np.mean(vs >= -1e-3)),

@@ -109,7 +109,7 @@ class ZenohSink:
 
 
 class PerceptionStats:
-    """What a run did: frames in and out, frames with the wrist missing, late frames."""
+    """What a run did: frames delivered, frames later than half a period and by how much."""
 
     def __init__(self) -> None:
         self.frames = 0

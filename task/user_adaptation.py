@@ -348,11 +348,7 @@ def solve_adaptation(problem: AdaptationProblem) -> AdaptResult:
     t0 = time.perf_counter()
     problem.evaluations = 0
     nominal = problem._nominal_eval()
-    current = nominal
-    for sign in (1.0, -1.0):
-        for trial in _walk(problem, nominal.q, sign, p.explore_step_rad, p.explore_steps):
-            if trial.v < current.v:
-                current = trial
+    current = _best_of_walks(problem, nominal, p.explore_step_rad, p.explore_steps)
     problem.data.update(current.q)
     problem.evaluate(current.q)
     step = p.step_rad
@@ -447,12 +443,19 @@ def solve_lab_procedure(problem: AdaptationProblem) -> AdaptResult:
     t0 = time.perf_counter()
     problem.evaluations = 0
     nominal = problem._nominal_eval()
-    best = nominal
+    best = _best_of_walks(problem, nominal, p.lab_alpha_rad, p.lab_iterations)
+    return problem._result("lab", best, nominal, 2 * p.lab_iterations, "done", t0)
+
+
+def _best_of_walks(problem: AdaptationProblem, start: _Eval, alpha: float, steps: int
+                   ) -> _Eval:
+    """The lowest-V configuration of ``start`` and the walks both ways from it."""
+    best = start
     for sign in (1.0, -1.0):
-        for trial in _walk(problem, nominal.q, sign, p.lab_alpha_rad, p.lab_iterations):
+        for trial in _walk(problem, start.q, sign, alpha, steps):
             if trial.v < best.v:
                 best = trial
-    return problem._result("lab", best, nominal, 2 * p.lab_iterations, "done", t0)
+    return best
 
 
 def _wrap_continuous(problem: AdaptationProblem, q: np.ndarray) -> np.ndarray:
