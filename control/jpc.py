@@ -27,7 +27,7 @@ from enum import IntEnum
 
 import numpy as np
 from ruckig import (ControlInterface, DurationDiscretization, InputParameter, OutputParameter,
-                    Result, Ruckig, Synchronization)
+                    Result, Ruckig, RuckigError, Synchronization)
 
 from handover.control.integrator import integrate_jerk
 from handover.control.joint_bounds import JerkBox, JointLimits
@@ -141,6 +141,7 @@ class RuckigJPC(_JPCBase):
         self._inp.max_velocity = limits.v_max
         self._inp.max_acceleration = limits.a_max
         self._inp.max_jerk = limits.j_max
+        self._discrete = discrete
         if discrete:
             self._inp.duration_discretization = DurationDiscretization.Discrete
         if minimum_duration is not None:
@@ -149,6 +150,23 @@ class RuckigJPC(_JPCBase):
                                   field="minimum_duration")
             self._inp.minimum_duration = float(minimum_duration)
         self._goal = np.full(self.n, np.nan)
+
+    def _update(self, rin, rout) -> int:
+        """ruckig's update; its step-2 synchronisation can fail on the cycle grid for some
+        states (RuckigError "error in step 2 ... for t sync"): then plan that cycle with a
+        continuous duration, which always synchronises, and go back to the grid next time."""
+        try:
+            return self._otg.update(rin, rout)
+        except RuckigError:
+            if not self._discrete:
+                return -1
+        rin.duration_discretization = DurationDiscretization.Continuous
+        try:
+            return self._otg.update(rin, rout)
+        except RuckigError:
+            return -1
+        finally:
+            rin.duration_discretization = DurationDiscretization.Discrete
 
     @property
     def trajectory(self):
@@ -168,7 +186,7 @@ class RuckigJPC(_JPCBase):
             self._goal[:] = inp.goal
             rin.target_position = inp.goal
         rout = self._out
-        result = self._otg.update(rin, rout)
+        result = self._update(rin, rout)
         if result < 0:
             return self._fail(inp, out, JPCResult.ERROR_PLANNER)
         out.q[:] = rout.new_position
@@ -335,7 +353,10 @@ class BrakingProfile:
         rin.current_velocity = dq
         # ruckig wants the current acceleration inside its bound
         rin.current_acceleration = np.clip(ddq, -self._limits.a_max, self._limits.a_max)
-        result = self._otg.update(rin, self._out)
+        try:
+            result = self._otg.update(rin, self._out)
+        except RuckigError:
+            result = -1
         if result < 0:
             # fall back to the plain rule: drive the acceleration against the velocity
             target = -np.sign(dq) * self._limits.a_max

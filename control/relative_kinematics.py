@@ -109,14 +109,20 @@ class RelativeKinematics:
         p_r = np.array([w.p_robot for w in pairs])
         p_h = np.array([w.p_human for w in pairs])
         joints = [self._joint[k] for k in kr]
-        points = list(p_r)
-        datas = [self._now] * count
+        uniq = sorted(set(joints))               # pairs share links: one lookup per joint
+        idx = [uniq.index(j) for j in joints]
+        rot, org, W, V, AL, AO = self._gather(self._now, uniq)
+        R = p_r - org[idx]
         if self.with_jerk:
-            # the same body-fixed points at the configuration eps later
-            points += [self._ahead.oMi[j].act(self._now.oMi[j].actInv(p)) for j, p in zip(joints, p_r)]
-            datas += [self._ahead] * count
-            joints = joints + joints
-        R, W, V, AL, AO = self._gather(datas, joints, points)
+            # the same body-fixed points at the configuration eps later: r_ahead = R_a R^T r
+            local = np.einsum("kji,kj->ki", rot[idx], R)
+            rot_a, _, W_a, V_a, AL_a, AO_a = self._gather(self._ahead, uniq)
+            R = np.concatenate([R, np.einsum("kij,kj->ki", rot_a[idx], local)])
+            idx2 = idx + [i + len(uniq) for i in idx]
+            W, V = np.concatenate([W, W_a])[idx2], np.concatenate([V, V_a])[idx2]
+            AL, AO = np.concatenate([AL, AL_a])[idx2], np.concatenate([AO, AO_a])[idx2]
+        else:
+            W, V, AL, AO = W[idx], V[idx], AL[idx], AO[idx]
         # v = v_o + w x r,  a = a_o + alpha x r + w x (w x r), all pairs at once
         wr = _cross(W, R)
         vel = V + wr
@@ -141,16 +147,18 @@ class RelativeKinematics:
         out.human_capsule[:count] = kh
         out.distance[:count] = [w.distance for w in pairs]
 
-    def _gather(self, datas, joints, points):
-        """Lever arms, joint angular/linear velocity and classical acceleration (LWA)."""
+    def _gather(self, data, joints):
+        """Per joint: rotation, origin, angular/linear velocity, classical acceleration (LWA)."""
         model = self.model
-        r, w, v, al, ao = [], [], [], [], []
-        for data, jid, p in zip(datas, joints, points):
+        rot, org, w, v, al, ao = [], [], [], [], [], []
+        for jid in joints:
             vel = pin.getVelocity(model, data, jid, _LWA)
             acc = pin.getClassicalAcceleration(model, data, jid, _LWA)
-            r.append(p - data.oMi[jid].translation)
+            placement = data.oMi[jid]
+            rot.append(placement.rotation)
+            org.append(placement.translation)
             w.append(vel.angular)
             v.append(vel.linear)
             al.append(acc.angular)
             ao.append(acc.linear)
-        return np.array(r), np.array(w), np.array(v), np.array(al), np.array(ao)
+        return (np.array(rot), np.array(org), np.array(w), np.array(v), np.array(al), np.array(ao))

@@ -4,6 +4,7 @@ projection of the nominal control onto the active safe-set constraints and the b
 
 from __future__ import annotations
 
+import math
 from enum import IntEnum
 
 import numpy as np
@@ -131,9 +132,9 @@ class SafeSetFilter:
         return SafetyResult.PROJECTED
 
     def _inputs_finite(self, inp: SafetyInput) -> bool:
+        """Every input finite (a sum is non-finite as soon as one term is: one check each)."""
         c = inp.pairs.count
         pk = inp.pairs
-        return bool(np.isfinite(inp.u_ref).all() and np.isfinite(inp.q).all() and np.isfinite(inp.dq).all()
-                    and np.isfinite(inp.ddq).all() and np.isfinite(pk.p[:c]).all()
-                    and np.isfinite(pk.v[:c]).all() and np.isfinite(pk.a[:c]).all()
-                    and np.isfinite(pk.nJ[:c]).all() and np.isfinite(pk.j_drift[:c]).all())
+        total = (inp.u_ref.sum() + inp.q.sum() + inp.dq.sum() + inp.ddq.sum() + pk.p[:c].sum()
+                 + pk.v[:c].sum() + pk.a[:c].sum() + pk.nJ[:c].sum() + pk.j_drift[:c].sum())
+        return math.isfinite(float(total))
