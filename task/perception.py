@@ -35,8 +35,8 @@ import numpy as np
 from handover.errors import ConfigError
 from handover.task.skeleton import SkeletonFrame, StdTracker
 
-__all__ = ["FrameSink", "JsonlSink", "ZenohSink", "to_message", "run_perception",
-           "PerceptionStats"]
+__all__ = ["FrameSink", "JsonlSink", "ZenohSink", "to_message", "from_message",
+           "run_perception", "PerceptionStats"]
 
 
 class FrameSink(Protocol):
@@ -75,6 +75,17 @@ def to_message(frame: SkeletonFrame, *, seq: int, t_capture: float, t_sent: floa
     return HumanFrame(seq=seq, t_capture=t_capture, t_sent=t_sent, layout=frame.layout,
                       keypoints=keypoints, confidence=tuple(map(float, conf)), std=std,
                       source=frame.source)
+
+
+def from_message(msg) -> SkeletonFrame:
+    """The ``SkeletonFrame`` of a received (decoded and checked) ``HumanFrame``: what a
+    subscriber such as the planner hands to g() and f(). Confidence 0 = not detected."""
+    conf = np.asarray(msg.confidence, float)
+    valid = conf > 0.0
+    pos = np.where(valid[:, None], np.asarray(msg.keypoints, float), np.nan)
+    std = np.where(valid[:, None], np.asarray(msg.std, float), np.nan)
+    return SkeletonFrame(msg.layout, pos, conf, valid, msg.t_capture, msg.seq,
+                         msg.source or "zenoh", "monotonic", std)
 
 
 class ZenohSink:

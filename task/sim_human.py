@@ -23,7 +23,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from handover.task import scenario as sc
-from handover.task.skeleton import SkeletonFrame, keypoint_names
+from handover.task.skeleton import SkeletonFrame, keypoint_names, wrist_name
 
 __all__ = ["SimulatedPerson", "Pose", "SensorModel", "sensor_model", "TABLE1_STD_M",
            "camera_rotation", "TRANSITION_S"]
@@ -264,30 +264,21 @@ class SimulatedPerson:
     def truth(self, t: float) -> tuple[np.ndarray, bool]:
         """(K, 3) true keypoints of the layout at ``t`` and whether the person is in view."""
         seg = self.segment_at(t)
-        if seg.walk:
+        end = seg.end
+        if seg.walk:  # the feet move linearly; the posture blends as for any action
             s = min(max((t - seg.t0) / (seg.t1 - seg.t0), 0.0), 1.0)
-            xy = tuple(np.add(np.multiply(seg.start.xy, 1 - s), np.multiply(seg.end.xy, s)))
-            moving = replace(seg.end, xy=xy, visible=True)
-            a = body_points(moving)
-            b = body_points(replace(seg.start, visible=True))
-            blend = _smoothstep((t - seg.t0) / min(TRANSITION_S, seg.t1 - seg.t0))
-            pts = {k: b[k] + (a[k] - b[k]) * blend for k in a} if blend < 1 else a
-            visible = True if t < seg.t1 else seg.end.visible
-        else:
-            a, b = body_points(seg.start), body_points(seg.end)
-            blend = _smoothstep((t - seg.t0) / min(TRANSITION_S, seg.t1 - seg.t0))
-            pts = {k: a[k] + (b[k] - a[k]) * blend for k in a}
-            visible = seg.end.visible
+            end = replace(end, xy=tuple(np.add(np.multiply(seg.start.xy, 1 - s),
+                                               np.multiply(seg.end.xy, s))))
+        a, b = body_points(seg.start), body_points(end)
+        blend = _smoothstep((t - seg.t0) / min(TRANSITION_S, seg.t1 - seg.t0))
+        pts = {k: a[k] + (b[k] - a[k]) * blend for k in a}
+        visible = seg.end.visible or t < seg.t1
         return np.array([pts[n] for n in self._internal]), visible
 
     def hand_position(self, t: float) -> np.ndarray:
         """True wrist position of the person's handover hand at ``t``."""
         kp, _ = self.truth(t)
-        name = {"kinect_v2": "Wrist", "body_25": "Wrist", "coco_18": "Wrist"}[self.layout]
-        side = self.scenario.person.hand
-        wanted = (f"{name}{'Right' if side == 'right' else 'Left'}" if self.layout == "kinect_v2"
-                  else f"{'R' if side == 'right' else 'L'}{name}")
-        return kp[self._names.index(wanted)]
+        return kp[self._names.index(wrist_name(self.layout, self.scenario.person.hand))]
 
     def expected_std_base(self) -> np.ndarray:
         """Per base axis std the sensor noise gives a still keypoint (rotation of Table 1)."""

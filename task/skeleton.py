@@ -121,6 +121,14 @@ class SkeletonFrame:
         return {n: self.positions[i].tolist() for i, n in enumerate(self.names)
                 if self.valid[i] and self.confidence[i] >= min_confidence}
 
+    def to_human(self, *, min_confidence: float = 0.3, missing: str = "inflate", radii=None):
+        """The person as capsules (``handover.models.HumanCapsules``) for d(q, E): the
+        keypoints at or above ``min_confidence``; parts with a missing end are inflated
+        around the nearest known joint (or dropped, ``missing="drop"``)."""
+        from handover.models import human_from_keypoints
+        return human_from_keypoints(self.layout, self.keypoint_dict(min_confidence),
+                                    radii=radii, missing=missing)
+
     def with_std(self, std: np.ndarray) -> SkeletonFrame:
         return SkeletonFrame(self.layout, self.positions, self.confidence, self.valid,
                              self.capture_time, self.frame_id, self.source, self.clock, std)

@@ -14,7 +14,7 @@ from conftest import free_port, zenoh_peer
 from handover.proto.checks import check_human_frame
 from handover.proto.codec import HUMAN
 from handover.proto.keys import RobotKeys
-from handover.task.perception import to_message
+from handover.task.perception import from_message, to_message
 from handover.task.skeleton import SkeletonFrame, StdTracker, keypoint_names
 
 SCENARIO = Path(__file__).parent / "scenarios" / "e1_kinova_dark.toml"
@@ -35,6 +35,25 @@ def test_unknown_std_is_published_as_not_detected():
     assert all(c == pytest.approx(0.8) for c in msg.confidence)
     assert msg.std[4] == (0.0, 0.0, 0.0)
     check_human_frame(HUMAN.decode(HUMAN.encode(msg)), now=1.0, max_age_s=0.1)
+
+
+def test_received_message_gives_back_the_tracked_frame():
+    scenario = SCENARIO.read_text()
+    from handover.task.scenario import parse_scenario
+    from handover.task.sim_human import SimulatedPerson
+    person = SimulatedPerson(parse_scenario(scenario))
+    tracker = StdTracker(person.layout)
+    for frame in person.frames(end_s=1.0):
+        tracked = tracker.update(frame)
+    msg = HUMAN.decode(HUMAN.encode(to_message(tracked, seq=30, t_capture=5.0, t_sent=5.0)))
+    back = from_message(msg)
+    usable = tracked.valid & np.isfinite(tracked.std).all(axis=1)
+    np.testing.assert_array_equal(back.valid, usable)
+    np.testing.assert_allclose(back.positions[usable], tracked.positions[usable])
+    np.testing.assert_allclose(back.std[usable], tracked.std[usable])
+    assert back.capture_time == 5.0 and back.frame_id == 30
+    human = back.to_human()
+    assert "hand_right" in human.names and "torso" in human.names
 
 
 @pytest.mark.integration

@@ -51,7 +51,7 @@ def test_dark_realsense_has_dropouts_and_false_detections_bright_hardly():
         idx = person._names.index("RWrist")
         truth = _point(person, "RWrist", 10.0)
         missing = sum(not f.valid[idx] for f in frames)
-        far = sum(f.valid[idx] and np.linalg.norm(f.positions[idx] - truth) > 0.5 * 0 + 0.3
+        far = sum(f.valid[idx] and np.linalg.norm(f.positions[idx] - truth) > 0.3
                   for f in frames)
         jumps = sum(1 for f in frames for i in person._arm_idx
                     if f.valid[i] and f.confidence[i] <= 0.5 and
