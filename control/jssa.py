@@ -16,7 +16,7 @@ for a jerk-limited arm. The lab values stay available as ``JSSAParams.lab()`` an
 closed-loop tests show them failing. ``JSSAParams()`` (k1 = 2.0 s, k2 = 0.6 s^2,
 eta = 0.5 m^2/s) react early (d ~ 1.8 m at 1.6 m/s closing speed), give the jerk a gain
 the bounds can use, and recover quickly from phi > 0 (pair switches, 30 Hz perception
-steps); they were chosen with the closed-loop suite (tests/test_control_sim.py): humans
+steps); they were chosen with the closed-loop suite (tests/test_control_sim_*.py): humans
 at 0.5/1.0/1.6 m/s from four directions keep the distance above the margin
 (docs/control.md has the numbers).
 """

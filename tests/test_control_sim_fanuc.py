@@ -53,3 +53,9 @@ def test_without_jssa_the_same_runs_collide(robot, speed):
         assert log.worst_distance < 0.0, (direction, log.worst_distance)
         # and the arm did sweep to its goal (nothing else stopped it)
         assert abs(log.final_q[0] - 1.2) < 1e-3
+
+
+def test_lab_parameters_do_not_keep_the_margin(robot):
+    """k1 = 0.1, k2 = 0.001 (CMU SMC): the jerk has too little say in phi' (docs/control.md)."""
+    log = run_sweep(_tick(robot, params=JSSAParams.lab()), ROBOT, "left", 1.6)
+    assert log.worst_distance < JSSAParams().margin
