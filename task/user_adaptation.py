@@ -348,6 +348,8 @@ def solve_adaptation(problem: AdaptationProblem) -> AdaptResult:
     t0 = time.perf_counter()
     problem.evaluations = 0
     nominal = problem._nominal_eval()
+    if not np.isfinite(nominal.d):  # no capsule of the person to keep away from
+        return problem._result("fast", nominal, nominal, 0, "no_person", t0)
     current = _best_of_walks(problem, nominal, p.explore_step_rad, p.explore_steps)
     problem.data.update(current.q)
     problem.evaluate(current.q)
@@ -443,6 +445,8 @@ def solve_lab_procedure(problem: AdaptationProblem) -> AdaptResult:
     t0 = time.perf_counter()
     problem.evaluations = 0
     nominal = problem._nominal_eval()
+    if not np.isfinite(nominal.d):
+        return problem._result("lab", nominal, nominal, 0, "no_person", t0)
     best = _best_of_walks(problem, nominal, p.lab_alpha_rad, p.lab_iterations)
     return problem._result("lab", best, nominal, 2 * p.lab_iterations, "done", t0)
 

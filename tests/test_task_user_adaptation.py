@@ -147,3 +147,14 @@ def test_unreachable_goal_and_bad_input():
         adapt(robot, human, [0.5, 0.0, 0.3], method="magic")
     with pytest.raises(ValidationError, match="lambda_w"):
         AdaptParams(lambda_w=-1.0)
+
+
+def test_nobody_to_keep_away_from_gives_the_nominal_goal():
+    robot = load_robot("fanuc_lrmate200id7l")
+    nobody = human_from_keypoints("kinect_v2", {})
+    assert len(nobody) == 0
+    for method in ("fast", "lab"):
+        res = adapt(robot, nobody, [0.5, -0.2, 0.25], q0=HOME[robot.id],
+                    method=method)
+        assert res.stop_reason == "no_person"
+        np.testing.assert_array_equal(res.q_adapted, res.q_nominal)
