@@ -7,6 +7,7 @@ standing person far from the robot at 30 Hz until paused.
 
 from __future__ import annotations
 
+import os
 import re
 import signal
 import subprocess
@@ -163,3 +164,16 @@ def wait_for(client: HandoverClient, predicate, timeout_s: float, what: str):
 
 def at_rest(state, tolerance: float = 1e-3) -> bool:
     return max(abs(v) for v in state.dq) < tolerance
+
+
+def pid_alive(pid: int) -> bool:
+    """True while ``pid`` runs (a zombie counts as ended)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False

@@ -9,13 +9,13 @@ event streams.
 from __future__ import annotations
 
 import math
-import os
 import signal
 import time
 
 import pytest
 
-from daemon_support import DaemonProcess, HumanPublisher, at_rest, wait_for, write_profile
+from daemon_support import (DaemonProcess, HumanPublisher, at_rest, pid_alive, wait_for,
+                            write_profile)
 from fanuc_support import EmulatorProcess
 from handover.clients import RequestRejected
 from handover.proto.messages import EventKind, Motion
@@ -149,7 +149,7 @@ def test_sigterm_mid_motion_brings_the_robot_to_rest_and_ends_the_session_cleanl
     rt_pid = client.status().rt_pid
     assert rig.daemon.terminate() == 0
     assert "stopping: bringing the robot to rest" in rig.daemon.log()
-    assert not _pid_alive(rt_pid)
+    assert not pid_alive(rt_pid)
     report = rig.emulator.finish()
     counters = report["counters"]
     assert counters["clean_stops"] == 1 and counters["unclean_stops"] == 0
@@ -167,23 +167,11 @@ def test_sigkill_of_the_daemon_ends_in_a_stop_by_the_rt_process(rig):
     rig.daemon.proc.send_signal(signal.SIGKILL)
     rig.daemon.proc.wait(timeout=5)
     deadline = time.monotonic() + 10
-    while _pid_alive(rt_pid) and time.monotonic() < deadline:
+    while pid_alive(rt_pid) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not _pid_alive(rt_pid), "the rt process outlived its daemon"
+    assert not pid_alive(rt_pid), "the rt process outlived its daemon"
     report = rig.emulator.finish()
     assert report["counters"]["alarms"] == 0, report["alarms"]
     assert report["counters"]["clean_stops"] == 1
     kinds = [e["kind"] for e in report["events"]]
     assert "last_data" in kinds, kinds
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie is dead for our purpose
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split()[2] != "Z"
-    except FileNotFoundError:
-        return False
