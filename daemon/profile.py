@@ -172,8 +172,10 @@ class RobotProfile(_Section):
 def profile_path(profile: str | Path) -> Path:
     """A profile argument is a file path or a shipped robot id (deploy/config/<id>.toml)."""
     path = Path(profile)
-    if path.suffix == ".toml" or path.exists():
+    if path.exists():
         return path
+    if path.suffix == ".toml":
+        raise ConfigError("profile file does not exist", path=str(path))
     shipped = CONFIG_DIR / f"{profile}.toml"
     if shipped.exists():
         return shipped

@@ -151,7 +151,7 @@ class DaemonService:
         self._declare()
         try:
             code = await self._serve()
-            if code == 0 or self.rt.is_alive():
+            if self.rt.is_alive():
                 code = await self._shutdown(code)
             return code
         finally:
@@ -222,11 +222,21 @@ class DaemonService:
         self._publish_event(self.link.make_event(EventKind.RT_LOOP_LOST, text))
 
     async def _shutdown(self, code: int) -> int:
-        """Robot to rest through the rt process, still publishing, then report."""
-        self.notifier.stopping(f"bringing robot {self.profile.name} to rest")
-        _log("stopping: bringing the robot to rest")
-        stopper = asyncio.ensure_future(asyncio.to_thread(self.rt.stop, self.stop_timeout_s))
+        """Robot to rest through the rt process, still publishing, then report.
+
+        After a failed start-up (``code`` != 0) the rt process is already on its way out
+        (it reported ERROR): it gets a moment to end by itself before it is told to."""
         period = 1.0 / self.profile.state_rate_hz
+        if code != 0:
+            _log("waiting for the rt process to end")
+            deadline = time.monotonic() + 2.0
+            while self.rt.is_alive() and time.monotonic() < deadline:
+                self._tick(time.monotonic())
+                await asyncio.sleep(period)
+        else:
+            self.notifier.stopping(f"bringing robot {self.profile.name} to rest")
+            _log("stopping: bringing the robot to rest")
+        stopper = asyncio.ensure_future(asyncio.to_thread(self.rt.stop, self.stop_timeout_s))
         while not stopper.done():
             self._tick(time.monotonic())
             await asyncio.wait([stopper], timeout=period)
