@@ -63,6 +63,7 @@ class AdaptParams:
     step_rad: float = 0.1
     max_step_rad: float = 0.4
     min_step_rad: float = 2e-3
+    max_backtracks: int = 5
     min_gain_m: float = 1e-4
     pairs: int = 6
     softmin_m: float = 0.01
@@ -80,7 +81,7 @@ class AdaptParams:
                 raise ValidationError(f"{name} must be a finite value >= 0, got {v}",
                                       field=name, value=v, allowed=">= 0")
         for name in ("icop_iterations", "max_iterations", "pairs", "lab_iterations",
-                     "explore_steps"):
+                     "explore_steps", "max_backtracks"):
             if getattr(self, name) < 1:
                 raise ValidationError(f"{name} must be at least 1", field=name,
                                       value=getattr(self, name), allowed=">= 1")
@@ -139,8 +140,8 @@ class _Eval:
 class AdaptationProblem:
     """One f() problem: robot, person, goal and the nominal IK solution q_G.
 
-    ``evaluate(q)`` gives V, d and |e_w| at q (and leaves ``data`` updated there);
-    ``project(q)`` is ICOP onto FK_pos(q) = goal.
+    ``project(q)`` is ICOP onto FK_pos(q) = goal and leaves ``data`` updated at the
+    returned q; ``evaluate(q)`` then gives V, d and |e_w| there, ``gradient()`` dV/dq.
     """
 
     robot: RobotModel
@@ -163,7 +164,8 @@ class AdaptationProblem:
         tool = r.tool_capsule_index
         if tool is not None:
             for j, name in enumerate(self.human.names):
-                if name in self.params.tool_contact_parts:
+                # inflated parts are named "forearm_right+hand_right": all must be contact parts
+                if set(name.split("+")) <= set(self.params.tool_contact_parts):
                     self._mask[tool, j] = np.inf
 
     # ----------------------------------------------------------------- pieces
@@ -385,7 +387,9 @@ def _descent_step(problem: AdaptationProblem, current: _Eval, step: float
     for J in bases:
         direction = _null_space_descent(problem, J, grad, current.q)
         trial_step = step
-        while direction is not None and trial_step >= p.min_step_rad:
+        for _ in range(p.max_backtracks if direction is not None else 0):
+            if trial_step < p.min_step_rad:
+                break
             q_try, residual = problem.project(current.q + trial_step * direction)
             if residual <= p.position_tol_m * 10:
                 trial = problem.evaluate(q_try)
