@@ -6,6 +6,8 @@ import os
 import platform
 import sys
 
+from handover.rt_loop.realtime import realtime_kernel
+
 
 def _cpu_model() -> str:
     try:
@@ -18,21 +20,13 @@ def _cpu_model() -> str:
     return platform.processor() or "unknown"
 
 
-def _realtime_kernel() -> bool:
-    try:
-        with open("/sys/kernel/realtime", encoding="ascii") as f:
-            return f.read().strip() == "1"
-    except OSError:
-        return "PREEMPT_RT" in platform.version()
-
-
 def machine_info() -> dict:
     """CPU, core count, kernel and Python: the context a timing figure needs."""
     return {
         "cpu": _cpu_model(),
         "cores": os.cpu_count(),
         "kernel": platform.release(),
-        "realtime_kernel": _realtime_kernel(),
+        "realtime_kernel": realtime_kernel(),
         "python": sys.version.split()[0],
         "machine": platform.machine(),
     }

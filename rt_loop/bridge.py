@@ -36,10 +36,10 @@ import numpy as np
 from handover.errors import CommunicationError
 
 __all__ = ["Bridge", "SeqlockSlot", "EventRing", "Event", "Lifecycle", "Motion", "Verb",
-           "EventKind", "TEXT_BYTES", "STATE_TIMING"]
+           "GripperState", "EventKind", "TEXT_BYTES", "STATE_TIMING"]
 
 _MAGIC = 0x48414E444F564552  # "HANDOVER"
-_LAYOUT_VERSION = 1
+_LAYOUT_VERSION = 2  # 2: command ``arg`` (the gripper verb), state ``gripper``
 _HEADER = struct.Struct("<QIIII4x")  # magic, version, nq, max_human_capsules, ring capacity
 TEXT_BYTES = 96
 
@@ -63,10 +63,21 @@ class Motion(enum.IntEnum):
 
 
 class Verb(enum.IntEnum):
+    """A command's verb; ``arg`` carries its argument (GRIPPER: 1.0 close, 0.0 open)."""
+
     NONE = 0
     STOP = 1
     ESTOP = 2
     RESET = 3
+    GRIPPER = 4
+
+
+class GripperState(enum.IntEnum):
+    """The gripper as last acknowledged by the robot (state slot field ``gripper``)."""
+
+    UNKNOWN = -1    # never commanded, or the robot has not confirmed the last command yet
+    OPEN = 0
+    CLOSED = 1
 
 
 class EventKind(enum.IntEnum):
@@ -93,7 +104,8 @@ def human_dtype(max_capsules: int) -> np.dtype:
                      ("radii", "<f8", (max_capsules,))], align=True)
 
 
-COMMAND_DTYPE = np.dtype([("counter", "<i8"), ("verb", "<i8"), ("t_mono", "<f8")], align=True)
+COMMAND_DTYPE = np.dtype([("counter", "<i8"), ("verb", "<i8"), ("t_mono", "<f8"),
+                          ("arg", "<f8")], align=True)
 DAEMON_HEARTBEAT_DTYPE = np.dtype([("t_mono", "<f8"), ("pid", "<i8")], align=True)
 RT_HEARTBEAT_DTYPE = np.dtype([("ticks", "<i8"), ("t_mono", "<f8"), ("pid", "<i8")],
                               align=True)
@@ -110,7 +122,7 @@ def state_dtype(nq: int) -> np.dtype:
               ("min_distance", "<f8"), ("active_constraints", "<i8"),
               ("human_age_s", "<f8"), ("goal_id", "<i8"), ("goal_reached", "<i8"),
               ("command_ack", "<i8"), ("fault_code", "<i8"),
-              ("sched_fifo", "<i8"), ("memory_locked", "<i8")]
+              ("sched_fifo", "<i8"), ("memory_locked", "<i8"), ("gripper", "<i8")]
     fields += [(name, "<i8") for name in _STATE_COUNTERS]
     fields += [(name, "<f8") for name in STATE_TIMING]
     return np.dtype(fields, align=True)

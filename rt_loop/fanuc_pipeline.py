@@ -11,6 +11,13 @@ Every tick (1 ms):
   the newest human capsules (one FK pass, ``robot_human_distance``);
 - ``write``: the command answering that status leaves in the same tick.
 
+The gripper is a digital output (``gripper_io_*``) carried by every command from the one
+after the request on (``StreamMotionClient.set_gripper``). Its state is what the robot
+confirms: where the status's I/O read-back (``read_io_*``) covers the gripper point, the
+bit the controller reports; otherwise the requested level once a status newer than the
+first command carrying it arrived (the controller took that command in: it executes
+commands in sequence order, and it would have alarmed on a lost one).
+
 As in the lab's controller the commanded state is integrated here, not read back from
 the robot (its reported joints lag the commands by the servo delay): the robot's
 checks are on the commanded positions, and the JPC always starts from them.
@@ -37,6 +44,7 @@ from handover.control.pipeline import FanucTick, TickInput, TickOutput
 from handover.control.safe_set import SafetyResult
 from handover.errors import ConfigError
 from handover.models import HumanCapsules, robot_human_distance
+from handover.rt_loop.bridge import GripperState
 from handover.rt_loop.human_feed import HumanFeed
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs, TickOutputs
 
@@ -80,6 +88,15 @@ def command_limits(client: StreamMotionClient, robot) -> JointLimits:
                        j_max=urdf[2])
 
 
+def _read_back_bit(cfg: FanucConfig) -> int | None:
+    """The bit of the status's I/O value that reports the gripper output, if any."""
+    offset = cfg.gripper_io_index - cfg.read_io_index
+    if cfg.read_io_type != cfg.gripper_io_type or not 0 <= offset < 16:
+        return None
+    bit = 1 << offset
+    return bit if cfg.read_io_mask & bit else None
+
+
 class FanucPipeline(Pipeline):
     """FANUC LR Mate 200iD/7L over Stream Motion: see the module docstring."""
 
@@ -121,6 +138,9 @@ class FanucPipeline(Pipeline):
         self._brake: BrakingProfile | None = None
         self._box: JerkBox | None = None
         self._settle_at: np.ndarray | None = None
+        self._gripper_target: bool | None = None
+        self._gripper_carried_by = 0       # seq of the first command carrying the target
+        self._gripper_bit = _read_back_bit(client.config)
 
     @classmethod
     def from_profile(cls, profile, model) -> FanucPipeline:
@@ -172,11 +192,16 @@ class FanucPipeline(Pipeline):
         if not status.ready:
             self.outputs.fault_text = f"robot program left IBGN (status {status.seq})"
             return Result.DEACTIVATE
+        self._confirm_gripper(status)
         return Result.OK
 
     def update(self, t: float, period: float, inputs: TickInputs) -> Result:
         if inputs.human_new:
             self._take_human(inputs)
+        if inputs.gripper_new:
+            self.client.set_gripper(inputs.gripper_close)
+            self._gripper_target = inputs.gripper_close
+            self._gripper_carried_by = 0
         pending = self.client.pending if self._status is not None else range(0)
         n = len(pending)
         if n > _MAX_CATCH_UP:
@@ -213,6 +238,8 @@ class FanucPipeline(Pipeline):
                 self._n_commands = 0
                 return Result.ERROR
         if self._n_commands:
+            if self._gripper_target is not None and not self._gripper_carried_by:
+                self._gripper_carried_by = self._seqs[0]
             out.replied = True
             out.status_to_command_s = self.client.last_reply_latency_s
             out.missed_replies += self._n_commands - 1
@@ -220,6 +247,15 @@ class FanucPipeline(Pipeline):
         return Result.OK
 
     # -- parts of the tick --------------------------------------------------------------
+    def _confirm_gripper(self, status) -> None:
+        """The gripper state the robot confirms (see the module docstring)."""
+        if self._gripper_bit is not None:
+            closed = bool(status.digital_input & self._gripper_bit)
+            self.outputs.gripper = int(GripperState.CLOSED if closed else GripperState.OPEN)
+        elif self._gripper_carried_by and status.seq > self._gripper_carried_by:
+            self.outputs.gripper = int(GripperState.CLOSED if self._gripper_target
+                                       else GripperState.OPEN)
+
     def _take_human(self, inputs: TickInputs) -> None:
         """A new frame: into the motion estimate (for JSSA) and the distance monitor."""
         self.human.take(inputs, inputs.human_t_capture)

@@ -12,23 +12,96 @@ round trip -> ``KinovaTick``: PD -> d(q, E) -> SSA on the acceleration -> joint 
 
 Joint speeds persist on the arm until replaced, so the backend's deadman (and ``finish``,
 which always ends with Stop) cover a loop that stops calling.
+
+The gripper (Robotiq 2F-85): a request goes out after the cycle's joint speeds as a finger
+opening (closed 0 m, open the profile's ``gripper_stroke_m``). Its state is read from the
+finger opening in the arm's feedback: confirmed once the fingers are within
+``_GRIPPER_TOLERANCE_M`` of the target, or, closing on an object, once they moved toward
+it and then stood still for ``_GRIPPER_STALL_CYCLES`` cycles.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from handover.adapters.kortex.backend import Backend, KortexCommunicationError, KortexRobotError
+from handover.adapters.kortex.backend import (Backend, Feedback, KortexCommunicationError,
+                                              KortexRobotError)
 from handover.adapters.kortex.config import KortexConfig, resolve_credentials
 from handover.adapters.kortex.control_path import CycleResult, KinovaControlPath
 from handover.control.ssa import SSAParams
 from handover.errors import ConfigError
+from handover.rt_loop.bridge import GripperState
 from handover.rt_loop.human_feed import HumanFeed
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs, TickOutputs
 
 __all__ = ["KinovaPipeline", "make_backend"]
 
 _REST_SPEED = 1e-3   # rad/s: the fake (and the arm) zero speeds below this
+_GRIPPER_TOLERANCE_M = 0.002
+_GRIPPER_STALL_M = 0.0002     # less finger travel than this per cycle is standing still
+_GRIPPER_STALL_CYCLES = 3
+
+
+class _FeedbackTap:
+    """The backend as the control path sees it, keeping the last feedback it returned.
+
+    The control path takes only joints from each feedback; the finger opening arrives in
+    the same round trip, and this keeps it for the pipeline without a second call.
+    """
+
+    def __init__(self, backend: Backend) -> None:
+        self._backend = backend
+        self.last: Feedback | None = None
+
+    def refresh_feedback(self) -> Feedback:
+        self.last = self._backend.refresh_feedback()
+        return self.last
+
+    def __getattr__(self, name: str):
+        return getattr(self._backend, name)
+
+
+class _GripperWatch:
+    """Target opening -> the ``GripperState`` the finger feedback confirms."""
+
+    def __init__(self, stroke_m: float) -> None:
+        self.stroke_m = stroke_m
+        self.close: bool | None = None
+        self._start = 0.0
+        self._previous: float | None = None
+        self._still = 0
+        self.state = GripperState.UNKNOWN
+
+    @property
+    def target_m(self) -> float:
+        return 0.0 if self.close else self.stroke_m
+
+    def command(self, close: bool, opening: float | None) -> None:
+        self.close = close
+        # without feedback yet, assume the fingers at the other end of the stroke
+        self._start = opening if opening is not None else (self.stroke_m if close else 0.0)
+        self._previous = opening
+        self._still = 0
+
+    def observe(self, opening: float | None) -> GripperState:
+        if opening is None:
+            return self.state
+        if self.close is None:            # never commanded: say what the fingers show
+            if opening <= _GRIPPER_TOLERANCE_M:
+                self.state = GripperState.CLOSED
+            elif opening >= self.stroke_m - _GRIPPER_TOLERANCE_M:
+                self.state = GripperState.OPEN
+            return self.state
+        moved = abs(opening - self._start) >= 10 * _GRIPPER_STALL_M
+        still = self._previous is not None and abs(opening - self._previous) < _GRIPPER_STALL_M
+        self._still = self._still + 1 if still else 0
+        self._previous = opening
+        if abs(opening - self.target_m) <= _GRIPPER_TOLERANCE_M or (
+                moved and self._still >= _GRIPPER_STALL_CYCLES):
+            self.state = GripperState.CLOSED if self.close else GripperState.OPEN
+        else:
+            self.state = GripperState.UNKNOWN
+        return self.state
 
 
 def make_backend(config: KortexConfig) -> Backend:
@@ -55,9 +128,12 @@ class KinovaPipeline(Pipeline):
         params = SSAParams(margin=safety.margin_m, k=safety.k1, eta=safety.eta,
                            slack_weight=safety.slack_weight, max_pairs=safety.max_constraints,
                            candidates=max(6, safety.max_constraints))
-        self.path = KinovaControlPath(model, backend, config=config, ssa=params,
+        self._tap = _FeedbackTap(backend)
+        self.path = KinovaControlPath(model, self._tap, config=config, ssa=params,
                                       kp=tracking.kp, kd=tracking.kd)
         self.backend = backend
+        self.gripper = _GripperWatch(config.gripper_stroke_m)
+        self._gripper_request: bool | None = None
         self.tracking = tracking
         self.human = HumanFeed(human_max_age_s)
         self.outputs = TickOutputs(self.nq)
@@ -116,6 +192,8 @@ class KinovaPipeline(Pipeline):
             self.human.take(inputs, inputs.human_t_capture)
         self._goal_active = inputs.goal_active
         self._goal_q[:] = inputs.goal_q
+        if inputs.gripper_new:
+            self._gripper_request = inputs.gripper_close
         if inputs.mode == Mode.ESTOP:
             if not self._estopped:
                 self.backend.emergency_stop()
@@ -141,13 +219,29 @@ class KinovaPipeline(Pipeline):
             out.fault_code = int(result)
             out.fault_text = rep.error_text
             return Result.ERROR
+        if self._gripper_request is not None and not self._send_gripper():
+            return Result.ERROR
         out.replied = True
         out.status_to_command_s = rep.cycle_s
         out.missed_replies = self.path.overruns
         return Result.OK
 
+    def _send_gripper(self) -> bool:
+        close, self._gripper_request = self._gripper_request, None
+        opening = self._tap.last.gripper_opening if self._tap.last is not None else None
+        self.gripper.command(close, opening)
+        try:
+            self.backend.send_gripper_opening(self.gripper.target_m)
+        except (KortexCommunicationError, KortexRobotError) as exc:
+            self.outputs.fault_code = int(CycleResult.ERROR)
+            self.outputs.fault_text = f"gripper: {type(exc).__name__}: {exc}"
+            return False
+        return True
+
     def _publish(self) -> None:
         rep, out = self.path.report, self.outputs
+        if self._tap.last is not None:
+            out.gripper = int(self.gripper.observe(self._tap.last.gripper_opening))
         out.q[:] = rep.q
         out.dq[:] = rep.dq_measured
         out.ddq[:] = rep.u

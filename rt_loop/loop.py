@@ -108,6 +108,7 @@ class RtLoop:
         rec["fault_code"] = out.fault_code
         rec["sched_fifo"] = bool(self.realtime and self.realtime.sched_fifo)
         rec["memory_locked"] = bool(self.realtime and self.realtime.memory_locked)
+        rec["gripper"] = out.gripper
         rec["ticks"] = self.ticks
         rec["overruns"] = self.stats.overruns
         rec["missed_deadlines"] = self.stats.missed_deadlines

@@ -18,6 +18,8 @@ from abc import ABC, abstractmethod
 
 import numpy as np
 
+from handover.rt_loop.bridge import GripperState
+
 __all__ = ["Result", "Mode", "TickInputs", "TickOutputs", "Pipeline"]
 
 
@@ -43,7 +45,8 @@ class TickInputs:
     in the robot base frame (metres), captured at ``human_t_capture`` (monotonic s);
     ``human_n`` is 0 when there are none. ``goal_active``
     is False when there is no goal to track; ``goal_new`` is True on the tick a new goal
-    was accepted.
+    was accepted. ``gripper_new`` is True on the tick a gripper command was accepted;
+    ``gripper_close`` says which way (True: close, False: open).
     """
 
     def __init__(self, nq: int, max_human_capsules: int) -> None:
@@ -58,6 +61,8 @@ class TickInputs:
         self.human_n = 0
         self.human_new = False
         self.human_t_capture = float("-inf")
+        self.gripper_close = False
+        self.gripper_new = False
 
 
 class TickOutputs:
@@ -65,7 +70,8 @@ class TickOutputs:
 
     ``min_distance`` is +inf without human data; ``fault_code``/``fault_text`` describe
     the cause of the last ERROR; ``replied`` says whether a robot packet was answered this
-    tick and ``missed_replies`` counts the robot packets left unanswered.
+    tick and ``missed_replies`` counts the robot packets left unanswered; ``gripper`` is
+    a ``GripperState`` value: the gripper as the robot last confirmed it.
     """
 
     def __init__(self, nq: int) -> None:
@@ -81,6 +87,7 @@ class TickOutputs:
         self.status_to_command_s = float("nan")
         self.fault_code = 0
         self.fault_text = ""
+        self.gripper = int(GripperState.UNKNOWN)
 
 
 class Pipeline(ABC):

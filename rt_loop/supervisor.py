@@ -7,6 +7,8 @@ more than a socket), and decides the tick's ``Mode``:
 - human capsules absent, or captured longer ago than ``human_max_age_s`` -> protective
   stop (HOLD, motion PROTECTIVE_STOP); fresh data again -> RESUMED, tracking goes on;
 - ESTOP latches until RESET; STOP drops the goal (the robot comes to rest and holds);
+- GRIPPER (``arg`` 1.0 close, 0.0 open) is handed to the pipeline for this tick, unless
+  the robot is ESTOPPED or in FAULT (refused: nothing moves until RESET);
 - a pipeline ERROR latches FAULT until RESET;
 - no new daemon heartbeat for ``heartbeat_timeout_s`` (measured on this process's own
   clock, from when the heartbeat last *changed*) -> SHUTDOWN, as does ``request_shutdown``
@@ -86,6 +88,7 @@ class Supervisor:
         slot = self.bridge.command
         slot.read()
         counter = int(slot.value["counter"])
+        self.inputs.gripper_new = False
         if counter == self._last_counter:
             return
         self._last_counter = counter
@@ -106,6 +109,19 @@ class Supervisor:
                 self.motion = Motion.IDLE
         elif verb == Verb.RESET:
             self._reset(now, counter)
+        elif verb == Verb.GRIPPER:
+            self._gripper(now, counter, float(slot.value["arg"]))
+
+    def _gripper(self, now: float, counter: int, arg: float) -> None:
+        if arg not in (0.0, 1.0):
+            self._reject(now, f"gripper command {counter}: arg = {arg} is not 0 (open) or "
+                         "1 (close)")
+        elif self.motion in (Motion.ESTOPPED, Motion.FAULT):
+            self._reject(now, f"gripper command {counter} rejected: robot is "
+                         f"{self.motion.name}; reset first")
+        else:
+            self.inputs.gripper_close = arg == 1.0
+            self.inputs.gripper_new = True
 
     def _reset(self, now: float, counter: int) -> None:
         if self.motion not in (Motion.ESTOPPED, Motion.FAULT):
