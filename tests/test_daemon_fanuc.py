@@ -60,12 +60,11 @@ def rig(tmp_path):
     r.close()
 
 
-def _arrived(client, goal, timeout_s=10.0):
-    """The first state with the robot within 0.02 rad of ``goal`` on every joint.
-
-    (``goal_reached`` additionally needs the robot fully at rest, which the tracking
-    takes several seconds to settle into; the rt loop's own tests cover that flag.)"""
-    return wait_for(client, lambda s: _close_to(s.q, goal), timeout_s, f"arrival at {goal}")
+def _reached(client, goal, goal_id, timeout_s=10.0):
+    """The first state reporting ``goal_id`` reached; the robot must be at ``goal``, at rest."""
+    state = client.wait_for_goal(goal_id, timeout_s=timeout_s)
+    assert _close_to(state.q, goal, 1e-3) and at_rest(state, 1e-3), state
+    return state
 
 
 def _underway(client, timeout_s=5.0):
@@ -80,9 +79,8 @@ def _close_to(q, goal, tol=0.02):
 def test_moves_through_goals_rejects_bad_ones_and_stops_estops_resets(rig):
     client = rig.client
     for goal in (GOAL_A, GOAL_B):
-        goal_id = client.move(goal, speed_scale=1.0).goal_id
-        state = _arrived(client, goal)
-        assert state.goal_id == goal_id and state.motion in (Motion.MOVING, Motion.IDLE)
+        state = _reached(client, goal, client.move(goal, speed_scale=1.0).goal_id)
+        assert state.motion is Motion.IDLE
 
     before = client.status().state
     bad = [((0.0, math.nan, 0.0, 0.0, 0.0, 0.0), ErrorCode.NOT_FINITE, "q[1]"),
@@ -94,8 +92,8 @@ def test_moves_through_goals_rejects_bad_ones_and_stops_estops_resets(rig):
         assert err.value.reply.code is code and err.value.reply.field == field
     time.sleep(0.3)
     after = client.status().state
-    assert after.goal_id == before.goal_id and after.motion in (Motion.MOVING, Motion.IDLE)
-    assert _close_to(after.q, GOAL_B) and max(map(abs, after.dq)) < 0.05
+    assert after.goal_id == before.goal_id and after.motion is Motion.IDLE
+    assert _close_to(after.q, before.q, 1e-6) and at_rest(after, 1e-6)
     assert after.counters.rejected_commands == before.counters.rejected_commands
 
     # stop mid-motion: the robot comes to rest short of the goal and holds there
@@ -105,7 +103,7 @@ def test_moves_through_goals_rejects_bad_ones_and_stops_estops_resets(rig):
     rest = wait_for(client, lambda s: at_rest(s) and s.motion is Motion.IDLE, 5, "rest")
     assert not _close_to(rest.q, FAR) and not rest.goal_reached
     time.sleep(0.3)
-    assert _close_to(client.status().state.q, rest.q, 1e-3)
+    assert _close_to(client.status().state.q, rest.q, 1e-5)
 
     # estop latches: moves are refused until reset
     client.move(GOAL_A, speed_scale=1.0)
@@ -117,8 +115,7 @@ def test_moves_through_goals_rejects_bad_ones_and_stops_estops_resets(rig):
     assert err.value.reply.code is ErrorCode.INVALID_OPERATION
     client.reset()
     wait_for(client, lambda s: s.motion is Motion.IDLE, 5, "reset")
-    goal_b = client.move(GOAL_B, speed_scale=1.0).goal_id
-    assert _arrived(client, GOAL_B).goal_id == goal_b > goal
+    assert _reached(client, GOAL_B, client.move(GOAL_B, speed_scale=1.0).goal_id).goal_id > goal
 
 
 def test_stale_human_data_stops_the_robot_and_fresh_data_resumes_it(rig):
@@ -129,13 +126,13 @@ def test_stale_human_data_stops_the_robot_and_fresh_data_resumes_it(rig):
     _underway(client)
     rig.human.pause()
     stopped = wait_for(client, lambda s: s.motion is Motion.PROTECTIVE_STOP
-                       and at_rest(s, 1e-3), 5, "protective stop")
+                       and at_rest(s, 1e-4), 5, "protective stop")
     assert stopped.human_age_s is None or stopped.human_age_s > 0.2
     time.sleep(0.3)
     held = client.status().state
-    assert held.motion is Motion.PROTECTIVE_STOP and _close_to(held.q, stopped.q, 1e-3)
+    assert held.motion is Motion.PROTECTIVE_STOP and _close_to(held.q, stopped.q, 1e-4)
     rig.human.resume()
-    assert _arrived(client, FAR).goal_id == goal
+    _reached(client, FAR, goal)
     sub.close()
     kinds = [e.kind for e in events]
     assert EventKind.PROTECTIVE_STOP in kinds

@@ -92,8 +92,11 @@ def _wrapped_close(q, goal, tol=0.03):
     return bool(np.all(np.abs(d) < tol))
 
 
-def _arrived(client, goal, timeout_s=12.0):
-    return wait_for(client, lambda s: _wrapped_close(s.q, goal), timeout_s, f"arrival at {goal}")
+def _reached(client, goal, goal_id, timeout_s=15.0):
+    """The first state reporting ``goal_id`` reached; the arm must be at ``goal``, at rest."""
+    state = client.wait_for_goal(goal_id, timeout_s=timeout_s)
+    assert _wrapped_close(state.q, goal) and at_rest(state, 1e-2), state
+    return state
 
 
 def _underway(client, timeout_s=5.0):
@@ -104,8 +107,7 @@ def _underway(client, timeout_s=5.0):
 def test_moves_rejects_bad_goals_estops_resets_and_stops_for_stale_human_data(rig):
     client = rig.client
     for goal in (GOAL_A, GOAL_B):
-        goal_id = client.move(goal).goal_id
-        assert _arrived(client, goal).goal_id == goal_id
+        _reached(client, goal, client.move(goal).goal_id)
 
     before = client.status().state
     for q, code, field in [((0.0, math.nan) + (0.0,) * 5, ErrorCode.NOT_FINITE, "q[1]"),
@@ -134,7 +136,7 @@ def test_moves_rejects_bad_goals_estops_resets_and_stops_for_stale_human_data(ri
                        and at_rest(s, 1e-2), 5, "protective stop")
     assert not _wrapped_close(stopped.q, GOAL_A)
     rig.human.resume()
-    assert _arrived(client, GOAL_A).goal_id == goal_id
+    _reached(client, GOAL_A, goal_id)
 
 
 @pytest.mark.parametrize("how", ["sigterm", "sigkill"])
