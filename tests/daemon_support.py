@@ -44,6 +44,18 @@ def write_profile(tmp_path: Path, robot_id: str, replacements: dict[str, str]) -
     return path, endpoint
 
 
+def stand_in_profile(tmp_path: Path, robot_id: str, host: str, port: int,
+                     extra: dict[str, str] | None = None) -> tuple[Path, str]:
+    """The shipped profile pointed at a robot stand-in on ``host:port``."""
+    return write_profile(tmp_path, robot_id, {
+        r'^address = "[^"]*"': f'address = "{host}"',
+        r"^port = \d+": f"port = {port}",
+        # mlockall of the whole interpreter takes longer than the FANUC controller's
+        # command buffer on a small VM; a test run needs no locked memory
+        r"^lock_memory = true": "lock_memory = false",
+        **(extra or {})})
+
+
 class DaemonProcess:
     """``handover daemon --allow-non-rt`` in its own process."""
 
@@ -85,6 +97,24 @@ class DaemonProcess:
     def close(self) -> None:
         self.kill()
         self._log.close()
+
+
+class DaemonRig:
+    """A daemon for ``robot_id`` talking to a stand-in at ``host:port``, a client, and a
+    perception stand-in; ``extra`` are further profile replacements."""
+
+    def __init__(self, tmp_path: Path, robot_id: str, robot: str, host: str, port: int,
+                 extra: dict[str, str] | None = None) -> None:
+        profile, endpoint = stand_in_profile(tmp_path, robot_id, host, port, extra)
+        self.daemon = DaemonProcess(profile, endpoint, robot, tmp_path / "daemon.log")
+        self.client = self.daemon.client()
+        self.daemon.wait_ready(self.client)
+        self.human = HumanPublisher(endpoint, robot)
+
+    def close(self) -> None:
+        self.human.close()
+        self.client.close()
+        self.daemon.close()
 
 
 # A standing person, kinect_v2 keypoints relative to the pelvis (m): x forward, z up.

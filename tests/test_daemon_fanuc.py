@@ -14,8 +14,7 @@ import time
 
 import pytest
 
-from daemon_support import (DaemonProcess, HumanPublisher, at_rest, pid_alive, wait_for,
-                            write_profile)
+from daemon_support import DaemonRig, at_rest, pid_alive, wait_for
 from fanuc_support import EmulatorProcess
 from handover.clients import RequestRejected
 from handover.proto.messages import EventKind, Motion
@@ -30,26 +29,13 @@ GOAL_B = (-0.3, 0.1, 0.1, -0.2, -0.4, -0.4)
 FAR = (1.2, 0.5, 0.4, 1.0, -1.2, 1.5)
 
 
-class Rig:
+class Rig(DaemonRig):
     def __init__(self, tmp_path) -> None:
         self.emulator = EmulatorProcess(tmp_path)
-        host, port = self.emulator.address
-        profile, endpoint = write_profile(tmp_path, "fanuc_lrmate200id7l", {
-            r'^address = "[^"]*"': f'address = "{host}"',
-            r"^port = \d+": f"port = {port}",
-            # mlockall of the whole interpreter takes longer than the controller's
-            # 3-cycle buffer on this VM; a test run needs no locked memory
-            r"^lock_memory = true": "lock_memory = false",
-        })
-        self.daemon = DaemonProcess(profile, endpoint, ROBOT, tmp_path / "daemon.log")
-        self.client = self.daemon.client()
-        self.daemon.wait_ready(self.client)
-        self.human = HumanPublisher(endpoint, ROBOT)
+        super().__init__(tmp_path, "fanuc_lrmate200id7l", ROBOT, *self.emulator.address)
 
     def close(self) -> None:
-        self.human.close()
-        self.client.close()
-        self.daemon.close()
+        super().close()
         self.emulator.kill()
 
 

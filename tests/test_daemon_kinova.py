@@ -16,8 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from daemon_support import (DaemonProcess, HumanPublisher, at_rest, pid_alive, wait_for,
-                            write_profile)
+from daemon_support import DaemonRig, at_rest, pid_alive, wait_for
 from handover.adapters.kortex.fake_server import RemoteFakeBackend
 from handover.clients import RequestRejected
 from handover.proto.messages import Motion
@@ -58,25 +57,14 @@ class FakeGen3Process:
             self.proc.wait(timeout=10)
 
 
-class Rig:
+class Rig(DaemonRig):
     def __init__(self, tmp_path) -> None:
         self.fake = FakeGen3Process()
-        host, port = self.fake.address
-        profile, endpoint = write_profile(tmp_path, "kinova_gen3_7dof", {
-            r'^backend = "kortex"': 'backend = "fake-remote"',
-            r'^address = "[^"]*"': f'address = "{host}"',
-            r"^port = \d+": f"port = {port}",
-            r"^lock_memory = true": "lock_memory = false",
-        })
-        self.daemon = DaemonProcess(profile, endpoint, ROBOT, tmp_path / "daemon.log")
-        self.client = self.daemon.client()
-        self.daemon.wait_ready(self.client)
-        self.human = HumanPublisher(endpoint, ROBOT)
+        super().__init__(tmp_path, "kinova_gen3_7dof", ROBOT, *self.fake.address,
+                         extra={r'^backend = "kortex"': 'backend = "fake-remote"'})
 
     def close(self) -> None:
-        self.human.close()
-        self.client.close()
-        self.daemon.close()
+        super().close()
         self.fake.close()
 
 

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from daemon_support import DaemonProcess, write_profile
+from daemon_support import DaemonProcess, stand_in_profile
 from fanuc_support import EmulatorProcess
 from handover.daemon.sd_notify import Notifier
 
@@ -96,10 +96,7 @@ def test_ready_after_the_robot_is_up_watchdog_only_while_the_rt_loop_lives(
         tmp_path, notify_socket, monkeypatch):
     sock, path = notify_socket
     emulator = EmulatorProcess(tmp_path)
-    host, port = emulator.address
-    profile, endpoint = write_profile(tmp_path, "fanuc_lrmate200id7l", {
-        r'^address = "[^"]*"': f'address = "{host}"', r"^port = \d+": f"port = {port}",
-        r"^lock_memory = true": "lock_memory = false"})
+    profile, endpoint = stand_in_profile(tmp_path, "fanuc_lrmate200id7l", *emulator.address)
     monkeypatch.setenv("NOTIFY_SOCKET", path)
     monkeypatch.setenv("WATCHDOG_USEC", "400000")  # ping every 0.2 s
     daemon = DaemonProcess(profile, endpoint, "fanuc", tmp_path / "daemon.log")
