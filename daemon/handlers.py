@@ -104,9 +104,13 @@ class Handlers:
         goal_id = self._accept_goal(q, request.speed_scale)
         return MoveReply(goal_id=goal_id, q=tuple(q.tolist()), speed_scale=request.speed_scale)
 
-    def _accept_goal(self, q, speed_scale: float) -> int:
-        goal_id = self._next_goal_id
-        self._next_goal_id += 1
+    def _accept_goal(self, q, speed_scale: float, goal_id: int | None = None) -> int:
+        """Hand a checked goal to the rt loop. RPC moves are numbered by the daemon; a goal
+        from the goal topic keeps its sender's ``goal_id``, so the sender (the planner)
+        can follow its own goal in the state stream without a round trip."""
+        if goal_id is None:
+            goal_id = self._next_goal_id
+            self._next_goal_id += 1
         self.link.write_goal(goal_id, q, speed_scale, time.monotonic())
         return goal_id
 
@@ -141,7 +145,7 @@ class Handlers:
             self.link.counters.goals_rejected += 1
             self._reject("goal", f"goal refused: {exc}", exc.code)
             return
-        self._accept_goal(q, goal.speed_scale)
+        self._accept_goal(q, goal.speed_scale, goal_id=goal.goal_id)
 
     def handle_human(self, payload: bytes) -> None:
         """A skeleton frame: checked, turned into capsules, written for the rt loop.

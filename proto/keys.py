@@ -4,7 +4,8 @@
     handover/<robot>/goal             joint goals (planner -> daemon)
     handover/<robot>/state            robot state + min distance + phase (daemon, decimated)
     handover/<robot>/events           alarms, faults, stops, resumes (daemon)
-    handover/<robot>/rpc/<verb>       queryables (daemon): status, move, stop, estop, reset, config
+    handover/<robot>/rpc/<verb>       queryables (daemon): status, move, stop, estop, reset, config,
+                                      gripper
     handover/<robot>/alive/<process>  liveliness tokens (daemon, planner, perception, ...)
 
 ``<robot>`` is the robot's *name* in the lab (profile ``[robot] name``), one path segment.
@@ -22,7 +23,7 @@ from handover.errors import ValidationError
 __all__ = ["ROOT", "RPC_VERBS", "RobotKeys", "check_segment"]
 
 ROOT: Final = "handover"
-RPC_VERBS: Final = ("status", "move", "stop", "estop", "reset", "config")
+RPC_VERBS: Final = ("status", "move", "stop", "estop", "reset", "config", "gripper")
 
 # One key-expression chunk: no separators, no wildcards ('*', '$*', '**'), no selector
 # characters ('?', '#') and no whitespace, so a name can never widen a subscription.

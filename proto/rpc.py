@@ -22,7 +22,7 @@ from handover.proto.messages import SCHEMA_VERSION, RobotState
 
 __all__ = [
     "StatusRequest", "MoveRequest", "StopRequest", "EstopRequest", "ResetRequest",
-    "ConfigRequest", "Request", "REQUEST_TYPES",
+    "ConfigRequest", "GripperRequest", "Request", "REQUEST_TYPES",
     "ErrorCode", "StatusReply", "MoveReply", "CommandReply", "ConfigReply", "ErrorReply",
     "Reply",
 ]
@@ -60,11 +60,18 @@ class ConfigRequest(_Request, tag="config", kw_only=True):
     """Ask for the active robot profile (read-only: the profile is fixed for a run)."""
 
 
+class GripperRequest(_Request, tag="gripper", kw_only=True):
+    """Close (``close=True``) or open the gripper, through the robot adapter: a digital
+    output in the FANUC's Stream Motion command, ``SendGripperCommand`` on the Gen3."""
+
+    close: bool
+
+
 Request = Union[StatusRequest, MoveRequest, StopRequest, EstopRequest, ResetRequest,
-                ConfigRequest]
+                ConfigRequest, GripperRequest]
 REQUEST_TYPES: Final = {cls.__struct_config__.tag: cls
                         for cls in (StatusRequest, MoveRequest, StopRequest, EstopRequest,
-                                    ResetRequest, ConfigRequest)}
+                                    ResetRequest, ConfigRequest, GripperRequest)}
 
 
 class ErrorCode(str, enum.Enum):

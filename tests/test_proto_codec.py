@@ -13,7 +13,8 @@ from handover.proto import codec
 from handover.proto.checks import ProtocolError
 from handover.proto.messages import (SCHEMA_VERSION, Counters, Event, EventKind, HumanFrame,
                                      JointGoal, Lifecycle, LoopStats, Motion, RobotState)
-from handover.proto.rpc import (REQUEST_TYPES, ErrorCode, ErrorReply, MoveReply, MoveRequest,
+from handover.proto.rpc import (REQUEST_TYPES, ErrorCode, ErrorReply, GripperRequest, MoveReply,
+                                MoveRequest,
                                 StatusReply, StopRequest)
 
 
@@ -104,7 +105,8 @@ def test_messages_are_frozen():
 @pytest.mark.parametrize("verb", sorted(REQUEST_TYPES))
 def test_rpc_requests_round_trip_in_msgpack_and_json(verb):
     cls = REQUEST_TYPES[verb]
-    request = cls(q=(0.1, 0.2)) if cls is MoveRequest else cls()
+    required = {MoveRequest: {"q": (0.1, 0.2)}, GripperRequest: {"close": True}}
+    request = cls(**required.get(cls, {}))
     for as_json in (False, True):
         payload = codec.encode_request(request, json=as_json)
         assert codec.is_json(payload) is as_json
