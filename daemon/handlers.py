@@ -15,6 +15,7 @@ from handover.daemon.goals import GoalChecker
 from handover.daemon.profile import RobotProfile
 from handover.daemon.rt_link import RtLink
 from handover.errors import ValidationError
+from handover.models.human import human_from_keypoints
 from handover.proto import codec
 from handover.proto.checks import ProtocolError, check_human_frame
 from handover.proto.messages import Event, EventKind, Lifecycle, Motion
@@ -153,8 +154,6 @@ class Handlers:
         A refused frame is simply not forwarded: the rt loop's human data then ages and
         a protective stop follows, which is the safe outcome of bad perception.
         """
-        from handover.models.human import human_from_keypoints
-
         try:
             frame = codec.HUMAN.decode(payload)
             check_human_frame(frame, now=time.monotonic(),
