@@ -4,9 +4,10 @@
 """
 
 from handover.clients.client import (
-    HandoverClient, NoServerError, RequestRefused, RequestRejected, RequestTimeout, Subscription,
+    HandoverClient, HandoverFailed, HandoverHandle, NoServerError, RequestRefused,
+    RequestRejected, RequestTimeout, Subscription,
 )
 from handover.clients.connection import Connection
 
-__all__ = ["HandoverClient", "Connection", "NoServerError", "RequestRefused", "RequestRejected",
-           "RequestTimeout", "Subscription"]
+__all__ = ["HandoverClient", "HandoverHandle", "HandoverFailed", "Connection", "NoServerError",
+           "RequestRefused", "RequestRejected", "RequestTimeout", "Subscription"]

@@ -1,7 +1,10 @@
 """How a client reaches the system: endpoints, credentials, one Zenoh session.
 
 A client connects to the daemon's listening endpoint (``tcp/127.0.0.1:7447`` on one
-machine) with multicast scouting off, so it links at once or fails visibly. On a secured
+machine) with multicast scouting off, so it links at once or fails visibly. It runs in
+Zenoh's *client* mode: the daemon's session routes for it, so the planner, perception,
+recorders and tools all reach one another through the daemon with no listening port of
+their own (two peers without listeners would not see each other). On a secured
 deployment it logs in with a user and password taken from the arguments, a password file
 or the environment (``HANDOVER_ZENOH_USER`` / ``HANDOVER_ZENOH_PASSWORD``); nothing is
 stored in a file of the repository.
@@ -23,9 +26,17 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 @dataclass(frozen=True)
 class Connection:
-    """Where and as whom to connect. ``config_file`` is a Zenoh JSON5 file applied first."""
+    """Where and as whom to connect. ``config_file`` is a Zenoh JSON5 file applied first.
+
+    ``listen``: this session's own endpoints. A peer that listens nowhere reaches only the
+    peers it connects to, and Zenoh peers do not forward for each other: the planner and
+    the perception process, both connected to the daemon, would never see each other's
+    messages. Listening on an ephemeral loopback port lets Zenoh's gossip link the peers
+    of one machine directly (several machines: explicit endpoints or a zenohd router).
+    """
 
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     user: str | None = None
     password: str | None = field(default=None, repr=False)
     password_file: str | None = None
@@ -52,16 +63,23 @@ class Connection:
         return None
 
 
-def open_client_session(conn: Connection):
-    """Open a peer session connected to ``conn.connect``; errors become ``CommunicationError``."""
+def open_client_session(conn: Connection, *, wait: bool = False):
+    """Open a client session connected to ``conn.connect``; errors become ``CommunicationError``.
+
+    ``wait``: keep retrying until the daemon is there (services started before it);
+    otherwise fail at once, which is what a command-line tool wants.
+    """
     import zenoh
 
     try:
         config = zenoh.Config.from_file(conn.config_file) if conn.config_file else zenoh.Config()
     except Exception as exc:
         raise ConfigError(f"cannot load Zenoh config: {exc}", path=conn.config_file) from None
-    settings = {"mode": "peer", "scouting/multicast/enabled": False,
-                "connect/endpoints": list(conn.connect), "listen/endpoints": []}
+    settings = {"mode": "client", "scouting/multicast/enabled": False,
+                "connect/endpoints": list(conn.connect), "listen/endpoints": list(conn.listen)}
+    if wait:
+        settings["connect/timeout_ms"] = -1
+        settings["connect/exit_on_failure"] = False
     password = conn.resolved_password()
     if conn.user is not None:
         if password is None:

@@ -2,7 +2,8 @@
 
 Sections: ``[robot]`` (which arm, its name on Zenoh, capsule set, tool), ``[rt]`` (the rt
 loop's scheduling, ``handover.rt_loop.config.RtConfig``), ``[safety]`` (SSA / JSSA),
-``[tracking]`` (JPC / PD), ``[zenoh]`` (session and publication), and exactly one adapter
+``[tracking]`` (JPC / PD), ``[zenoh]`` (session and publication), ``[task]`` (the planner:
+home, objects, g() and f(); ``handover.task.planner_config.TaskConfig``), and exactly one adapter
 section: ``[fanuc]`` (``handover.adapters.fanuc.config.FanucConfig``) or ``[kortex]``
 (``handover.adapters.kortex.config.KortexConfig``), each decoded by the adapter's own type.
 
@@ -29,6 +30,7 @@ from handover.adapters.kortex.config import KortexConfig
 from handover.errors import ConfigError
 from handover.proto.keys import check_segment
 from handover.rt_loop.config import RtConfig
+from handover.task.planner_config import TaskConfig
 
 __all__ = ["RobotSection", "SafetyConfig", "TrackingConfig", "ZenohConfig", "RobotProfile",
            "load_profile", "profile_path", "CONFIG_DIR", "DEFAULT_STATE_RATE_HZ"]
@@ -139,6 +141,7 @@ class RobotProfile(_Section):
     zenoh: ZenohConfig = ZenohConfig()
     fanuc: FanucConfig | None = None
     kortex: KortexConfig | None = None
+    task: TaskConfig = TaskConfig()
 
     @property
     def name(self) -> str:

@@ -26,6 +26,13 @@ def zenoh_peer(listen: list[str] | None = None, connect: list[str] | None = None
     return zenoh.open(config)
 
 
+def zenoh_client(connect: list[str]):
+    """A Zenoh session in client mode, as every process but the daemon runs."""
+    from handover.clients.connection import Connection, open_client_session
+
+    return open_client_session(Connection(connect=tuple(connect)))
+
+
 @pytest.fixture
 def zenoh_endpoint() -> str:
     return f"tcp/127.0.0.1:{free_port()}"

@@ -115,6 +115,8 @@ def _handover(client, args) -> int:
 def run(args: argparse.Namespace) -> int:
     from handover.clients import Connection, HandoverClient, RequestRejected
 
+    if args.verb == "move":
+        args.q = _parse_q(args.q)  # a typo is reported before anything is contacted
     conn = Connection.from_env(tuple(args.connect or ()), password_file=args.zenoh_password_file,
                                **({"user": args.zenoh_user} if args.zenoh_user else {}))
     with HandoverClient(args.robot, conn, timeout_s=args.timeout) as client:
@@ -137,7 +139,7 @@ def _dispatch(client, args) -> int:
             print("           planner: not running", file=sys.stderr)
         return 0
     if verb == "move":
-        reply = client.move(_parse_q(args.q), speed_scale=args.speed)
+        reply = client.move(args.q, speed_scale=args.speed)
         _print(args, reply)
         if args.wait:
             client.wait_for_goal(reply.goal_id, timeout_s=60.0)

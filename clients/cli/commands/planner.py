@@ -1,0 +1,58 @@
+"""``handover planner``: the task level of one robot (handover state machine, g(), f())."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+
+NAME = "planner"
+HELP = "run the handover planner of one robot: intention, grab, deliver (g, f), return, home"
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--profile", required=True,
+                        help="robot profile: a TOML file or a shipped id (its [robot] and [task])")
+    parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
+                        help="Zenoh endpoint of the daemon (repeatable; default tcp/127.0.0.1:7447)")
+    parser.add_argument("--method", choices=("fast", "lab"), default=None,
+                        help="f() solver, overriding [task.adaptation] method")
+
+
+def run(args: argparse.Namespace) -> int:
+    import msgspec
+
+    from handover.clients.connection import Connection, open_client_session
+    from handover.daemon.profile import load_profile, profile_path
+    from handover.task.planner import Planner
+    from handover.task.planner_config import load_task_config
+
+    path = profile_path(args.profile)
+    profile = load_profile(path)
+    config = load_task_config(path)       # the [task] section, read by the planner alone
+    if args.method:
+        config = msgspec.structs.replace(
+            config, adaptation=msgspec.structs.replace(config.adaptation, method=args.method))
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
+    session = open_client_session(Connection.from_env(tuple(args.connect or ())), wait=True)
+    planner = None
+    try:
+        planner = Planner(session, profile.robot.key_name, profile.robot.id, config,
+                          capsule_set=profile.robot.capsule_set, tool=profile.robot.tool,
+                          home=profile.robot.home)
+        planner.start()
+        print(f"planner for '{profile.robot.key_name}' ready: objects "
+              f"{', '.join(sorted(planner.fsm.config.objects))}", file=sys.stderr, flush=True)
+        try:
+            while not done.wait(1.0):
+                while planner.errors:
+                    print(f"planner: {planner.errors.popleft()}", file=sys.stderr, flush=True)
+        except KeyboardInterrupt:
+            pass
+    finally:
+        if planner is not None:
+            planner.close()
+        session.close()
+    return 0
