@@ -172,7 +172,7 @@ class HandoverStateMachine:
         name = object_name or self.config.default_object
         if name not in self.config.objects:
             raise ValueError(f"unknown object '{name}'; known: {', '.join(sorted(self.config.objects))}")
-        if self.phase not in (Phase.IDLE, Phase.WAIT_RETURN):
+        if self.phase not in (Phase.IDLE, Phase.WAIT_RETURN) or self._requested is not None:
             raise RuntimeError(f"a handover is already running (phase {self.phase.value})")
         self._requested = name
 
