@@ -26,17 +26,9 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 
 @dataclass(frozen=True)
 class Connection:
-    """Where and as whom to connect. ``config_file`` is a Zenoh JSON5 file applied first.
-
-    ``listen``: this session's own endpoints. A peer that listens nowhere reaches only the
-    peers it connects to, and Zenoh peers do not forward for each other: the planner and
-    the perception process, both connected to the daemon, would never see each other's
-    messages. Listening on an ephemeral loopback port lets Zenoh's gossip link the peers
-    of one machine directly (several machines: explicit endpoints or a zenohd router).
-    """
+    """Where and as whom to connect. ``config_file`` is a Zenoh JSON5 file applied first."""
 
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:0",)
     user: str | None = None
     password: str | None = field(default=None, repr=False)
     password_file: str | None = None
@@ -76,7 +68,7 @@ def open_client_session(conn: Connection, *, wait: bool = False):
     except Exception as exc:
         raise ConfigError(f"cannot load Zenoh config: {exc}", path=conn.config_file) from None
     settings = {"mode": "client", "scouting/multicast/enabled": False,
-                "connect/endpoints": list(conn.connect), "listen/endpoints": list(conn.listen)}
+                "connect/endpoints": list(conn.connect), "listen/endpoints": []}
     if wait:
         settings["connect/timeout_ms"] = -1
         settings["connect/exit_on_failure"] = False

@@ -24,13 +24,11 @@ def run(args: argparse.Namespace) -> int:
     import msgspec
 
     from handover.clients.connection import Connection, open_client_session
-    from handover.daemon.profile import load_profile, profile_path
+    from handover.daemon.profile import load_profile
     from handover.task.planner import Planner
-    from handover.task.planner_config import load_task_config
 
-    path = profile_path(args.profile)
-    profile = load_profile(path)
-    config = load_task_config(path)       # the [task] section, read by the planner alone
+    profile = load_profile(args.profile)
+    config = profile.task
     if args.method:
         config = msgspec.structs.replace(
             config, adaptation=msgspec.structs.replace(config.adaptation, method=args.method))
