@@ -1,0 +1,622 @@
+"""``handover demo``: one complete handover on a robot stand-in, recorded, summarised, plotted.
+
+The product's main job in one command. Every part is the real process a lab runs, on
+loopback Zenoh with explicit endpoints:
+
+    handover sim-robot fanuc|kinova        the robot (FANUC emulator over UDP, fake Gen3 over TCP)
+    handover daemon --allow-non-rt         rt loop + RPC + telemetry, listening on a free port
+    handover planner                       the handover state machine, g() and f()
+    handover perception --source sim       the scenario's person, seen through a noisy sensor
+
+The demo writes a profile derived from the shipped one (the stand-in's address and port,
+for Kinova the ``fake-remote`` backend) and, when ``--lighting`` / ``--sensor`` are given, a
+derived scenario, both into the output directory. It waits for each process to be ready
+(the stand-in's address, the daemon's and the planner's liveliness tokens), records every
+message of the robot with ``LiveRecorder`` while the person plays the scenario, and ends
+when the planner's state machine is back in IDLE with a completed cycle, when the
+handover cannot complete any more (aborted, a process died, the person's timeline ended),
+or at the deadline. Children run in their own sessions and get SIGTERM if the demo dies
+(``PR_SET_PDEATHSIG``); on every way out they are stopped in the reverse order of their
+start: the person, the planner, the daemon (which brings the robot to rest and ends its
+session), the stand-in (which then writes its report).
+
+Outputs in ``--out``: ``summary.json``, ``demo.mcap``, ``profile.png``, ``capsules.png``,
+the derived inputs and one log per process.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import json
+import math
+import os
+import re
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from handover.errors import CommunicationError, ConfigError, HandoverError, ValidationError
+
+__all__ = ["DemoOptions", "DemoResult", "run_demo", "ROBOTS", "default_scenario"]
+
+_PR_SET_PDEATHSIG = 1
+_STATUS_EVERY_S = 0.25
+
+
+@dataclass(frozen=True)
+class DemoRobot:
+    """What one ``--robot`` choice runs: the shipped profile and the default scenario."""
+
+    profile: str
+    scenario: str
+
+
+ROBOTS = {
+    "fanuc": DemoRobot(profile="fanuc_lrmate200id7l", scenario="fanuc_tool_handover.toml"),
+    "kinova": DemoRobot(profile="kinova_gen3_7dof", scenario="kinova_workpiece_handover.toml"),
+}
+
+
+def default_scenario(robot: str) -> Path:
+    """The scenario shipped for ``robot`` (package data under handover/deploy/scenarios)."""
+    import handover.deploy
+
+    return Path(handover.deploy.__file__).resolve().parent / "scenarios" / ROBOTS[robot].scenario
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    robot: str = "fanuc"
+    scenario: Path | None = None
+    lighting: str | None = None       # bright | dark: overrides the scenario's
+    sensor: str | None = None         # kinect_v2 | realsense_openpose: overrides the scenario's
+    out: Path = Path("handover-demo")
+    timeout_s: float = 110.0
+
+    def validate(self) -> DemoOptions:
+        if self.robot not in ROBOTS:
+            raise ValidationError(f"--robot {self.robot!r} is not one of {', '.join(ROBOTS)}",
+                                  field="robot", value=self.robot, allowed=", ".join(ROBOTS))
+        if not (math.isfinite(self.timeout_s) and 10.0 <= self.timeout_s <= 3600.0):
+            raise ValidationError(f"--timeout {self.timeout_s} s is outside [10, 3600] s",
+                                  field="timeout", value=self.timeout_s, allowed="10..3600 s")
+        if self.scenario is not None and not Path(self.scenario).is_file():
+            raise ValidationError(f"--scenario {self.scenario}: no such file", field="scenario",
+                                  value=str(self.scenario))
+        return self
+
+
+@dataclass
+class DemoResult:
+    summary: dict
+    exit_code: int
+    out: Path
+    files: list[Path] = field(default_factory=list)
+
+
+# ----------------------------------------------------------------------------- processes
+def _die_with_parent() -> None:
+    """In the child before exec: SIGTERM when the demo process goes away, however it goes."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+
+
+class Child:
+    """One ``handover`` sub-command in its own process group, its output in a log file."""
+
+    def __init__(self, name: str, args: list[str], log_dir: Path, *, pipe_stdout: bool = False):
+        self.name = name
+        self.log_path = log_dir / f"{name}.log"
+        self._log = self.log_path.open("w", encoding="utf-8")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "handover", *args], stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE if pipe_stdout else self._log, stderr=self._log,
+            start_new_session=True, preexec_fn=_die_with_parent)
+        self.exit_code: int | None = None
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def read_line(self, timeout_s: float) -> str:
+        """The child's next stdout line (``pipe_stdout``); '' on timeout or exit."""
+        with selectors.DefaultSelector() as sel:
+            sel.register(self.proc.stdout, selectors.EVENT_READ)
+            if not sel.select(timeout_s):
+                return ""
+        line = self.proc.stdout.readline().decode("utf-8", "replace")
+        self._log.write(line)
+        self._log.flush()
+        return line
+
+    def stop(self, timeout_s: float) -> int:
+        """SIGTERM, then SIGKILL after ``timeout_s``; the exit code (-N: killed by N)."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.exit_code = self.proc.returncode
+        if self.proc.stdout is not None:
+            self.proc.stdout.close()
+        self._log.close()
+        return self.exit_code
+
+    def tail(self, lines: int = 8) -> str:
+        try:
+            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
+        except OSError:
+            return ""
+
+
+def _free_tcp_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait(predicate, timeout_s: float, what: str, children: list[Child]) -> None:
+    """Poll ``predicate`` until true; fail naming ``what`` (and a child that died)."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        for child in children:
+            if not child.alive():
+                raise CommunicationError(f"{child.name} exited with {child.proc.returncode} "
+                                         f"while waiting for {what}:\n{child.tail()}")
+        if time.monotonic() > deadline:
+            raise CommunicationError(f"{what} not ready after {timeout_s:.0f} s")
+        time.sleep(0.05)
+
+
+def _port_open(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+            return True
+    except OSError:
+        return False
+
+
+# ----------------------------------------------------------------------------- inputs
+def _set_key(text: str, section: str | None, key: str, value: str) -> str:
+    """``key = value`` in ``[section]`` (None: the top level) of a TOML text: the line
+    replaced if present, else added at the start of the section."""
+    headers = list(re.finditer(r"^\[.*\]\s*(#.*)?$", text, flags=re.M))
+    if section is None:
+        start, end = 0, headers[0].start() if headers else len(text)
+    else:
+        match = next((m for m in headers if m.group(0).split("]")[0] == f"[{section}"), None)
+        if match is None:
+            raise ConfigError(f"no [{section}] section to set {key} in", field=section)
+        following = [m.start() for m in headers if m.start() > match.start()]
+        start, end = match.end() + 1, following[0] if following else len(text)
+    body, n = re.subn(rf"^{re.escape(key)}\s*=.*$", f"{key} = {value}", text[start:end],
+                      count=1, flags=re.M)
+    if n == 0:
+        body = f"{key} = {value}\n{body}"
+    return text[:start] + body + text[end:]
+
+
+def _derived_profile(robot: str, address: tuple[str, int], out: Path) -> Path:
+    """The shipped profile aimed at the stand-in, its Zenoh config file made absolute."""
+    from handover.daemon.profile import profile_path
+
+    shipped = profile_path(ROBOTS[robot].profile)
+    text = shipped.read_text(encoding="utf-8")
+    section = "fanuc" if robot == "fanuc" else "kortex"
+    text = _set_key(text, section, "address", json.dumps(address[0]))
+    text = _set_key(text, section, "port", str(address[1]))
+    if robot == "kinova":
+        text = _set_key(text, "kortex", "backend", '"fake-remote"')
+    config = re.search(r'^config_file\s*=\s*"([^"]*)"', text, flags=re.M)
+    if config and config.group(1):
+        text = _set_key(text, "zenoh", "config_file",
+                        json.dumps(str((shipped.parent / config.group(1)).resolve())))
+    path = out / f"{ROBOTS[robot].profile}.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+def _derived_scenario(options: DemoOptions, out: Path) -> Path:
+    """The scenario to play: the given or default one, with the lighting / sensor chosen."""
+    source = Path(options.scenario) if options.scenario else default_scenario(options.robot)
+    if options.lighting is None and options.sensor is None:
+        return source
+    text = source.read_text(encoding="utf-8")
+    if options.lighting is not None:
+        text = _set_key(text, None, "lighting", json.dumps(options.lighting))
+    if options.sensor is not None:
+        text = _set_key(text, None, "sensor", json.dumps(options.sensor))
+    path = out / "scenario.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+# ----------------------------------------------------------------------------- watching
+class Watch:
+    """What the demo sees on Zenoh: states, phase changes, adaptations, events."""
+
+    def __init__(self, session, robot_name: str, t0: float) -> None:
+        from handover.proto import codec, task
+        from handover.proto.keys import RobotKeys
+
+        keys, task_keys = RobotKeys(robot_name), task.TaskKeys(robot_name)
+        self.t0 = t0
+        self.lock = threading.Lock()
+        self.distances: list[tuple[float, float]] = []     # (t, d) with a human in view
+        self.last_state = None
+        self.states = 0
+        self.phases: list = []
+        self.adaptations: list = []
+        self.events: list = []
+        self._subs = [
+            session.declare_subscriber(keys.state, self._sink(codec.STATE.decode, self._state)),
+            session.declare_subscriber(keys.events, self._sink(codec.EVENT.decode, self.events.append)),
+            session.declare_subscriber(task_keys.events, self._sink(task.decode_phase, self.phases.append)),
+            session.declare_subscriber(task_keys.adaptation,
+                                       self._sink(task.decode_adaptation, self.adaptations.append)),
+        ]
+
+    def _sink(self, decode, take):
+        def on_sample(sample) -> None:
+            try:
+                message = decode(sample.payload.to_bytes())
+            except (HandoverError, ValueError):
+                return
+            with self.lock:
+                take(message)
+        return on_sample
+
+    def _state(self, state) -> None:
+        self.last_state = state
+        self.states += 1
+        if state.min_distance is not None:
+            self.distances.append((state.t, state.min_distance))
+
+    def close(self) -> None:
+        """Undeclare the subscribers (once; the data stays for the summary)."""
+        subs, self._subs = self._subs, []
+        for sub in subs:
+            sub.undeclare()
+
+    # -- what it means -----------------------------------------------------------------
+    @property
+    def phase(self) -> str:
+        with self.lock:
+            return self.phases[-1].phase if self.phases else "idle"
+
+    def outcome(self) -> str | None:
+        """'completed', 'aborted', 'failed: why' once the cycle ended, else None."""
+        with self.lock:
+            for change in self.phases:
+                if change.phase == "aborted":
+                    return "aborted"
+                if change.phase == "idle" and change.previous == "home":
+                    return "completed" if change.cycle >= 1 else f"failed: {change.reason}"
+        return None
+
+    def d_min(self) -> float | None:
+        with self.lock:
+            return min((d for _, d in self.distances), default=None)
+
+
+# ----------------------------------------------------------------------------- the run
+class _Run:
+    """The processes of one demo, started in order and stopped in reverse."""
+
+    def __init__(self, options: DemoOptions, status: TextIO | None) -> None:
+        self.o = options
+        self.out = Path(options.out)
+        self.status = status
+        self.children: list[Child] = []
+        self.session = None
+        self.recorder = None
+        self.watch: Watch | None = None
+        self.report_path = self.out / "emulator-report.json"
+        self._printed_phase: str | None = None
+
+    def start(self, name: str, args: list[str], **kw) -> Child:
+        child = Child(name, args, self.out, **kw)
+        self.children.append(child)
+        return child
+
+    # -- bring-up ----------------------------------------------------------------------
+    def start_robot(self, home) -> tuple[str, int]:
+        """The stand-in, its arm at ``home`` (rad, URDF) as the planner expects at start."""
+        if self.o.robot == "fanuc":
+            from handover.daemon.profile import profile_path
+            from handover.models.fanuc_coupling import urdf_to_fanuc
+            ready = self.out / "emulator.ready"
+            ready.unlink(missing_ok=True)
+            joints = ",".join(f"{v:.6f}" for v in np.degrees(urdf_to_fanuc(np.asarray(home))))
+            self.start("emulator", [
+                "sim-robot", "fanuc", "--address", "127.0.0.1:0", "--ready-file", str(ready),
+                "--report", str(self.report_path), "--initial-joints-deg", joints,
+                "--profile", str(profile_path(ROBOTS["fanuc"].profile))])
+            _wait(lambda: ready.exists(), 30, "the FANUC emulator", self.children)
+            host, port = ready.read_text().strip().rsplit(":", 1)
+            return host, int(port)
+        child = self.start("fake-gen3", ["sim-robot", "kinova", "--port", "0", "--q0-deg",
+                                         *(f"{v:.6f}" for v in np.degrees(home))],
+                           pipe_stdout=True)
+        line = child.read_line(30.0)
+        match = re.search(r"listening on ([\d.]+):(\d+)", line)
+        if match is None:
+            raise CommunicationError(f"the fake Gen3 did not start: {line!r}\n{child.tail()}")
+        return match.group(1), int(match.group(2))
+
+    def start_daemon(self, profile: Path, endpoint: str, port: int) -> None:
+        daemon = self.start("daemon", ["daemon", "--profile", str(profile), "--allow-non-rt",
+                                       "--zenoh-listen", endpoint, "--ready-timeout", "40"])
+        _wait(lambda: _port_open(port), 60, "the daemon's Zenoh endpoint", [daemon])
+
+    def open_session(self, endpoint: str, robot_name: str) -> None:
+        from handover.clients.connection import Connection, open_client_session
+        self.session = open_client_session(Connection(connect=(endpoint,)))
+        self.watch = Watch(self.session, robot_name, time.monotonic())
+        self.wait_alive(robot_name, "daemon", 30)
+
+    def wait_alive(self, robot_name: str, process: str, timeout_s: float) -> None:
+        from handover.proto.keys import RobotKeys
+        key = RobotKeys(robot_name).alive(process)
+
+        def alive() -> bool:
+            return any(r.ok is not None
+                       for r in self.session.liveliness().get(key, timeout=0.5))
+        _wait(alive, timeout_s, f"the {process} ('{key}')", self.children)
+
+    # -- the handover --------------------------------------------------------------------
+    def follow(self, person: Child, deadline: float) -> str:
+        """Print the status line until the cycle ends; the outcome."""
+        watch, last_print = self.watch, 0.0
+        while True:
+            outcome = watch.outcome()
+            if outcome is not None:
+                return outcome
+            for child in self.children:
+                if child is not person and not child.alive():
+                    return f"failed: {child.name} exited with {child.proc.returncode}"
+            if not person.alive():
+                return f"failed: the person's scenario ended in phase '{watch.phase}'"
+            now = time.monotonic()
+            if now > deadline:
+                return f"failed: not finished within {self.o.timeout_s:.0f} s (phase '{watch.phase}')"
+            if self.status is not None and now - last_print >= _STATUS_EVERY_S:
+                last_print = now
+                self._status_line(now)
+            time.sleep(0.05)
+
+    def _status_line(self, now: float) -> None:
+        """One line, rewritten in place on a terminal; elsewhere one line per phase."""
+        watch = self.watch
+        state = watch.last_state
+        d = state.min_distance if state is not None else None
+        d_text = f"{d:6.3f} m" if d is not None else "   --   "
+        d_min = watch.d_min()
+        low = f"{d_min:.3f} m" if d_min is not None else "--"
+        line = f"[{now - watch.t0:5.1f} s] {watch.phase:<12} d {d_text}  d_min {low}"
+        if self.status.isatty():
+            self.status.write(f"\r{line}  ")
+        elif watch.phase != self._printed_phase:
+            self._printed_phase = watch.phase
+            self.status.write(line + "\n")
+        self.status.flush()
+
+    # -- shutdown ------------------------------------------------------------------------
+    def stop_all(self) -> dict[str, int]:
+        """Stop every child, last started first (the daemon brings the robot to rest)."""
+        codes = {}
+        budgets = {"daemon": 20.0, "emulator": 10.0}
+        for child in reversed(self.children):
+            if child.name == "daemon" and self.watch is not None:
+                self._close_zenoh()
+            codes[child.name] = child.stop(budgets.get(child.name, 5.0))
+        self._close_zenoh()
+        return codes
+
+    def _close_zenoh(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+        if self.watch is not None:
+            self.watch.close()
+        if self.session is not None and not self.session.is_closed():
+            self.session.close()
+
+
+def run_demo(options: DemoOptions, status: TextIO | None = None) -> DemoResult:
+    """Run one demo (see the module docstring); never leaves a child process behind.
+    Exit code 0: completed without a margin breach or robot alarm; 1: not; 130: interrupted."""
+    options = options.validate()
+    out = Path(options.out)
+    out.mkdir(parents=True, exist_ok=True)
+    run = _Run(options, status)
+    t_start = time.monotonic()
+    outcome, interrupted = "failed: not started", False
+    try:
+        outcome = _play(run, options, t_start)
+    except KeyboardInterrupt:          # Ctrl-C (and SIGTERM, which the CLI maps onto it)
+        outcome, interrupted = "failed: interrupted", True
+    except (HandoverError, OSError) as exc:
+        outcome = f"failed: {exc}"
+    finally:
+        with _signals_held():
+            codes = run.stop_all()
+    summary = _summary(run, options, outcome, codes, time.monotonic() - t_start)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    files = [out / "summary.json"]
+    if interrupted:
+        return DemoResult(summary, 130, out, files)
+    if (out / "demo.mcap").exists() and run.watch is not None and run.watch.states:
+        from handover.record.profile import render_figures
+        files += render_figures(out / "demo.mcap", out, robot_id=ROBOTS[options.robot].profile,
+                                margin=summary["margin_m"])
+        files.append(out / "demo.mcap")
+    ok = summary["completed"] and not summary["margin_breached"] and not summary["robot_alarms"]
+    return DemoResult(summary, 0 if ok else 1, out, files)
+
+
+def _play(run: _Run, options: DemoOptions, t_start: float) -> str:
+    """Bring everything up in order, play the scenario, follow it; the outcome."""
+    from handover.daemon.profile import load_profile
+    from handover.record.live import LiveRecorder
+    from handover.task.scenario import load_scenario
+
+    out, status = run.out, run.status
+    scenario_path = _derived_scenario(options, out)
+    scenario = load_scenario(scenario_path)
+    robot_id = ROBOTS[options.robot].profile
+    if scenario.robot != robot_id:
+        raise ValidationError(f"--scenario {scenario_path} is for {scenario.robot}, "
+                              f"not for --robot {options.robot} ({robot_id})",
+                              field="scenario", value=str(scenario_path))
+    address = run.start_robot(_home(robot_id))
+    profile_file = _derived_profile(options.robot, address, out)
+    name = load_profile(profile_file).robot.key_name
+    port = _free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    _say(status, f"{options.robot}: stand-in at {address[0]}:{address[1]}, daemon on {endpoint}")
+    run.start_daemon(profile_file, endpoint, port)
+    run.open_session(endpoint, name)
+    run.start("planner", ["planner", "--profile", str(profile_file), "--connect", endpoint])
+    run.wait_alive(name, "planner", 60)
+    run.recorder = LiveRecorder(run.session, name, out / "demo.mcap",
+                                metadata={"scenario": scenario.name or scenario_path.name,
+                                          "robot_id": robot_id})
+    _say(status, f"playing '{scenario.name or scenario_path.name}' "
+                 f"({scenario.sensor}, {scenario.lighting})")
+    person = run.start("perception", ["perception", "--source", "sim", "--scenario",
+                                      str(scenario_path), "--robot", name,
+                                      "--connect", endpoint])
+    outcome = run.follow(person, t_start + options.timeout_s)
+    if status is not None and status.isatty():
+        status.write("\n")
+    return outcome
+
+
+@contextlib.contextmanager
+def _signals_held():
+    """Let the shutdown finish: a second Ctrl-C must not leave children behind."""
+    try:
+        previous = {sig: signal.signal(sig, signal.SIG_IGN)
+                    for sig in (signal.SIGINT, signal.SIGTERM)}
+    except ValueError:                 # not the main thread: signals are not ours to hold
+        previous = {}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def _home(robot_id: str):
+    """Where the planner's cycle starts and ends: [task] home, [robot] home or its default."""
+    from handover.daemon.profile import load_profile
+    from handover.task.planner import default_home
+
+    profile = load_profile(robot_id)
+    return np.asarray(profile.task.home or profile.robot.home or default_home(robot_id),
+                      dtype=float)
+
+
+def _say(status: TextIO | None, text: str) -> None:
+    if status is not None:
+        status.write(text + "\n")
+        status.flush()
+
+
+# ----------------------------------------------------------------------------- summary
+def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int],
+             elapsed_s: float) -> dict:
+    from handover.daemon.profile import load_profile
+
+    margin = load_profile(ROBOTS[options.robot].profile).safety.margin_m
+    watch = run.watch
+    summary = {"robot": options.robot, "outcome": outcome, "completed": outcome == "completed",
+               "elapsed_s": round(elapsed_s, 2), "margin_m": margin, "exit_codes": codes}
+    if watch is None:
+        summary.update(min_distance_m=None, margin_breached=False, time_below_margin_s=0.0,
+                       phases_completed=[], adaptation=None, loop=None,
+                       robot_alarms=_robot_alarms(run), events={})
+        return summary
+    with watch.lock:
+        distances = list(watch.distances)
+        phases = [p.phase for p in watch.phases]
+        solves = [a.solve_ms for a in watch.adaptations]
+        state = watch.last_state
+        events = [e for e in watch.events]
+    below = _time_below(distances, margin)
+    summary.update(
+        min_distance_m=min((d for _, d in distances), default=None),
+        margin_breached=below > 0.0 or any(d < margin for _, d in distances),
+        time_below_margin_s=round(below, 4),
+        phases_completed=_completed_phases(phases),
+        adaptation=_solve_stats(solves, watch.adaptations),
+        loop=_loop_stats(state, watch.states),
+        robot_alarms=_robot_alarms(run),
+        events=_event_counts(events))
+    return summary
+
+
+def _time_below(distances: list[tuple[float, float]], margin: float) -> float:
+    """Seconds the distance was below the margin: each sample holds until the next one."""
+    total = 0.0
+    for (t, d), (t_next, _) in zip(distances, distances[1:]):
+        if d < margin:
+            total += t_next - t
+    return total
+
+
+def _completed_phases(phases: list[str]) -> list[str]:
+    """Phases entered and left again, in order (the last one is still running)."""
+    return phases[:-1] if phases and phases[-1] != "idle" else phases
+
+
+def _solve_stats(solves: list[float], adaptations: list) -> dict | None:
+    if not solves:
+        return None
+    ordered = sorted(solves)
+    return {"count": len(solves), "solve_ms_median": ordered[len(ordered) // 2],
+            "solve_ms_max": ordered[-1],
+            "d_nominal_m": [round(a.d_nominal, 4) for a in adaptations],
+            "d_adapted_m": [round(a.d_adapted, 4) for a in adaptations]}
+
+
+def _loop_stats(state, n_states: int) -> dict | None:
+    if state is None:
+        return None
+    import msgspec
+    return {"states_received": n_states,
+            "timing_us": msgspec.to_builtins(state.stats) if state.stats else None,
+            "counters": msgspec.to_builtins(state.counters)}
+
+
+def _robot_alarms(run: _Run) -> list:
+    """The FANUC emulator's alarm log (its --report), or the faults the Kinova daemon saw."""
+    if run.o.robot == "fanuc":
+        try:
+            return json.loads(run.report_path.read_text())["alarms"]
+        except (OSError, ValueError, KeyError):
+            return [{"code": "NO-REPORT", "message": "the emulator wrote no report"}]
+    if run.watch is None:
+        return []
+    with run.watch.lock:
+        return [{"code": e.code, "message": e.text} for e in run.watch.events
+                if e.kind.value in ("alarm", "fault")]
+
+
+def _event_counts(events: list) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for event in events:
+        counts[event.kind.value] = counts.get(event.kind.value, 0) + 1
+    return counts
