@@ -41,7 +41,7 @@ from handover.task.planner_config import DEFAULT_OBJECTS, TaskConfig
 from handover.task.skeleton import SkeletonFrame, keypoint_names, wrist_name
 from handover.task.user_adaptation import AdaptParams, adapt
 
-__all__ = ["Planner", "palm_raised", "hand_offered", "hand_end"]
+__all__ = ["Planner", "palm_raised", "hand_offered", "hand_end", "default_home"]
 
 
 # ----------------------------------------------------------------------------- gestures
@@ -93,6 +93,14 @@ def hand_offered(frame: SkeletonFrame, side: str = "right", reach_m: float = 0.3
 
 
 # ----------------------------------------------------------------------------- planner
+def default_home(robot_id: str) -> np.ndarray:
+    """The rest pose when neither ``[task] home`` nor ``[robot] home`` gives one: the arm
+    folded up and clear of the table, elbow up, wrist pointing down."""
+    if robot_id == "fanuc_lrmate200id7l":
+        return np.array([0.0, 0.0, 0.0, 0.0, -1.2, 0.0])
+    return np.array([0.0, 0.35, 0.0, 2.0, 0.0, 0.8, 1.57])
+
+
 @dataclass
 class _Inputs:
     frame: SkeletonFrame | None = None
@@ -133,7 +141,7 @@ class Planner:
     # -- set-up ----------------------------------------------------------------------
     def _fsm_config(self, robot_id: str, home) -> HandoverConfig:
         cfg = self.config
-        home_q = tuple(float(x) for x in (cfg.home or home or self._default_home()))
+        home_q = tuple(float(x) for x in (cfg.home or home or default_home(self.robot.id)))
         self.robot.check_q(home_q, what="task.home")
         places = cfg.objects or DEFAULT_OBJECTS.get(robot_id, {})
         if not places:
@@ -145,12 +153,6 @@ class Planner:
                               release_s=cfg.release_s, take_radius_m=cfg.take_radius_m,
                               take_hold_s=cfg.take_hold_s, take_timeout_s=cfg.take_timeout_s,
                               return_timeout_s=cfg.return_timeout_s)
-
-    def _default_home(self) -> np.ndarray:
-        # The arm folded up and clear of the table: elbow up, wrist pointing down.
-        if self.robot.id == "fanuc_lrmate200id7l":
-            return np.array([0.0, 0.0, 0.0, 0.0, -1.2, 0.0])
-        return np.array([0.0, 0.35, 0.0, 2.0, 0.0, 0.8, 1.57])
 
     def _pick_q(self, name: str, place, home_q) -> tuple[float, ...]:
         if place.q is not None:
