@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 DEMO_ARGS ?=
 
-.PHONY: demo test install install-test bench reliability clean
+.PHONY: demo test install system-deps bench reliability clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -16,16 +16,29 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $@
 
+# pyrealsense2 (the RealSense tests) needs Debian's libusb-1.0-0; installed here when
+# this runs as root with apt, otherwise named so that a person can install it.
+system-deps:
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0'; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    (apt-get install -y -qq libusb-1.0-0 >/dev/null 2>&1 || \
+	     (apt-get update -qq >/dev/null && apt-get install -y -qq libusb-1.0-0 >/dev/null)); \
+	  else echo "note: install libusb-1.0-0 (Debian/Ubuntu) for the RealSense tests"; fi; \
+	fi
+
 install: $(VENV)/.installed
 
 demo: install
 	$(BIN)/handover demo $(DEMO_ARGS)
 
-test: install
+test: install system-deps
 	$(BIN)/python -m pytest -q
 
 bench: install
 	for b in distance control stream kinova loop adapt; do $(BIN)/handover bench $$b --json; done
+
+reliability: install system-deps
+	$(BIN)/python -m handover.bench.reliability
 
 clean:
 	rm -rf $(VENV) build *.egg-info handover-demo

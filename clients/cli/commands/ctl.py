@@ -26,7 +26,7 @@ _VERBS = ("status", "move", "handover", "cancel", "stop", "estop", "reset", "wat
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robot", default="fanuc_lrmate200id7l",
+    parser.add_argument("--robot", default="fanuc",
                         help="robot name on Zenoh (profile [robot] name; default %(default)s)")
     parser.add_argument("--connect", action="append", default=None, metavar="ENDPOINT",
                         help="Zenoh endpoint (repeatable; default tcp/127.0.0.1:7447)")
