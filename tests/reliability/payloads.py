@@ -29,7 +29,7 @@ from handover.proto.keys import RPC_VERBS
 from handover.proto.messages import KEYPOINT_LAYOUTS, HumanFrame, JointGoal
 from handover.proto.rpc import ErrorCode
 
-__all__ = ["Case", "request_cases", "goal_cases", "human_cases", "position",
+__all__ = ["Case", "request_cases", "valid_request", "goal_cases", "human_cases", "position",
            "local_request_error"]
 
 _MSGPACK = msgspec.msgpack.Encoder()
@@ -183,24 +183,35 @@ def _common_defect(draw, kind: str, req: dict, as_json: bool, verb: str,
             j = draw(st.integers(0, len(req["q"]) - 1))
             req["q"][j] = draw(_NOT_A_FLOAT)
             name = f"q[{j}]"
+    elif name == "close":
+        req[name] = draw(_NOT_A_BOOL)
     else:
         req[name] = draw(_NOT_A_FLOAT)
     return Case(f"{name} of the wrong type", _encode(req, as_json), ErrorCode.MALFORMED,
                 f"$.{name}")
 
 
+_NOT_A_BOOL = st.one_of(_WIRE_INT, st.floats(), st.text(max_size=5), st.none())
+_EXTRA_FIELDS = {"gripper": {"close": st.booleans()}}   # required fields of a verb
+
+
+def valid_request(verb: str) -> dict:
+    """The simplest valid request of a verb other than move."""
+    return {"verb": verb, "v": 1, **{k: False for k in _EXTRA_FIELDS.get(verb, {})}}
+
+
 @st.composite
 def _plain_defect(draw, verb: str) -> Case:
-    """A defect of a field-less request (status, stop, estop, reset, config)."""
+    """A defect of a request without a joint vector (status, stop, ..., gripper)."""
     as_json = draw(st.booleans())
-    req = {"verb": verb, "v": 1}
+    req = {"verb": verb, "v": 1, **{k: draw(v) for k, v in _EXTRA_FIELDS.get(verb, {}).items()}}
     kind = draw(st.sampled_from(["version", "tag", "tag_type", "type", "not_an_object"]))
     if kind == "not_an_object":
         value = draw(st.one_of(st.lists(_WIRE_INT, max_size=3), _WIRE_INT, st.none(),
                                st.text(max_size=5), st.floats()))
         payload = _MSGPACK.encode(value)       # JSON would not start with '{'
         return Case("not an object", payload, ErrorCode.MALFORMED)
-    return _common_defect(draw, kind, req, as_json, verb, ())
+    return _common_defect(draw, kind, req, as_json, verb, tuple(_EXTRA_FIELDS.get(verb, ())))
 
 
 @st.composite
@@ -209,9 +220,10 @@ def _valid_request(draw, verb: str, home) -> bytes:
     if verb == "move":
         req = draw(_valid_move(home))
     else:
-        req = {"verb": verb, "v": 1} if draw(st.booleans()) else {}
+        fields = {k: draw(v) for k, v in _EXTRA_FIELDS.get(verb, {}).items()}
+        req = {"verb": verb, "v": 1, **fields} if draw(st.booleans()) else fields
     extra = draw(st.dictionaries(st.text(min_size=1, max_size=6).filter(
-        lambda k: k not in ("verb", "v", "q", "speed_scale", "t_sent")),
+        lambda k: k not in ("verb", "v", "q", "speed_scale", "t_sent", "close")),
         st.one_of(_WIRE_INT, st.text(max_size=4), st.none()), max_size=3))
     return _encode({**req, **extra}, draw(st.booleans()))
 

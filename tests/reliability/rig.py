@@ -10,17 +10,20 @@ input (a valid goal is still reached, no alarm, no fault).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 
-from daemon_support import DaemonProcess, HumanPublisher, wait_for, write_profile
+from daemon_support import DaemonProcess, HumanPublisher, stand_in_profile, wait_for
 from fanuc_support import EmulatorProcess
 from handover.bench.reliability import full_run
+from handover.clients import HandoverClient
+from handover.errors import CommunicationError
 from handover.proto import codec
 from handover.proto.messages import Counters, EventKind, Motion
 from handover.proto.rpc import Reply
 
 __all__ = ["ROBOT", "PROFILE_ID", "POSES", "FanucRig", "fanuc_profile", "examples",
-           "close_to"]
+           "close_to", "connect_when_listening"]
 
 ROBOT = "fanuc"
 PROFILE_ID = "fanuc_lrmate200id7l"
@@ -41,15 +44,21 @@ def close_to(q, goal, tol: float = 0.02) -> bool:
 def fanuc_profile(tmp_path: Path, emulator: EmulatorProcess,
                   extra: dict[str, str] | None = None) -> tuple[Path, str]:
     """The shipped FANUC profile pointed at ``emulator`` and a free Zenoh port."""
-    host, port = emulator.address
-    return write_profile(tmp_path, PROFILE_ID, {
-        r'^address = "[^"]*"': f'address = "{host}"',
-        r"^port = \d+": f"port = {port}",
-        # mlockall of the whole interpreter outlasts the controller's 3-cycle buffer on a
-        # small VM; a test run needs no locked memory
-        r"^lock_memory = true": "lock_memory = false",
-        **(extra or {}),
-    })
+    return stand_in_profile(tmp_path, PROFILE_ID, *emulator.address, extra)
+
+
+def connect_when_listening(daemon: DaemonProcess, make: Callable[[], HandoverClient],
+                           timeout_s: float = 25.0) -> HandoverClient:
+    """``make()`` a client once the daemon's endpoint accepts it (clients connect in
+    Zenoh client mode, which fails at once while nobody listens yet)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return make()
+        except CommunicationError:
+            if daemon.proc.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
 
 
 class FanucRig:
@@ -57,23 +66,25 @@ class FanucRig:
     that the daemon ended cleanly and the emulator saw no alarm."""
 
     def __init__(self, tmp_path: Path, *, extra_profile: dict[str, str] | None = None) -> None:
-        self.emulator = EmulatorProcess(tmp_path)
-        self.profile, self.endpoint = fanuc_profile(tmp_path, self.emulator, extra_profile)
-        self.daemon = DaemonProcess(self.profile, self.endpoint, ROBOT, tmp_path / "daemon.log")
-        self.client = self.daemon.client(timeout_s=5.0)
-        self.human = None
+        self.client = self.human = self.daemon = None
         self.bad_events: list = []
         self.rejections: list = []     # REJECTED events (the daemon sends at most 1/s per input)
+        self._next_pose = 0
+        self.emulator = EmulatorProcess(tmp_path)
         try:
+            self.profile, self.endpoint = fanuc_profile(tmp_path, self.emulator, extra_profile)
+            self.daemon = DaemonProcess(self.profile, self.endpoint, ROBOT,
+                                        tmp_path / "daemon.log")
+            self.client = connect_when_listening(self.daemon,
+                                                 lambda: self.daemon.client(timeout_s=5.0))
             self.daemon.wait_ready(self.client)
             self._events = self.client.on_event(self._watch)
             self.human = HumanPublisher(self.endpoint, ROBOT)
             config = self.client.config()
             self.lower, self.upper = config.lower, config.upper
         except BaseException:
-            self.close()
+            self._stop()
             raise
-        self._next_pose = 0
 
     def _watch(self, event) -> None:
         if event.kind in _BAD_EVENTS:
@@ -117,15 +128,24 @@ class FanucRig:
         assert not self.bad_events, self.bad_events
 
     def close(self) -> dict | None:
-        """Stop everything; the emulator's report (None if it was not reached)."""
+        """Stop everything, the daemon by SIGTERM (it must exit 0); the emulator's report
+        (None if the emulator had died)."""
+        code, report = self._stop()
+        assert code in (0, None), \
+            f"daemon exit {code}:\n{self.daemon.log_path.read_text()[-3000:]}"
+        return report
+
+    def _stop(self) -> tuple[int | None, dict | None]:
         if self.human is not None:
             self.human.close()
             self.human = None
-        self.client.close()
-        code = self.daemon.terminate() if self.daemon.proc.poll() is None else None
-        self.daemon.close()
+        if self.client is not None:
+            self.client.close()
+        code = None
+        if self.daemon is not None:
+            code = self.daemon.terminate() if self.daemon.proc.poll() is None else None
+            self.daemon.close()
         report = self.emulator.finish() if self.emulator.proc.poll() is None else None
         self.emulator.kill()
-        assert code in (0, None), f"daemon exit {code}:\n{self.daemon.log()[-3000:]}"
-        return report
+        return code, report
 

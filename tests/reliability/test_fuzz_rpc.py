@@ -14,17 +14,23 @@ import pytest
 from hypothesis import given
 
 from handover.bench.reliability import record
+from handover.proto.codec import encode_request
 from handover.proto.keys import RPC_VERBS
-from handover.proto.rpc import (CommandReply, ConfigReply, ErrorCode, ErrorReply, MoveReply,
-                                StatusReply)
+from handover.proto.rpc import (REQUEST_TYPES, CommandReply, ConfigReply, ErrorCode, ErrorReply,
+                                MoveReply, StatusReply)
 from reliability.conftest import fuzz_settings
-from reliability.payloads import Case, local_request_error, request_cases
+from reliability.payloads import Case, local_request_error, request_cases, valid_request
 from reliability.rig import POSES
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 
 _SUCCESS = {"status": StatusReply, "config": ConfigReply, "move": MoveReply,
-            "stop": CommandReply, "estop": CommandReply, "reset": CommandReply}
+            "stop": CommandReply, "estop": CommandReply, "reset": CommandReply,
+            "gripper": CommandReply}
+# rpc/gripper is in the wire contract (proto) and the daemon declares its queryable, but
+# daemon/handlers.py does not serve it yet: a valid request dies in the handler (KeyError
+# in _command) and the caller gets no reply at all, which the client reports as refused.
+_NOT_SERVED = {"gripper"}
 # Refusals a request that decodes may still get: its content, or the robot's state
 # (an estop latched by an earlier valid payload refuses moves until reset).
 _SEMANTIC = {ErrorCode.WRONG_LENGTH, ErrorCode.NOT_FINITE, ErrorCode.OUT_OF_LIMITS,
@@ -54,9 +60,20 @@ def _check_reply(rig, verb: str, case: Case, reply) -> bool:
     return True
 
 
-@pytest.mark.parametrize("verb", RPC_VERBS)
+def _verbs():
+    for verb in RPC_VERBS:
+        marks = [pytest.mark.xfail(strict=True, reason=f"the daemon does not serve rpc/{verb}")
+                 ] if verb in _NOT_SERVED else []
+        yield pytest.param(verb, marks=marks)
+
+
+@pytest.mark.parametrize("verb", list(_verbs()))
 def test_every_payload_gets_a_reply_naming_its_problem(fanuc_rig, verb):
     rig = fanuc_rig
+    if verb != "move":    # the plain valid request is served (move: checked at the end)
+        valid = rig.rpc(verb, encode_request(REQUEST_TYPES[verb](**{
+            k: v for k, v in valid_request(verb).items() if k not in ("verb", "v")})))
+        assert isinstance(valid, _SUCCESS[verb]), valid
     tried = refused = 0
     by_defect: dict[str, int] = {}
 
