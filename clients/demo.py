@@ -26,6 +26,7 @@ the derived inputs and one log per process.
 
 from __future__ import annotations
 
+import bisect
 import contextlib
 import ctypes
 import json
@@ -51,6 +52,11 @@ __all__ = ["DemoOptions", "DemoResult", "run_demo", "ROBOTS", "default_scenario"
 
 _PR_SET_PDEATHSIG = 1
 _STATUS_EVERY_S = 0.25
+# The phases in which the person's hand is meant to be on the object the gripper holds
+# (taking it, handing it back): the robot model has no capsule for the object, so the hand
+# then necessarily meets the gripper's capsule, closer than the margin. Distances are
+# reported for the whole run; a margin breach is one outside these phases.
+CONTACT_PHASES = frozenset({"wait_take", "release", "receive", "grasp_back"})
 
 
 @dataclass(frozen=True)
@@ -545,22 +551,28 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
     summary = {"robot": options.robot, "outcome": outcome, "completed": outcome == "completed",
                "elapsed_s": round(elapsed_s, 2), "margin_m": margin, "exit_codes": codes}
     if watch is None:
-        summary.update(min_distance_m=None, margin_breached=False, time_below_margin_s=0.0,
+        summary.update(min_distance_m=None, time_below_margin_s=0.0,
+                       contact_phases=sorted(CONTACT_PHASES),
+                       min_distance_outside_contact_m=None,
+                       time_below_margin_outside_contact_s=0.0, margin_breached=False,
                        phases_completed=[], adaptation=None, loop=None,
                        robot_alarms=_robot_alarms(run), events={})
         return summary
     with watch.lock:
         distances = list(watch.distances)
-        phases = [p.phase for p in watch.phases]
+        changes = [(p.t, p.phase) for p in watch.phases]
         solves = [a.solve_ms for a in watch.adaptations]
         state = watch.last_state
-        events = [e for e in watch.events]
-    below = _time_below(distances, margin)
+        events = list(watch.events)
+    outside = [(t, d) for t, d in distances if _phase_at(changes, t) not in CONTACT_PHASES]
     summary.update(
         min_distance_m=min((d for _, d in distances), default=None),
-        margin_breached=below > 0.0 or any(d < margin for _, d in distances),
-        time_below_margin_s=round(below, 4),
-        phases_completed=_completed_phases(phases),
+        time_below_margin_s=round(_time_below(distances, margin), 4),
+        contact_phases=sorted(CONTACT_PHASES),
+        min_distance_outside_contact_m=min((d for _, d in outside), default=None),
+        time_below_margin_outside_contact_s=round(_time_below(outside, margin), 4),
+        margin_breached=any(d < margin for _, d in outside),
+        phases_completed=_completed_phases([phase for _, phase in changes]),
         adaptation=_solve_stats(solves, watch.adaptations),
         loop=_loop_stats(state, watch.states),
         robot_alarms=_robot_alarms(run),
@@ -568,12 +580,19 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
     return summary
 
 
+def _phase_at(changes: list[tuple[float, str]], t: float) -> str:
+    """The planner's phase at monotonic time ``t`` (same clock: one machine)."""
+    i = bisect.bisect_right([tc for tc, _ in changes], t)
+    return changes[i - 1][1] if i else "idle"
+
+
 def _time_below(distances: list[tuple[float, float]], margin: float) -> float:
-    """Seconds the distance was below the margin: each sample holds until the next one."""
+    """Seconds the distance was below the margin: each sample holds until the next one
+    (at most 0.1 s, so a gap in the samples is not counted as time below)."""
     total = 0.0
     for (t, d), (t_next, _) in zip(distances, distances[1:]):
         if d < margin:
-            total += t_next - t
+            total += min(t_next - t, 0.1)
     return total
 
 

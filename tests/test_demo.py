@@ -49,8 +49,11 @@ def test_demo_completes_a_handover_records_it_and_plots_it(robot, tmp_path):
     assert proc.returncode == 0, (f"exit {proc.returncode}: {summary['outcome']}\n"
                                   f"{proc.stderr[-3000:]}")
     assert summary["completed"] is True and summary["outcome"] == "completed"
-    assert summary["margin_breached"] is False and summary["time_below_margin_s"] == 0.0
-    assert summary["min_distance_m"] >= summary["margin_m"]
+    # outside the phases where the hand is on the held object, never inside the margin
+    assert summary["margin_breached"] is False
+    assert summary["time_below_margin_outside_contact_s"] == 0.0
+    assert summary["min_distance_outside_contact_m"] >= summary["margin_m"]
+    assert summary["min_distance_m"] <= summary["min_distance_outside_contact_m"]
     assert summary["robot_alarms"] == []
     assert summary["elapsed_s"] < 120.0
     done = summary["phases_completed"]
