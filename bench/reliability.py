@@ -34,7 +34,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any, TextIO
 
-__all__ = ["run", "record", "full_run", "KINDS", "SUITES", "RECORD_ENV", "LEVEL_ENV"]
+__all__ = ["run", "record", "full_run", "summarize", "junit_outcomes", "KINDS", "SUITES", "RECORD_ENV", "LEVEL_ENV"]
 
 RECORD_ENV = "HANDOVER_RELIABILITY_RECORD"
 LEVEL_ENV = "HANDOVER_RELIABILITY"
@@ -99,7 +99,7 @@ def summarize(records: list[dict], tests: list[dict], exit_code: int, level: str
     }
 
 
-def _junit_outcomes(path: Path) -> list[dict]:
+def junit_outcomes(path: Path) -> list[dict]:
     """Per-test outcome from pytest's JUnit XML (passed, failed, error, skipped)."""
     if not path.exists():
         return []
@@ -154,7 +154,7 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
                               stdout=None if progress else subprocess.PIPE,
                               stderr=subprocess.STDOUT if not progress else None)
         seconds = time.monotonic() - started
-        report = summarize(_read_records(records_path), _junit_outcomes(junit),
+        report = summarize(_read_records(records_path), junit_outcomes(junit),
                            proc.returncode, env[LEVEL_ENV])
     report = {"suites": [str(Path(s).relative_to(_REPO)) for s in suites],
               "pytest_exit_code": proc.returncode, "seconds": round(seconds, 1), **report}

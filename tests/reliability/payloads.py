@@ -292,6 +292,17 @@ def _array_defect(draw, kind: str, cls: type, wire: list, int_fields: tuple[str,
 
 
 @st.composite
+def _time_defect(draw, kind: str, cls: type, wire: list, field: str, max_age_s: float) -> Case:
+    """A timestamp older than the daemon accepts, or in this host's future."""
+    if kind == "stale":
+        wire[position(cls, field)] -= max_age_s + draw(st.floats(0.05, 1e6))
+        return Case(f"stale {field}", _MSGPACK.encode(wire), ErrorCode.STALE, mentions=field)
+    wire[position(cls, field)] += draw(st.floats(0.5, 1e6))
+    return Case(f"{field} in the future", _MSGPACK.encode(wire), ErrorCode.STALE,
+                mentions="future")
+
+
+@st.composite
 def _goal_defect(draw, home, lower, upper, max_age_s: float) -> Case:
     q = [h + draw(st.floats(-0.2, 0.2)) for h in home]
     wire = _goal(q)
@@ -322,13 +333,8 @@ def _goal_defect(draw, home, lower, upper, max_age_s: float) -> Case:
         code = ErrorCode.OUT_OF_LIMITS if math.isfinite(s) else ErrorCode.NOT_FINITE
         return Case("speed scale outside (0, 1]", _MSGPACK.encode(wire), code,
                     mentions="speed_scale")
-    if kind == "stale":
-        wire[position(JointGoal, "t_sent")] -= max_age_s + draw(st.floats(0.05, 1e6))
-        return Case("stale goal", _MSGPACK.encode(wire), ErrorCode.STALE, mentions="t_sent")
-    if kind == "future":
-        wire[position(JointGoal, "t_sent")] += draw(st.floats(0.5, 1e6))
-        return Case("goal from the future", _MSGPACK.encode(wire), ErrorCode.STALE,
-                    mentions="future")
+    if kind in ("stale", "future"):
+        return draw(_time_defect(kind, JointGoal, wire, "t_sent", max_age_s))
     if kind == "negative_id":
         return _malformed_at(JointGoal, wire, "goal_id", draw(st.integers(-2**63, -1)),
                              "negative goal id")
@@ -375,13 +381,8 @@ def _human_defect(draw, max_age_s: float) -> Case:
         wire[at["std"]][i] = std
         return Case("negative or non-finite std", _MSGPACK.encode(wire), ErrorCode.OUT_OF_LIMITS,
                     mentions=f"std[{i}]")
-    if kind == "stale":
-        wire[position(HumanFrame, "t_capture")] -= max_age_s + draw(st.floats(0.05, 1e6))
-        return Case("stale frame", _MSGPACK.encode(wire), ErrorCode.STALE, mentions="t_capture")
-    if kind == "future":
-        wire[position(HumanFrame, "t_capture")] += draw(st.floats(0.5, 1e6))
-        return Case("frame from the future", _MSGPACK.encode(wire), ErrorCode.STALE,
-                    mentions="future")
+    if kind in ("stale", "future"):
+        return draw(_time_defect(kind, HumanFrame, wire, "t_capture", max_age_s))
     if kind == "not_detected":
         # head and neck unseen: the robot cannot keep clear of a head it cannot see
         for k in (_KINECT.index("Neck"), _KINECT.index("Head")):
