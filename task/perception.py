@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 import time
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -35,8 +36,8 @@ import numpy as np
 from handover.errors import ConfigError
 from handover.task.skeleton import SkeletonFrame, StdTracker
 
-__all__ = ["FrameSink", "JsonlSink", "ZenohSink", "to_message", "from_message",
-           "run_perception", "PerceptionStats"]
+__all__ = ["FrameSink", "JsonlSink", "ZenohSink", "RobotToolPoint", "to_message",
+           "from_message", "run_perception", "PerceptionStats"]
 
 
 class FrameSink(Protocol):
@@ -117,6 +118,63 @@ class ZenohSink:
                 entity.undeclare()
             except Exception:  # already gone with the session: nothing left to undo
                 pass
+
+
+class RobotToolPoint:
+    """The robot's tool point, live: what a simulated person reacts to.
+
+    Subscribes to ``handover/<robot>/state`` (``proto.RobotState``) and, when called,
+    returns the tool point (the model's ``ee_frame``, base frame, m) of the newest state
+    received within ``max_age_s``, else None. The joints are checked against the model's
+    limits (with 0.05 rad of slack for the robot's own tracking error); a state that fails
+    is counted in ``refused`` and ignored. The forward kinematics runs on call (30 Hz), not
+    per state sample. Callable as a ``sim_human.ToolSource`` (the time argument is unused:
+    the newest state is the robot now).
+    """
+
+    def __init__(self, session, robot: str, robot_id: str, *, tool: str = "default",
+                 max_age_s: float = 0.5) -> None:
+        from handover.models import load_robot
+        from handover.proto.keys import RobotKeys
+
+        self.model = load_robot(robot_id, tool=tool)
+        self._data = self.model.make_data()
+        self._max_age_s = max_age_s
+        self._lock = threading.Lock()
+        self._q: np.ndarray | None = None
+        self._received = -math.inf
+        self.states = 0
+        self.refused = 0
+        self._subscriber = session.declare_subscriber(RobotKeys(robot).state, self._on_state)
+
+    def _on_state(self, sample) -> None:
+        from handover.errors import HandoverError
+        from handover.proto.codec import STATE
+
+        try:
+            state = STATE.decode(sample.payload.to_bytes())
+            q = self.model.check_q(state.q, what="state.q", tolerance=0.05)
+        except HandoverError:
+            with self._lock:
+                self.refused += 1
+            return
+        with self._lock:
+            self._q, self._received = q, time.monotonic()
+            self.states += 1
+
+    def __call__(self, t: float | None = None) -> np.ndarray | None:
+        with self._lock:
+            q, received = self._q, self._received
+        if q is None or time.monotonic() - received > self._max_age_s:
+            return None
+        self._data.update(q)
+        return self._data.frame_position(self.model.ee_frame).copy()
+
+    def close(self) -> None:
+        try:
+            self._subscriber.undeclare()
+        except Exception:  # already gone with the session: nothing left to undo
+            pass
 
 
 class PerceptionStats:

@@ -98,8 +98,16 @@ class Reach(_Action, tag="reach", kw_only=True):
 
 
 class Take(_Action, tag="take", kw_only=True):
-    """Close the hand on ``object`` where the hand is; it is now held."""
+    """Close the hand on ``object`` and hold it there for ``duration_s``; it is now held.
+
+    With a robot to watch (``wait_for_tool``, the default), the person first waits, up to
+    ``timeout_s``, until the robot's tool has rested (0.8 s) within ``reach_m`` of where
+    the hand closes, then moves the hand onto it at a human hand speed. Without one: where
+    the hand is."""
     object: str
+    wait_for_tool: bool = True
+    timeout_s: Duration = 20.0
+    reach_m: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 0.25
 
 
 class RestArm(_Action, tag="rest_arm", kw_only=True):
@@ -121,13 +129,24 @@ class Walk(_Action, tag="walk", kw_only=True):
 
 
 class HandBack(_Action, tag="hand_back", kw_only=True):
-    """Offer the held ``object`` back at ``target`` (default: in front, at chest height)."""
+    """Offer the held ``object`` back at ``target`` (default: 0.4 m in front, below the
+    shoulder), then lower the empty hand.
+
+    With a robot to watch (``wait_for_robot``, the default), the hand stays out until the
+    robot's tool has been within ``release_radius_m`` of the hand, slower than 5 cm/s, for
+    ``release_hold_s`` (the gripper closing on the object), at most ``timeout_s``.
+    Without one: ``duration_s``."""
     object: str
     target: Vec3 | None = None
+    wait_for_robot: bool = True
+    timeout_s: Duration = 30.0
+    release_radius_m: Annotated[float, msgspec.Meta(gt=0.0, le=0.5)] = 0.10
+    release_hold_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.5
 
 
 class Leave(_Action, tag="leave", kw_only=True):
-    """Walk to ``to`` and leave the sensor's view (no detections afterwards)."""
+    """Walk to ``to`` and leave the sensor's view: no detections until a later ``walk``
+    brings the person back (actions in between happen out of view)."""
     to: Vec2
     speed_mps: Annotated[float, msgspec.Meta(gt=0.0, le=2.0)] = 1.0
     duration_s: Duration | None = None  # type: ignore[assignment]
@@ -217,10 +236,6 @@ def _check_references(sc: Scenario, text: str, path: str | None) -> None:
             raise ConfigError(f"unknown object '{obj}' (objects: {allowed})", path=path,
                               field=f"timeline[{i}].object",
                               line=_line_of(text, ["timeline", i, "object"]))
-        if isinstance(action, Leave) and i != len(sc.timeline) - 1:
-            raise ConfigError("'leave' must be the last action of the timeline", path=path,
-                              field=f"timeline[{i}].action",
-                              line=_line_of(text, ["timeline", i, "action"]))
     if math.dist(sc.camera.position, sc.camera.look_at) < 0.1:
         raise ConfigError("camera look_at must be at least 0.1 m from its position",
                           path=path, field="camera.look_at",

@@ -17,7 +17,8 @@ still keypoint should converge to, which is what the E1 test compares g() agains
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator
+from collections import deque
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -26,7 +27,10 @@ from handover.task import scenario as sc
 from handover.task.skeleton import SkeletonFrame, keypoint_names, wrist_name
 
 __all__ = ["SimulatedPerson", "Pose", "SensorModel", "sensor_model", "TABLE1_STD_M",
-           "camera_rotation", "TRANSITION_S"]
+           "camera_rotation", "TRANSITION_S", "ToolSource", "PersonEvent", "HAND_SPEED_MPS"]
+
+# The robot's tool point (base frame, m) at scenario time t, None while unknown.
+ToolSource = Callable[[float], "np.ndarray | None"]
 
 # Paper Table 1: std of the detected right wrist over 10 frames, camera axes X/Y/Z, in m.
 TABLE1_STD_M = {
@@ -224,7 +228,11 @@ def _smoothstep(x: float) -> float:
 
 @dataclass(frozen=True)
 class _Segment:
-    """One timeline action resolved: from ``start`` to ``end`` over [t0, t1]."""
+    """One piece of the timeline: from ``start`` to ``end`` over [t0, t1].
+
+    ``blend_s`` is how long the posture change takes (None: ``TRANSITION_S`` or the whole
+    segment if shorter); ``t1`` is infinite while the person waits for the robot.
+    """
 
     t0: float
     t1: float
@@ -233,12 +241,31 @@ class _Segment:
     walk: bool
     held: str | None
     action: str
+    blend_s: float | None = None
+
+
+@dataclass(frozen=True)
+class PersonEvent:
+    """Something the person did in reaction to the robot (or gave up waiting for)."""
+
+    t: float
+    action: str
+    outcome: str
 
 
 class SimulatedPerson:
-    """The scenario's person: ground truth at any time and noisy frames at ``rate_hz``."""
+    """The scenario's person: ground truth at any time and noisy frames at ``rate_hz``.
 
-    def __init__(self, scenario: sc.Scenario, *, seed: int | None = None) -> None:
+    ``tool`` makes the person react to a robot: a callable giving the robot's tool point
+    (base frame, m) at scenario time t, or None while it is unknown. With it, ``take``
+    waits for the tool and closes the hand on it, and ``hand_back`` holds the hand out
+    until the robot has taken the object; the timeline then only resolves as time goes
+    on, so ``truth`` and ``frame`` must be asked in time order. Without it the timeline
+    is fixed and every call is pure.
+    """
+
+    def __init__(self, scenario: sc.Scenario, *, seed: int | None = None,
+                 tool: ToolSource | None = None) -> None:
         self.scenario = scenario
         self.layout = scenario.layout
         self.sensor = sensor_model(scenario.sensor, scenario.lighting, scenario.noise)
@@ -248,18 +275,32 @@ class SimulatedPerson:
         self._internal = [_LAYOUT_MAP[self.layout][n] for n in self._names]
         self._arm_idx = np.array([i for i, n in enumerate(self._internal)
                                   if n.rsplit("_", 1)[0] in _ARM_KEYPOINTS])
-        self._segments = _resolve(scenario)
-        self.duration = self._segments[-1].t1
+        self._timeline = _Timeline(scenario, tool)
+
+    @property
+    def duration(self) -> float | None:
+        """When the timeline ends (s); None while the person still waits for the robot."""
+        return self._timeline.end_time
+
+    @property
+    def events(self) -> list[PersonEvent]:
+        """The person's reactions so far, in time order."""
+        return list(self._timeline.events)
 
     # ---------------------------------------------------------- ground truth
     def segment_at(self, t: float) -> _Segment:
-        for seg in self._segments:
+        self._timeline.advance(t)
+        for seg in self._timeline.segments:
             if t < seg.t1:
                 return seg
-        return self._segments[-1]
+        return self._timeline.segments[-1]
 
     def action_at(self, t: float) -> str:
         return self.segment_at(t).action
+
+    def holding_at(self, t: float) -> str | None:
+        """The object in the person's hand at ``t`` (None: empty-handed)."""
+        return self.segment_at(t).held
 
     def truth(self, t: float) -> tuple[np.ndarray, bool]:
         """(K, 3) true keypoints of the layout at ``t`` and whether the person is in view."""
@@ -270,7 +311,8 @@ class SimulatedPerson:
             end = replace(end, xy=tuple(np.add(np.multiply(seg.start.xy, 1 - s),
                                                np.multiply(seg.end.xy, s))))
         a, b = body_points(seg.start), body_points(end)
-        blend = _smoothstep((t - seg.t0) / min(TRANSITION_S, seg.t1 - seg.t0))
+        blend_s = seg.blend_s if seg.blend_s is not None else min(TRANSITION_S, seg.t1 - seg.t0)
+        blend = _smoothstep((t - seg.t0) / blend_s)
         pts = {k: a[k] + (b[k] - a[k]) * blend for k in a}
         visible = seg.end.visible or t < seg.t1
         return np.array([pts[n] for n in self._internal]), visible
@@ -310,12 +352,28 @@ class SimulatedPerson:
 
     def frames(self, *, start_s: float = 0.0, end_s: float | None = None
                ) -> Iterator[SkeletonFrame]:
-        """Frames at the scenario's rate from ``start_s`` to the end of the timeline."""
+        """Frames at the scenario's rate from ``start_s`` to ``end_s`` (default: the end of
+        the timeline, however long the person waits for the robot)."""
         dt = 1.0 / self.scenario.rate_hz
-        end = self.duration if end_s is None else end_s
-        n0 = int(math.ceil(start_s / dt - 1e-9))
-        for i in range(n0, int(math.floor(end / dt + 1e-9)) + 1):
+        i = int(math.ceil(start_s / dt - 1e-9))
+        while True:
+            end = self.duration if end_s is None else end_s
+            if end is not None and i > int(math.floor(end / dt + 1e-9)):
+                return
             yield self.frame(i * dt, i)
+            i += 1
+
+
+# ------------------------------------------------------------------ the timeline
+HAND_SPEED_MPS = 0.6       # peak hand speed of a reach-to-grasp (smoothstep: 1.5 D / T)
+MIN_MOVE_S = 0.3           # the shortest hand move toward the tool
+# A tool offered to the hand rests there until it is taken; at the table it rests only
+# while the gripper closes (the planner's grasp_s, 0.6 s). The person reaches for a tool
+# that came to rest after they asked for it (moving less than 1 cm for 0.8 s): not for
+# the gripper idling at home before the robot set off.
+OFFERED_REST_S, STILL_TOLERANCE_M = 0.8, 0.01
+# Taking an object back, the gripper slows to a stop at the hand: under 5 cm/s counts.
+SLOW_MPS, SLOW_WINDOW_S = 0.05, 0.1
 
 
 def _lean_to_reach(pose: Pose, side: str, point: np.ndarray) -> Pose:
@@ -330,17 +388,110 @@ def _lean_to_reach(pose: Pose, side: str, point: np.ndarray) -> Pose:
     return pose
 
 
-def _resolve(scn: sc.Scenario) -> list[_Segment]:
-    """Turn the timeline into segments of poses, each action starting where the last ended."""
-    p = scn.person
-    pose = Pose(xy=tuple(p.position), facing=tuple(p.facing), height=p.height_m,
-                floor_z=scn.room.floor_z)
-    segments, t, held = [], 0.0, None
-    for action in scn.timeline:
+def _grasp_point(pts: dict[str, np.ndarray], tag: str, layout: str) -> np.ndarray:
+    """Where the perceived hand closes on an object, by the planner's rule
+    (``handover.task.planner.hand_end``): the hand tip where the sensor reports one
+    (Kinect), else 0.10 m past the wrist along the forearm."""
+    if layout == "kinect_v2":
+        return pts[f"handtip_{tag}"]
+    forearm = pts[f"wrist_{tag}"] - pts[f"elbow_{tag}"]
+    return pts[f"wrist_{tag}"] + forearm / np.linalg.norm(forearm) * 0.10
+
+
+def _hand_on(pose: Pose, side: str, point: np.ndarray, layout: str) -> Pose:
+    """``pose`` with the hand closed on ``point``: leaning in if the arm is too short,
+    the wrist placed so that the grasp point lands on ``point`` (clamped to the reach)."""
+    tag = side[0]
+    shoulder = body_points(pose)[f"shoulder_{tag}"]
+    away = (point - shoulder) / max(float(np.linalg.norm(point - shoulder)), 1e-9)
+    wrist = point - away * 0.10
+    pose = _lean_to_reach(pose, side, wrist)
+    trial = pose.with_arm(side, Arm(tuple(wrist)))
+    for _ in range(8):  # the forearm's direction depends on the wrist: fixed point
+        error = point - _grasp_point(body_points(trial), tag, layout)
+        if np.linalg.norm(error) < 1e-4:
+            break
+        wrist = wrist + error
+        trial = pose.with_arm(side, Arm(tuple(wrist)))
+    return trial
+
+
+def _hand_distance(pose: Pose, side: str, point: np.ndarray) -> float:
+    """Distance from ``point`` to the hand (the segment wrist -> hand tip)."""
+    pts = body_points(pose)
+    a, b = pts[f"wrist_{side[0]}"], pts[f"handtip_{side[0]}"]
+    ab = b - a
+    s = min(max(float((point - a) @ ab / (ab @ ab)), 0.0), 1.0)
+    return float(np.linalg.norm(point - (a + s * ab)))
+
+
+@dataclass
+class _Wait:
+    """The person waiting on the robot during one action, from ``t0`` at ``pose``."""
+
+    action: sc.Take | sc.HandBack
+    t0: float
+    pose: Pose
+    side: str
+    asked_t: float = 0.0                 # take: the tool must arrive after this
+    near_since: float | None = None
+
+
+class _Timeline:
+    """The scenario's actions as segments, resolved as far as the robot lets it be.
+
+    Actions with a fixed duration resolve at once. A ``take`` or ``hand_back`` with a
+    tool source to watch opens a wait (a segment without an end); ``advance(t)`` closes
+    it when the robot has done its part (or the wait timed out) and resolves on.
+    """
+
+    def __init__(self, scn: sc.Scenario, tool: ToolSource | None) -> None:
+        self.scn, self.tool = scn, tool
+        p = scn.person
+        self.segments: list[_Segment] = []
+        self.events: list[PersonEvent] = []
+        self._pose = Pose(xy=tuple(p.position), facing=tuple(p.facing), height=p.height_m,
+                          floor_z=scn.room.floor_z)
+        self._t, self._held, self._next = 0.0, None, 0
+        self._wait: _Wait | None = None
+        self._tool_track: deque[tuple[float, np.ndarray]] = deque()
+        self._rest: tuple[float, np.ndarray] | None = None   # since when, where the tool rests
+        self._last_t = -math.inf
+        self._resolve()
+
+    @property
+    def end_time(self) -> float | None:
+        return self.segments[-1].t1 if self._wait is None else None
+
+    # -- fixed actions -------------------------------------------------------------
+    def _resolve(self) -> None:
+        """Resolve actions until the timeline ends or the person waits for the robot."""
+        while self._wait is None and self._next < len(self.scn.timeline):
+            action = self.scn.timeline[self._next]
+            self._next += 1
+            if self.tool is not None and self._reacts(action):
+                self._open_wait(action)
+            else:
+                self._fixed(action)
+
+    @staticmethod
+    def _reacts(action: sc.Action) -> bool:
+        return (isinstance(action, sc.Take) and action.wait_for_tool) or \
+            (isinstance(action, sc.HandBack) and action.wait_for_robot)
+
+    def _append(self, duration: float, end: Pose, action: sc.Action, *, walk: bool = False,
+                blend_s: float | None = None) -> None:
+        self.segments.append(_Segment(self._t, self._t + duration, self._pose, end, walk,
+                                      self._held, action.__struct_config__.tag, blend_s))
+        self._t += duration
+        self._pose = end
+
+    def _fixed(self, action: sc.Action) -> None:
+        scn, pose = self.scn, self._pose
         duration = sc.action_duration(action, pose.xy)
-        start, walk = pose, False
-        hand = getattr(action, "hand", None) or p.hand
+        hand = getattr(action, "hand", None) or scn.person.hand
         f, _ = pose.axes()
+        walk = False
         match action:
             case sc.Stand():
                 pose = replace(pose, lean_m=0.0, right=Arm(), left=Arm())
@@ -351,7 +502,7 @@ def _resolve(scn: sc.Scenario) -> list[_Segment]:
             case sc.Reach(target=target):
                 pose = pose.with_arm(hand, Arm(tuple(target)))
             case sc.Take():
-                held = action.object
+                self._held = action.object
             case sc.RestArm(point=point, arm=arm):
                 wrist = (point[0], point[1], scn.room.table_z + 0.04)
                 pose = _lean_to_reach(pose, arm, np.asarray(wrist))
@@ -362,18 +513,128 @@ def _resolve(scn: sc.Scenario) -> list[_Segment]:
                 walk = True
                 facing = tuple(np.add(to, f[:2])) if isinstance(action, sc.Leave) \
                     else pose.facing
-                if isinstance(action, sc.Walk):
-                    # keep facing the same point unless walking onto it
-                    if math.dist(to, pose.facing) < 0.05:
-                        facing = tuple(np.add(to, f[:2]))
+                if isinstance(action, sc.Walk) and not pose.visible:
+                    facing = tuple(scn.person.facing)   # coming back: facing the work again
+                if isinstance(action, sc.Walk) and math.dist(to, facing) < 0.05:
+                    facing = tuple(np.add(to, f[:2]))   # walking onto the point it faced
                 pose = replace(pose, xy=tuple(to), facing=facing, lean_m=0.0, right=Arm(),
                                left=Arm(), visible=not isinstance(action, sc.Leave))
-            case sc.HandBack(target=target):
-                if target is None:
-                    shoulder = body_points(pose)[f"shoulder_{p.hand[0]}"]
-                    target = tuple(shoulder + f * 0.40 - np.array([0.0, 0.0, 0.15]))
-                pose = pose.with_arm(p.hand, Arm(tuple(target)))
-                held = None
-        segments.append(_Segment(t, t + duration, start, pose, walk, held, action.__struct_config__.tag))
-        t += duration
-    return segments
+            case sc.HandBack():
+                self._append(duration, self._offer_pose(action), action)
+                self._held = None
+                self._append(TRANSITION_S, self._pose.with_arm(scn.person.hand, Arm()), action)
+                return
+        self._append(duration, pose, action, walk=walk)
+
+    def _offer_pose(self, action: sc.HandBack) -> Pose:
+        pose, side = self._pose, self.scn.person.hand
+        target = action.target
+        if target is None:  # in front, below the shoulder: far enough to read as offered
+            f, _ = pose.axes()
+            shoulder = body_points(pose)[f"shoulder_{side[0]}"]
+            target = tuple(shoulder + f * 0.40 - np.array([0.0, 0.0, 0.15]))
+        return pose.with_arm(side, Arm(tuple(target)))
+
+    # -- waiting for the robot --------------------------------------------------------
+    def _open_wait(self, action: sc.Take | sc.HandBack) -> None:
+        side = self.scn.person.hand
+        if isinstance(action, sc.HandBack):   # the hand goes out, then waits there
+            self._append(TRANSITION_S, self._offer_pose(action), action)
+        asked = max((seg.t0 for seg in self.segments if seg.action == "request"),
+                    default=self._t)
+        self.segments.append(_Segment(self._t, math.inf, self._pose, self._pose, False,
+                                      self._held, action.__struct_config__.tag))
+        self._wait = _Wait(action, self._t, self._pose, side, asked_t=asked)
+
+    def advance(self, t: float) -> None:
+        """Look at the robot at ``t`` (in time order) and close a wait that is over."""
+        if self._wait is None or t <= self._last_t:
+            return
+        self._last_t = t
+        tool = self.tool(t)
+        self._watch(t, tool)
+        wait = self._wait
+        if t < wait.t0:          # still busy with the actions before: only watching
+            return
+        timed_out = t - wait.t0 >= wait.action.timeout_s
+        if isinstance(wait.action, sc.Take):
+            done = self._take(t, tool, timed_out)
+        else:
+            done = self._handed_back(t, tool, timed_out)
+        if done:
+            self._wait = None
+            self._resolve()
+
+    def _close_wait(self, t: float) -> None:
+        last = self.segments[-1]
+        self.segments[-1] = replace(last, t1=max(t, last.t0 + 1e-6))
+        self._t = self.segments[-1].t1
+
+    def _watch(self, t: float, tool: np.ndarray | None) -> None:
+        """Remember the tool's recent path and since when it rests where it is."""
+        if tool is None:
+            self._tool_track.clear()
+            self._rest = None
+            return
+        point = np.asarray(tool, float).copy()
+        self._tool_track.append((t, point))
+        while self._tool_track[0][0] < t - SLOW_WINDOW_S - 0.05:
+            self._tool_track.popleft()
+        if self._rest is None or np.linalg.norm(point - self._rest[1]) > STILL_TOLERANCE_M:
+            self._rest = (t, point)
+
+    def _tool_within(self, t: float, window_s: float, tolerance_m: float) -> bool:
+        """The tool was seen throughout the last ``window_s`` and stayed within
+        ``tolerance_m`` of where it is now."""
+        track = self._tool_track
+        if not track or track[0][0] > t - window_s:
+            return False
+        newest = track[-1][1]
+        return all(np.linalg.norm(p - newest) <= tolerance_m
+                   for ts, p in track if ts >= t - window_s)
+
+    def _take(self, t: float, tool: np.ndarray | None, timed_out: bool) -> bool:
+        wait, action = self._wait, self._wait.action
+        rest = self._rest
+        ready = (tool is not None and rest is not None and rest[0] > wait.asked_t
+                 and t - rest[0] >= OFFERED_REST_S
+                 and float(np.linalg.norm(_grasp_point(body_points(wait.pose), wait.side[0],
+                                                       self.scn.layout) - tool))
+                 <= action.reach_m)
+        if not ready and not timed_out:
+            return False
+        self._close_wait(t)
+        if not ready:
+            self.events.append(PersonEvent(t, "take", f"gave up: no tool stopped within "
+                                           f"{action.reach_m} m of the hand in "
+                                           f"{action.timeout_s} s"))
+            return True
+        on_tool = _hand_on(wait.pose, wait.side, np.asarray(tool, float), self.scn.layout)
+        move = float(np.linalg.norm(body_points(on_tool)[f"wrist_{wait.side[0]}"]
+                                    - body_points(wait.pose)[f"wrist_{wait.side[0]}"]))
+        move_s = max(MIN_MOVE_S, 1.5 * move / HAND_SPEED_MPS)
+        self._append(move_s, on_tool, action, blend_s=move_s)
+        self._held = action.object
+        self.events.append(PersonEvent(self._t, "take", f"holding '{action.object}'"))
+        self._append(float(action.duration_s), on_tool, action)
+        return True
+
+    def _handed_back(self, t: float, tool: np.ndarray | None, timed_out: bool) -> bool:
+        wait, action = self._wait, self._wait.action
+        near = (tool is not None
+                and self._tool_within(t, SLOW_WINDOW_S, SLOW_MPS * SLOW_WINDOW_S)
+                and _hand_distance(wait.pose, wait.side, tool) <= action.release_radius_m)
+        wait.near_since = (wait.near_since if wait.near_since is not None else t) if near \
+            else None
+        taken = near and t - wait.near_since >= action.release_hold_s
+        if not taken and not timed_out:
+            return False
+        self._close_wait(t)
+        if taken:
+            self._held = None
+            self.events.append(PersonEvent(t, "hand_back", f"'{action.object}' taken back"))
+        else:
+            self.events.append(PersonEvent(t, "hand_back", f"gave up: the robot did not take "
+                                           f"'{action.object}' in {action.timeout_s} s"))
+        self._append(TRANSITION_S, self._pose.with_arm(wait.side, Arm()), action)
+        return True

@@ -86,9 +86,12 @@ def test_missing_required_field_and_syntax_error():
 
 
 def test_cross_field_checks():
-    err = _error(GOOD + '\n[[timeline]]\naction = "leave"\nto = [2.0, 2.0]\n'
-                 '\n[[timeline]]\naction = "stand"\n')
-    assert err.field == "timeline[3].action" and "last" in str(err)
+    err = _error(GOOD.replace('object = "drill"', 'object = "hammer"'))
+    assert err.field == "timeline[2].object" and "unknown object 'hammer'" in str(err)
+    # leaving is not the end: a later walk brings the person back into view
+    back = sc.parse_scenario(GOOD + '\n[[timeline]]\naction = "leave"\nto = [2.0, 2.0]\n'
+                             '\n[[timeline]]\naction = "walk"\nto = [0.9, 0.0]\n')
+    assert [a.__struct_config__.tag for a in back.timeline][-2:] == ["leave", "walk"]
     err = _error(GOOD.replace('[person]', '[camera]\nposition = [1.0, 0.0, 0.5]\n'
                               'look_at = [1.0, 0.0, 0.5]\n\n[person]'))
     assert err.field == "camera.look_at"
