@@ -2,8 +2,10 @@
 
 A goal from ``rpc/move`` or from the ``goal`` topic passes the same checks: schema version,
 joint count, finite, inside the model's joint limits, the FANUC's J2/J3 interaction limit,
-speed scale in (0, 1], and (for published goals) a fresh timestamp. The rt loop checks
-again, but only this side can tell the sender what was wrong.
+speed scale in (0, 1], and (for published goals) freshness: a goal's age is the time since
+the daemon received it (its age at sending is nil by definition; the sender's clock is
+never compared with the daemon's, so a planner on another host is judged the same). The
+rt loop checks again, but only this side can tell the sender what was wrong.
 """
 
 from __future__ import annotations
@@ -46,9 +48,10 @@ class GoalChecker:
         return cls(model.id, model.joint_names, lower, upper)
 
     def check(self, q, speed_scale: float, *, v: int, what: str,
-              t_sent: float | None = None, now: float | None = None,
-              max_age_s: float | None = None) -> np.ndarray:
-        """Return ``q`` as an array if every check passes."""
+              t_sent: float | None = None, received: float | None = None,
+              now: float | None = None, max_age_s: float | None = None) -> np.ndarray:
+        """Return ``q`` as an array if every check passes; a published goal passes its
+        ``t_sent`` with ``received`` / ``now`` on the daemon's clock and ``max_age_s``."""
         check_version(v, what)
         check_joint_vector(q, names=self.joint_names, lower=self.lower, upper=self.upper)
         check_speed_scale(speed_scale)
@@ -59,5 +62,6 @@ class GoalChecker:
                 raise ProtocolError(ErrorCode.OUT_OF_LIMITS, str(exc), field=exc.field or "q",
                                     value=exc.value, allowed=exc.allowed) from None
         if t_sent is not None and max_age_s is not None and now is not None:
-            check_fresh(t_sent, now=now, max_age_s=max_age_s, field="t_sent")
+            check_fresh(t_sent, t_sent, received=now if received is None else received,
+                        now=now, max_age_s=max_age_s, field="t_sent")
         return np.asarray(q, dtype=float)

@@ -34,6 +34,10 @@ def _finite_or_none(x: float) -> float | None:
     return x if abs(x) != float("inf") else None
 
 
+def _or(value: float | None, default: float) -> float:
+    return default if value is None else value
+
+
 class Handlers:
     """Request and message handling for one robot."""
 
@@ -134,13 +138,17 @@ class Handlers:
         return CommandReply(verb=verb, counter=counter)
 
     # ---------------------------------------------------------------- topics
-    def handle_goal(self, payload: bytes) -> None:
-        """A goal published on ``goal``: checked like ``move``, refused ones reported."""
+    def handle_goal(self, payload: bytes, received: float | None = None) -> None:
+        """A goal published on ``goal``: checked like ``move``, refused ones reported.
+
+        ``received`` is when the Zenoh callback got it (daemon's clock; default now):
+        its freshness counts from there, never from the sender's clock."""
         try:
             goal = codec.GOAL.decode(payload)
             self._require_active("goal")
+            now = time.monotonic()
             q = self.goals.check(goal.q, goal.speed_scale, v=goal.v, what="joint goal",
-                                 t_sent=goal.t_sent, now=time.monotonic(),
+                                 t_sent=goal.t_sent, received=_or(received, now), now=now,
                                  max_age_s=self.profile.tracking.goal_max_age_s)
         except ProtocolError as exc:
             self.link.counters.goals_rejected += 1
@@ -148,16 +156,22 @@ class Handlers:
             return
         self._accept_goal(q, goal.speed_scale, goal_id=goal.goal_id)
 
-    def handle_human(self, payload: bytes) -> None:
+    def handle_human(self, payload: bytes, received: float | None = None) -> None:
         """A skeleton frame: checked, turned into capsules, written for the rt loop.
 
-        A refused frame is simply not forwarded: the rt loop's human data then ages and
-        a protective stop follows, which is the safe outcome of bad perception.
+        Perception may run on another host, so its clock is never compared with ours:
+        the frame's age is its age when sent (``t_sent - t_capture``, sender's clock)
+        plus the time since ``received`` (daemon's clock; default now), and the bridge
+        gets the capture time on the daemon's clock, ``now - age``, which the rt loop
+        (same host, same clock) ages further. A refused frame is simply not forwarded:
+        the rt loop's human data then ages and a protective stop follows, which is the
+        safe outcome of bad perception.
         """
         try:
             frame = codec.HUMAN.decode(payload)
-            check_human_frame(frame, now=time.monotonic(),
-                              max_age_s=self.profile.rt.human_max_age_s)
+            now = time.monotonic()
+            age = check_human_frame(frame, now=now, received=_or(received, now),
+                                    max_age_s=self.profile.rt.human_max_age_s)
             rows = [(*p, c) for p, c in zip(frame.keypoints, frame.confidence)]
             try:
                 capsules = human_from_keypoints(
@@ -179,7 +193,7 @@ class Handlers:
             self.link.counters.human_frames_rejected += 1
             self._reject("human", f"human frame refused: {exc}", exc.code)
             return
-        self.link.write_human(frame.t_capture, capsules.segments, capsules.radii)
+        self.link.write_human(now - age, capsules.segments, capsules.radii)
 
     # ---------------------------------------------------------------- helpers
     def _reject(self, source: str, text: str, code: ErrorCode) -> None:

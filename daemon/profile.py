@@ -99,7 +99,8 @@ class TrackingConfig(_Section):
     fractions of the model's limits the tracker may use. ``goal_tolerance_rad``: a goal is
     reached when every joint is this close and the robot is at rest. ``kp``/``kd``: PD
     gains (1/s^2, 1/s), Gen3 only. ``goal_max_age_s``: a goal published on the ``goal``
-    topic older than this (by its ``t_sent``) is refused.
+    topic that waited longer than this in the daemon since its receipt is refused (its
+    ``t_sent`` is on the sender's clock, never compared with ours).
     """
 
     planner: Literal["ruckig", "min_norm", "pd"] = "ruckig"

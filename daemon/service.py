@@ -99,8 +99,9 @@ class DaemonService:
                 self.keys.rpc(verb), self._query_callback(verb), complete=True))
 
     def _sample_callback(self, handler):
-        def on_sample(sample) -> None:  # Zenoh thread: copy and hand over, nothing else
-            self._call_soon(handler, sample.payload.to_bytes())
+        def on_sample(sample) -> None:  # Zenoh thread: stamp, copy and hand over, nothing else
+            received = time.monotonic()   # freshness counts from here (daemon's clock)
+            self._call_soon(handler, sample.payload.to_bytes(), received)
         return on_sample
 
     def _query_callback(self, verb: str):

@@ -17,8 +17,8 @@ from handover.proto.rpc import ErrorCode, ErrorReply
 __all__ = ["ProtocolError", "check_version", "check_joint_vector", "check_speed_scale",
            "check_fresh", "check_human_frame"]
 
-# A sender's clock may run up to this far "ahead" (same-host monotonic clocks agree to
-# well below a microsecond; this only absorbs float rounding and stamping order).
+# A message may be stamped "sent" up to this long before its own capture/creation time
+# (both on the sender's one clock, so this only absorbs float rounding and stamping order).
 _FUTURE_TOLERANCE_S = 0.005
 
 
@@ -79,27 +79,44 @@ def check_speed_scale(speed_scale: float, field: str = "speed_scale") -> None:
                             field=field, value=speed_scale, allowed="(0, 1]")
 
 
-def check_fresh(t: float, *, now: float, max_age_s: float, field: str) -> float:
-    """Return the age of timestamp ``t`` (s); refuse it if older than ``max_age_s`` or from the future."""
-    if not math.isfinite(t):
-        raise ProtocolError(ErrorCode.NOT_FINITE, f"{field} is {t}, must be finite",
-                            field=field, value=t, allowed="finite")
-    age = now - t
-    if age < -_FUTURE_TOLERANCE_S:
+def check_fresh(t_origin: float, t_sent: float, *, received: float, now: float,
+                max_age_s: float, field: str) -> float:
+    """Return a message's age (s) on the receiver's clock; refuse it if stale or from the future.
+
+    Sender and receiver may be different hosts whose ``CLOCK_MONOTONIC`` readings have
+    nothing in common, so the two clocks are never compared. The age is the message's
+    age when it was sent, ``t_sent - t_origin`` (both on the sender's clock), plus the
+    time since it was ``received`` (both on the receiver's clock). The time on the wire
+    in between is invisible to both clocks and not counted; on loopback and a lab LAN it
+    is well below a millisecond. ``t_origin`` after ``t_sent`` (a capture that happened
+    after its own sending) is refused as from the future. The origin time on the
+    receiver's clock is ``now - age``.
+    """
+    for name, value in ((field, t_origin), ("t_sent", t_sent)):
+        if not math.isfinite(value):
+            raise ProtocolError(ErrorCode.NOT_FINITE, f"{name} is {value}, must be finite",
+                                field=name, value=value, allowed="finite")
+    age_at_sending = t_sent - t_origin
+    if age_at_sending < -_FUTURE_TOLERANCE_S:
         raise ProtocolError(ErrorCode.STALE,
-                            f"{field} = {t:.6f} s lies {-age * 1e3:.1f} ms in the future of this "
-                            f"host's monotonic clock (is the sender on another host?)",
-                            field=field, value=t, allowed=f"<= {now:.6f}")
+                            f"{field} = {t_origin:.6f} s lies {-age_at_sending * 1e3:.1f} ms "
+                            f"after t_sent = {t_sent:.6f} s on the sender's clock: the message "
+                            f"claims to come from the future",
+                            field=field, value=t_origin, allowed=f"<= t_sent ({t_sent:.6f})")
+    age = max(age_at_sending, 0.0) + max(now - received, 0.0)
     if age > max_age_s:
         raise ProtocolError(ErrorCode.STALE,
-                            f"{field} is {age * 1e3:.1f} ms old, older than the "
-                            f"{max_age_s * 1e3:.0f} ms allowed",
-                            field=field, value=t, allowed=f"age <= {max_age_s:g} s")
-    return max(age, 0.0)
+                            f"{field} is {age * 1e3:.1f} ms old ({age_at_sending * 1e3:.1f} ms "
+                            f"when sent, {(now - received) * 1e3:.1f} ms since received), "
+                            f"older than the {max_age_s * 1e3:.0f} ms allowed",
+                            field=field, value=t_origin, allowed=f"age <= {max_age_s:g} s")
+    return age
 
 
-def check_human_frame(frame: HumanFrame, *, now: float, max_age_s: float) -> float:
-    """Check a decoded human frame completely; return its age in seconds."""
+def check_human_frame(frame: HumanFrame, *, now: float, max_age_s: float,
+                      received: float | None = None) -> float:
+    """Check a decoded human frame completely; return its age in seconds (``check_fresh``:
+    ``t_sent - t_capture`` plus the time since it was ``received``, default ``now``)."""
     check_version(frame.v, "human frame")
     expected = KEYPOINT_LAYOUTS.get(frame.layout)
     if expected is None:
@@ -129,4 +146,6 @@ def check_human_frame(frame: HumanFrame, *, now: float, max_age_s: float) -> flo
             raise ProtocolError(ErrorCode.OUT_OF_LIMITS,
                                 f"std[{i}] = {std} must be finite and >= 0",
                                 field=f"std[{i}]", value=std, allowed=">= 0")
-    return check_fresh(frame.t_capture, now=now, max_age_s=max_age_s, field="t_capture")
+    return check_fresh(frame.t_capture, frame.t_sent,
+                       received=now if received is None else received, now=now,
+                       max_age_s=max_age_s, field="t_capture")

@@ -2,11 +2,15 @@
 
 Schema-evolution rules (msgspec's, written down because the wire depends on them):
 
-1. Every message carries ``v`` (the schema major version, ``SCHEMA_VERSION``) and a
-   timestamp in seconds of the sender's ``CLOCK_MONOTONIC`` (``time.monotonic()``), which
-   is shared by every process on one host. Freshness is judged on that clock, so producers
-   and the daemon must run on one host, or the producer must stamp with a clock the
-   daemon's host shares.
+1. Every message carries ``v`` (the schema major version, ``SCHEMA_VERSION``) and
+   timestamps in seconds of the *sender's* ``CLOCK_MONOTONIC`` (``time.monotonic()``).
+   Two hosts' monotonic clocks have unrelated origins, so a receiver never compares a
+   sender's timestamp with its own clock, only with the sender's other timestamps:
+   a message's age is its age when sent (``t_sent - t_capture`` for a human frame, nil
+   for a goal) plus the time since it was received, on the receiver's clock
+   (``handover.proto.checks.check_fresh``). Anything the receiver stores or forwards is
+   restamped on its own clock (the daemon hands the rt loop ``received - (t_sent -
+   t_capture)``). Time on the wire is invisible to this and not counted.
 2. New fields are appended *last* and have a default. An old decoder ignores trailing
    elements it does not know; a new decoder fills the default when they are missing.
    Both directions keep working without a version bump.

@@ -7,6 +7,7 @@ goal, human and command slots) exactly as the contract says the rt loop does.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 
 import numpy as np
@@ -172,34 +173,77 @@ def test_a_human_frame_becomes_capsules_in_the_human_slot(rig):
     bridge.human.read()
     n = int(bridge.human.value["n"])
     assert n >= 10
-    assert float(bridge.human.value["t_capture_mono"]) == frame.t_capture
+    # same host: the capture time restamped on the daemon's clock is the capture time,
+    # later only by the time between sending and handling
+    assert frame.t_capture <= float(bridge.human.value["t_capture_mono"]) <= time.monotonic()
     assert (bridge.human.value["radii"][:n] > 0).all()
+
+
+HOURS_AHEAD = 3 * 3600.0   # a perception PC booted three hours before this one
+
+
+def test_a_frame_from_a_host_with_another_clock_is_fresh_and_restamped_on_ours(rig):
+    handlers, bridge, events, _ = rig
+    for sender_now in (time.monotonic() + HOURS_AHEAD, 2.0):   # far ahead; just booted
+        before = time.monotonic()
+        handlers.handle_human(codec.HUMAN.encode(_frame(t_capture=sender_now - 0.03,
+                                                        t_sent=sender_now)))
+        after = time.monotonic()
+        bridge.human.read()
+        t_capture = float(bridge.human.value["t_capture_mono"])
+        assert before - 0.03 <= t_capture <= after - 0.03   # captured 30 ms before receipt
+    assert handlers.link.counters.human_frames_rejected == 0 and not events
+
+
+def test_time_spent_in_the_daemon_after_receipt_counts_toward_a_frames_age(rig):
+    handlers, bridge, events, _ = rig
+    sender_now = time.monotonic() + HOURS_AHEAD
+    payload = codec.HUMAN.encode(_frame(t_capture=sender_now - 0.05, t_sent=sender_now))
+    handlers.handle_human(payload, time.monotonic() - 0.16)   # 160 ms in the queue
+    bridge.human.read()
+    assert bridge.human.version == 0
+    assert "[stale]" in events[0].text and "50.0 ms when sent" in events[0].text
+    handlers.handle_human(payload)             # the same frame handled on receipt passes
+    bridge.human.read()
+    assert bridge.human.version > 0 and handlers.link.counters.human_frames_rejected == 1
 
 
 def test_stale_incomplete_or_garbled_human_frames_are_not_forwarded(rig):
     handlers, bridge, events, _ = rig
-    handlers.handle_human(codec.HUMAN.encode(_frame(t_capture=time.monotonic() - 1.0)))
+    sender_now = time.monotonic() + HOURS_AHEAD
+    handlers.handle_human(codec.HUMAN.encode(_frame(t_capture=sender_now - 1.0,
+                                                    t_sent=sender_now)))
+    handlers.handle_human(codec.HUMAN.encode(_frame(t_capture=sender_now + 1.0,
+                                                    t_sent=sender_now)))
     conf = [0.9] * 25
     conf[2] = conf[3] = 0.0  # Neck and Head not detected: no head capsule
     handlers.handle_human(codec.HUMAN.encode(_frame(confidence=tuple(conf))))
     handlers.handle_human(b"\x93garbage")
     bridge.human.read()
     assert bridge.human.version == 0
-    assert handlers.link.counters.human_frames_rejected == 3
+    assert handlers.link.counters.human_frames_rejected == 4
     assert len(events) == 1  # one REJECTED event per second per input kind
     assert events[0].kind is EventKind.REJECTED and "[stale]" in events[0].text
-    assert "head" in handlers.recent_errors[1]
+    assert "1000.0 ms when sent" in handlers.recent_errors[0]
+    assert "after t_sent" in handlers.recent_errors[1]
+    assert "head" in handlers.recent_errors[2]
 
 
 def test_published_goals_are_checked_like_moves_including_their_age(rig):
     handlers, bridge, events, _ = rig
     _rt_state(bridge)
-    now = time.monotonic()
-    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=50, t_sent=now, q=(0.2,) * 6)))
-    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=51, t_sent=now - 5, q=(0.3,) * 6)))
-    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=52, t_sent=now,
+    ahead = time.monotonic() + HOURS_AHEAD   # the planner's clock: never compared with ours
+    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=50, t_sent=ahead, q=(0.2,) * 6)))
+    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=51, t_sent=ahead, q=(0.3,) * 6)),
+                         time.monotonic() - 5.0)   # waited 5 s after receipt
+    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=52, t_sent=ahead,
                                                      q=(float("inf"),) * 6)))
+    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=53, t_sent=math.nan,
+                                                     q=(0.4,) * 6)))
     bridge.goal.read()
     assert bridge.goal.value["q"].tolist() == [0.2] * 6
-    assert handlers.link.counters.goals_rejected == 2
+    assert int(bridge.goal.value["goal_id"]) == 50
+    assert handlers.link.counters.goals_rejected == 3
     assert events[0].kind is EventKind.REJECTED and "t_sent" in events[0].text
+    assert "[stale]" in events[0].text and "since received" in events[0].text
+    assert "t_sent is nan" in handlers.recent_errors[-1]

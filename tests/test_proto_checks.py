@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from handover.errors import ValidationError
 from handover.models.human import LAYOUTS
@@ -52,13 +54,42 @@ def test_speed_scale_must_be_in_zero_one(scale, code):
     assert err.value.code is code and err.value.allowed == "(0, 1]"
 
 
-def test_freshness_refuses_old_and_future_timestamps_and_returns_the_age():
-    assert check_fresh(9.9, now=10.0, max_age_s=0.2, field="t") == pytest.approx(0.1)
-    with pytest.raises(ProtocolError, match="300.0 ms old, older than the 200 ms") as err:
-        check_fresh(9.7, now=10.0, max_age_s=0.2, field="t_capture")
-    assert err.value.code is ErrorCode.STALE
-    with pytest.raises(ProtocolError, match="in the future"):
-        check_fresh(11.0, now=10.0, max_age_s=0.2, field="t_capture")
+def test_age_is_the_age_at_sending_plus_the_time_since_receipt():
+    # sender's clock reads ~10 s, the receiver's ~5000 s: never compared with each other
+    assert check_fresh(9.90, 9.95, received=5000.0, now=5000.02, max_age_s=0.2,
+                       field="t_capture") == pytest.approx(0.07)
+    assert check_fresh(9.95, 9.95, received=5000.0, now=5000.0, max_age_s=0.2,
+                       field="t_sent") == 0.0
+
+
+@given(offset=st.floats(-1e6, 1e6), age_at_sending=st.floats(0.0, 0.19),
+       waited=st.floats(0.0, 0.005))
+def test_a_sender_clock_offset_by_any_amount_changes_nothing(offset, age_at_sending, waited):
+    t_sent = 20_000.0 + offset          # e.g. perception booted hours before the daemon
+    age = check_fresh(t_sent - age_at_sending, t_sent, received=7.0, now=7.0 + waited,
+                      max_age_s=0.2, field="t_capture")
+    assert age == pytest.approx(age_at_sending + waited, abs=1e-6)
+
+
+@pytest.mark.parametrize("t_origin, t_sent, received, words", [
+    (9.70, 10.0, 3.0, "300.0 ms old (300.0 ms when sent, 0.0 ms since received)"),
+    (9.95, 10.0, 2.75, "300.0 ms old (50.0 ms when sent, 250.0 ms since received)"),
+    (10.5, 10.0, 3.0, "lies 500.0 ms after t_sent"),
+])
+def test_stale_or_future_messages_are_refused_as_stale(t_origin, t_sent, received, words):
+    with pytest.raises(ProtocolError) as err:
+        check_fresh(t_origin, t_sent, received=received, now=3.0, max_age_s=0.2,
+                    field="t_capture")
+    assert err.value.code is ErrorCode.STALE and err.value.field == "t_capture"
+    assert words in str(err.value)
+
+
+@pytest.mark.parametrize("t_origin, t_sent, field", [(math.nan, 1.0, "t_capture"),
+                                                     (1.0, math.inf, "t_sent")])
+def test_non_finite_stamps_are_refused_with_their_field(t_origin, t_sent, field):
+    with pytest.raises(ProtocolError) as err:
+        check_fresh(t_origin, t_sent, received=3.0, now=3.0, max_age_s=0.2, field="t_capture")
+    assert err.value.code is ErrorCode.NOT_FINITE and err.value.field == field
 
 
 def _frame(**kw) -> HumanFrame:
@@ -75,7 +106,7 @@ def test_a_good_frame_passes_and_an_undetected_keypoint_may_be_nan():
     conf = [0.9] * 25
     conf[3] = 0.0
     assert check_human_frame(_frame(keypoints=tuple(kp), confidence=tuple(conf)),
-                             now=10.0, max_age_s=0.2) == pytest.approx(0.05)
+                             now=10.0, max_age_s=0.2) == pytest.approx(0.01)
 
 
 @pytest.mark.parametrize("change, code, field", [
@@ -86,6 +117,8 @@ def test_a_good_frame_passes_and_an_undetected_keypoint_may_be_nan():
     (dict(keypoints=((float("nan"), 0.0, 0.0),) * 25), ErrorCode.NOT_FINITE, "keypoints[0]"),
     (dict(std=((-0.1, 0.0, 0.0),) * 25), ErrorCode.OUT_OF_LIMITS, "std[0]"),
     (dict(t_capture=9.0), ErrorCode.STALE, "t_capture"),
+    (dict(t_capture=10.5), ErrorCode.STALE, "t_capture"),
+    (dict(t_sent=math.nan), ErrorCode.NOT_FINITE, "t_sent"),
 ])
 def test_a_bad_frame_is_refused_with_its_field(change, code, field):
     with pytest.raises(ProtocolError) as err:
