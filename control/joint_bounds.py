@@ -162,11 +162,13 @@ class JerkBox:
             if hi < J or lo > -J:
                 binding = True
             top = self._top[i]
-            if top < math.inf and self._peak(qi, vi, ai, hi, A, J) > top:
+            if top < math.inf and self._reach(qi, vi, ai, A, J) > top \
+                    and self._peak(qi, vi, ai, hi, A, J) > top:
                 hi = self._largest_viable(qi, vi, ai, lo, hi, top, A, J)
                 binding = True
             bottom = self._bottom[i]
-            if bottom > -math.inf and self._peak(-qi, -vi, -ai, -lo, A, J) > -bottom:
+            if bottom > -math.inf and self._reach(-qi, -vi, -ai, A, J) > -bottom \
+                    and self._peak(-qi, -vi, -ai, -lo, A, J) > -bottom:
                 lo = -self._largest_viable(-qi, -vi, -ai, -hi, -lo, -bottom, A, J)
                 binding = True
             if lo > hi:       # outside the viable set: brake as hard as possible
@@ -177,6 +179,18 @@ class JerkBox:
         lo_out[:] = lo_list
         hi_out[:] = hi_list
         return binding
+
+    def _reach(self, q: float, v: float, a: float, A: float, J: float) -> float:
+        """A cheap upper bound of ``_peak`` for any u <= J: when it stays below the limit,
+        the exact (costlier) peak is not needed. After the cycle v+ <= vb, a+ <= ab;
+        braking then never exceeds the speed vpk = vb + ab^2/(2J) and travels at most
+        vpk (ab + A)/J while the acceleration ramps down to -A, then vpk^2/(2A)."""
+        dt = self.dt
+        q1 = q + v * dt + a * dt * dt / 2.0 + J * dt * dt * dt / 6.0
+        vb = max(0.0, v + a * dt + J * dt * dt / 2.0)
+        ab = max(0.0, a + J * dt)
+        vpk = vb + ab * ab / (2.0 * J)
+        return q1 + vpk * (ab + A) / J + vpk * vpk / (2.0 * A)
 
     def _velocity_bound(self, v: float, a: float, J: float, V: float, i: int) -> float:
         """Largest u with v+ + max(a+, 0)^2/(2J) + pad <= V (closed form in x = a+)."""

@@ -37,6 +37,7 @@ __all__ = ["JPCResult", "JPCInput", "JPCOutput", "RuckigJPC", "MinNormJPC", "Bra
            "min_norm_sequence_matrix", "min_norm_travel_time", "FANUC_CYCLE_S"]
 
 FANUC_CYCLE_S = 0.008
+_JERK_ROUNDING = 1e-9     # rad/s^3 beyond the box that still counts as ruckig's rounding
 
 
 class JPCResult(IntEnum):
@@ -86,8 +87,8 @@ class JPCOutput:
 
 
 def _finite_state(inp: JPCInput) -> bool:
-    return bool(np.isfinite(inp.q).all() and np.isfinite(inp.dq).all()
-                and np.isfinite(inp.ddq).all() and np.isfinite(inp.goal).all())
+    """All of q, dq, ddq, goal finite (a sum is non-finite as soon as one term is)."""
+    return math.isfinite(float(inp.q.sum() + inp.dq.sum() + inp.ddq.sum() + inp.goal.sum()))
 
 
 class _JPCBase:
@@ -106,10 +107,12 @@ class _JPCBase:
     def _finish(self, inp: JPCInput, out: JPCOutput) -> None:
         """Clip the nominal jerk into the viable box; re-integrate if it changed."""
         self.box.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper)
-        clipped = np.clip(out.jerk, out.jerk_lower, out.jerk_upper)
-        out.limited = bool(np.any(clipped != out.jerk))
+        # ruckig meets its own jerk bound up to rounding (~1e-13): clipping that is no
+        # intervention, and re-integrating would make ruckig replan for nothing
+        out.limited = bool((out.jerk < out.jerk_lower - _JERK_ROUNDING).any()
+                           or (out.jerk > out.jerk_upper + _JERK_ROUNDING).any())
+        np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
         if out.limited:
-            out.jerk[:] = clipped
             integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
 
     def _fail(self, inp: JPCInput, out: JPCOutput, result: JPCResult) -> JPCResult:
@@ -128,8 +131,16 @@ class _JPCBase:
 class RuckigJPC(_JPCBase):
     """Time-optimal jerk-limited JPC on ruckig; see the module docstring.
 
-    ``minimum_duration`` (s) mimics the lab's travel time T when given; ``discrete``
-    puts every trajectory duration on the cycle grid.
+    ``minimum_duration`` (s) mimics the lab's travel time T when given: it applies to a
+    *motion*, set when its goal comes in. ruckig alone would put every replan a full T
+    ahead, so with the state written back every cycle the motion would creep and never
+    finish. A replan from a written-back state (a safety intervention) therefore gets
+    max(T - elapsed, T * f), f = the fraction of the motion still to go (largest over the
+    joints): the motion ends about T after its goal when it was not held up, and after
+    a hold-up it goes on at its own pace, never faster; it does not race to make up the
+    lost time (the closed-loop suite measured that racing as a collision: the arm would
+    push back into the person the filter had just steered it around).
+    ``discrete`` puts every trajectory duration on the cycle grid.
     """
 
     def __init__(self, limits: JointLimits, dt: float = FANUC_CYCLE_S, *,
@@ -148,8 +159,12 @@ class RuckigJPC(_JPCBase):
             if not (minimum_duration >= 0 and math.isfinite(minimum_duration)):
                 raise ConfigError(f"minimum_duration = {minimum_duration} must be >= 0 s",
                                   field="minimum_duration")
-            self._inp.minimum_duration = float(minimum_duration)
-        self._goal = np.full(self.n, np.nan)
+            minimum_duration = float(minimum_duration)
+        self.minimum_duration = minimum_duration
+        self._motion_cycles = 0          # cycles since the current goal came in
+        self._span = np.zeros(self.n)    # |goal - q| when the goal came in
+        self._goal: list[float] = []
+        self._expected: list[float] = []  # ruckig's own next state (q, dq, ddq) of the last cycle
 
     def _update(self, rin, rout) -> int:
         """ruckig's update; its step-2 synchronisation can fail on the cycle grid for some
@@ -173,25 +188,45 @@ class RuckigJPC(_JPCBase):
         """ruckig's current ``Trajectory`` (duration, ``at_time``, position extrema)."""
         return self._out.trajectory
 
+    def _minimum_left(self, inp: JPCInput) -> float | None:
+        """The minimum duration of a replan this cycle (None: none left); see the class."""
+        T = self.minimum_duration
+        moving = self._span > 1e-9
+        to_go = float((np.abs(inp.goal - inp.q)[moving] / self._span[moving]).max()) if moving.any() else 0.0
+        left = max(T - self._motion_cycles * self.dt, T * min(to_go, 1.0))
+        # 1 ns less: ruckig rounds a duration up to the cycle grid, float noise included
+        return left - 1e-9 if left > 1e-9 else None
+
     def step(self, inp: JPCInput, out: JPCOutput) -> JPCResult:
         if not _finite_state(inp):
             return self._fail(inp, out, JPCResult.ERROR_INPUT)
         if not self._goal_inside(inp.goal):
             return self._fail(inp, out, JPCResult.ERROR_GOAL_OUTSIDE_LIMITS)
         rin = self._inp
-        rin.current_position = inp.q
-        rin.current_velocity = inp.dq
-        rin.current_acceleration = inp.ddq
-        if not np.array_equal(self._goal, inp.goal):
-            self._goal[:] = inp.goal
-            rin.target_position = inp.goal
+        q, dq, ddq = inp.q.tolist(), inp.dq.tolist(), inp.ddq.tolist()
+        rin.current_position = q
+        rin.current_velocity = dq
+        rin.current_acceleration = ddq
+        goal = inp.goal.tolist()
+        new_goal = goal != self._goal
+        if new_goal:
+            self._goal = goal
+            rin.target_position = goal
+            self._motion_cycles = 0
+            np.abs(inp.goal - inp.q, out=self._span)
+        if self.minimum_duration is not None and (new_goal or q + dq + ddq != self._expected):
+            rin.minimum_duration = self._minimum_left(inp)
         rout = self._out
         result = self._update(rin, rout)
         if result < 0:
+            self._expected = []
             return self._fail(inp, out, JPCResult.ERROR_PLANNER)
-        out.q[:] = rout.new_position
-        out.dq[:] = rout.new_velocity
-        out.ddq[:] = rout.new_acceleration
+        self._motion_cycles += 1
+        new_q, new_dq, new_ddq = rout.new_position, rout.new_velocity, rout.new_acceleration
+        self._expected = new_q + new_dq + new_ddq
+        out.q[:] = new_q
+        out.dq[:] = new_dq
+        out.ddq[:] = new_ddq
         # the constant jerk over the cycle that lands on ruckig's acceleration
         np.subtract(out.ddq, inp.ddq, out=out.jerk)
         out.jerk /= self.dt
@@ -199,7 +234,10 @@ class RuckigJPC(_JPCBase):
         out.new_calculation = rout.new_calculation
         out.calculation_duration_us = rout.calculation_duration
         self._finish(inp, out)
-        return JPCResult.FINISHED if result == Result.Finished and not out.limited else JPCResult.WORKING
+        # ruckig says Finished only on the cycle after the one that reached the target, so a
+        # replan every cycle (a write-back) would never finish: the sample at the end counts
+        at_end = result == Result.Finished or rout.time >= rout.trajectory.duration - 1e-9
+        return JPCResult.FINISHED if at_end and not out.limited else JPCResult.WORKING
 
 
 def _transition(dt: float) -> tuple[np.ndarray, np.ndarray]:
@@ -324,10 +362,18 @@ class MinNormJPC(_JPCBase):
 
 
 class BrakingProfile:
-    """Maximum-deceleration stop inside the bounds: every joint to rest as fast as it can.
+    """Maximum-deceleration stop inside the bounds: every joint to rest as fast as it can,
+    and then exactly at rest.
 
     ruckig's velocity interface with target velocity and acceleration 0 and no
-    synchronisation computes exactly that time-optimal jerk-limited stop per joint.
+    synchronisation computes the time-optimal jerk-limited stop per joint. Its last
+    phase is shorter than a cycle, and a jerk held for a whole cycle (the robot's
+    interface) that lands on ruckig's acceleration misses its velocity by up to
+    j_max dt^2; ruckig then reports "at rest" with that velocity left. So the last two
+    cycles are ours: from (v, a) the held jerks
+        u1 = -(v + 1.5 a dt) / dt^2,   u2 = -(a + u1 dt) / dt
+    end at v = a = 0 exactly (solved from the zero-order-hold steps); a joint uses them
+    as soon as both are inside its jerk and acceleration bounds, otherwise ruckig's jerk.
     Used as the protective stop of the safety filters and for a refused goal.
     """
 
@@ -348,21 +394,35 @@ class BrakingProfile:
 
     def step(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, jerk_out: np.ndarray) -> bool:
         """Braking jerk for the next cycle into ``jerk_out``; False if ruckig refused the state."""
+        lim = self._limits
         rin = self._inp
         rin.current_position = q
         rin.current_velocity = dq
         # ruckig wants the current acceleration inside its bound
-        rin.current_acceleration = np.clip(ddq, -self._limits.a_max, self._limits.a_max)
+        rin.current_acceleration = np.clip(ddq, -lim.a_max, lim.a_max)
         try:
             result = self._otg.update(rin, self._out)
         except RuckigError:
             result = -1
         if result < 0:
             # fall back to the plain rule: drive the acceleration against the velocity
-            target = -np.sign(dq) * self._limits.a_max
-            np.clip((target - ddq) / self.dt, -self._limits.j_max, self._limits.j_max, out=jerk_out)
-            return False
-        np.subtract(self._out.new_acceleration, ddq, out=jerk_out)
-        jerk_out /= self.dt
-        np.clip(jerk_out, -self._limits.j_max, self._limits.j_max, out=jerk_out)
-        return True
+            target = -np.sign(dq) * lim.a_max
+            np.clip((target - ddq) / self.dt, -lim.j_max, lim.j_max, out=jerk_out)
+            ok = False
+        else:
+            np.subtract(self._out.new_acceleration, ddq, out=jerk_out)
+            jerk_out /= self.dt
+            np.clip(jerk_out, -lim.j_max, lim.j_max, out=jerk_out)
+            ok = True
+        self._land(dq, ddq, jerk_out)
+        return ok
+
+    def _land(self, dq: np.ndarray, ddq: np.ndarray, jerk_out: np.ndarray) -> None:
+        """The two-cycle landing on v = a = 0 for every joint that can take it."""
+        dt = self.dt
+        u1 = -(dq + 1.5 * dt * ddq) / (dt * dt)
+        u2 = -(ddq + u1 * dt) / dt
+        lim = self._limits
+        reach = ((np.abs(u1) <= lim.j_max) & (np.abs(u2) <= lim.j_max)
+                 & (np.abs(u2) * dt <= lim.a_max))
+        np.copyto(jerk_out, u1, where=reach)

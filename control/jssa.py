@@ -23,6 +23,7 @@ at 0.5/1.0/1.6 m/s from four directions keep the distance above the margin
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,7 +31,7 @@ import numpy as np
 from handover.control.jpc import BrakingProfile
 from handover.control.joint_bounds import JointLimits
 from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult, SafeSetFilter
-from handover.control.safety_index import distance_derivatives, jssa_constraint_terms, jssa_index
+from handover.control.safety_index import DistanceRates, jssa_constraint_terms, jssa_index
 from handover.errors import ConfigError
 
 __all__ = ["SafetyResult", "JSSAParams", "JSSA", "SafetyInput", "SafetyOutput"]
@@ -72,14 +73,22 @@ class JSSA(SafeSetFilter):
         super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights)
         self.params = params
         self._brake = BrakingProfile(limits, dt)
+        self._rates: DistanceRates | None = None
 
-    def _constraints(self, pk, c: int):
+    def _index(self, pk, c: int):
         P = self.params
-        d, d1, d2, d3_drift, _, _ = distance_derivatives(pk.p[:c], pk.v[:c], pk.a[:c], pk.j_drift[:c],
-                                                         pk.radius_sum[:c])
-        phi = jssa_index(d, d1, d2, P.margin, P.k1, P.k2)
-        L, S = jssa_constraint_terms(d, d1, d2, d3_drift, pk.nJ[:c], P.k1, P.k2, P.eta)
-        return d, phi, L, S
+        self._rates = r = DistanceRates(pk.p[:c], pk.v[:c], pk.a[:c], pk.radius_sum[:c])
+        return r.d, jssa_index(r.d, r.d1, r.d2, P.margin, P.k1, P.k2)
+
+    def _rows(self, pk, c: int):
+        """L u <= S of every pair; the jerk drift (a second kinematics pass) only now."""
+        pk.ensure_jerk()
+        j = pk.j_drift[:c]
+        if not math.isfinite(float(j.sum())):
+            return None
+        P, r = self.params, self._rates
+        d3_drift = r.third(pk.v[:c], pk.a[:c], j)
+        return jssa_constraint_terms(r.d, r.d1, r.d2, d3_drift, pk.nJ[:c], P.k1, P.k2, P.eta)
 
     def _stop(self, inp: SafetyInput, out: SafetyOutput) -> None:
         if np.isfinite(inp.dq).all() and np.isfinite(inp.ddq).all() and np.isfinite(inp.q).all():

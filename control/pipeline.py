@@ -7,7 +7,7 @@
 - ``KinovaTick``: ``PDTracker`` -> d(q, E) -> ``SSA`` on the acceleration -> integrated
   joint speeds (the Kortex command) and positions.
 
-Both are pure (no I/O, no allocation beyond numpy temporaries); the real-time loop and
+Both are pure (no I/O, no allocation beyond small numpy temporaries); the real-time loop and
 the closed-loop simulator (``sim.py``) call ``step(inp, out)`` once per cycle. A
 non-finite robot state returns ``SafetyResult.ERROR_INPUT`` with zero control and
 ``min_distance = -inf``: the caller (rt loop) must stop the robot. The human arrays must
@@ -29,7 +29,7 @@ from handover.control.pd import KINOVA_CYCLE_S, PDInput, PDOutput, PDResult, PDT
 from handover.control.relative_kinematics import PairKinematics, RelativeKinematics
 from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult
 from handover.control.ssa import SSA, SSAParams
-from handover.models import robot_human_distance
+from handover.models.distance import ClosestPairs, closest_pairs
 
 __all__ = ["HumanState", "TickInput", "TickOutput", "FanucTick", "KinovaTick"]
 
@@ -100,17 +100,20 @@ class _Tick:
         self.k_pairs = k_pairs
         self.data = robot.make_data()
         self.kin = RelativeKinematics(robot, with_jerk=with_jerk)
+        self.closest = ClosestPairs(k_pairs)
         self.pairs = PairKinematics(k_pairs, self.n)
         self.s_in = SafetyInput(self.n, self.pairs)
         self.s_out = SafetyOutput(self.n, k_pairs)
 
-    def _distance(self, inp: TickInput, ddq: np.ndarray):
-        self.data.update(inp.q, inp.dq)
+    def _distance(self, inp: TickInput, ddq: np.ndarray) -> float:
+        """d(q, E) and the kinematics of the k closest pairs; the minimum distance."""
+        self.data.update(inp.q)            # placements only: the kinematics has its own pass
         h = inp.human
         # a fresh read-only view each tick: models caches the human scene by identity
-        dist = robot_human_distance(self.data, _HumanView(h.segments, h.radii), k=self.k_pairs)
-        self.kin.fill(dist, h.segments, h.radii, h.velocity, h.acceleration, inp.q, inp.dq, ddq, self.pairs)
-        return dist
+        closest_pairs(self.data, _HumanView(h.segments, h.radii), self.closest)
+        self.kin.fill_pairs(self.closest, h.radii, h.velocity, h.acceleration, inp.q, inp.dq, ddq,
+                            self.pairs)
+        return self.closest.min_distance
 
     def _filter(self, safety_filter, inp: TickInput, ddq, u_ref, lo, hi, out: TickOutput) -> None:
         """Run the safety filter on u_ref inside [lo, hi] (or pass u_ref when disabled)."""
@@ -139,9 +142,9 @@ class _Tick:
         out.min_distance = -np.inf
         return out.safety
 
-    def _report(self, out: TickOutput, dist) -> None:
+    def _report(self, out: TickOutput, min_distance: float) -> None:
         so = self.s_out
-        out.min_distance = dist.min_distance
+        out.min_distance = min_distance
         out.phi_max = float(so.phi.max())
         out.active = so.active
         out.max_slack = so.max_slack

@@ -57,8 +57,9 @@ class SafetyOutput:
 class SafeSetFilter:
     """What SSA and JSSA share: active-pair selection, projection and the fallbacks.
 
-    A subclass defines ``_constraints`` (its index and rows) and ``_stop`` (its
-    protective stop for the control it filters).
+    A subclass defines ``_index`` (d and phi per pair), ``_rows`` (the constraint rows
+    L u <= S, built only when some pair is active; None when a term they need is not
+    finite) and ``_stop`` (its protective stop for the control it filters).
     """
 
     min_gradient = 0.02   # m/rad: sum |n^T J| below which a pair counts as immovable
@@ -76,7 +77,7 @@ class SafeSetFilter:
         self._S = np.zeros(max_pairs)
 
     def step(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
-        """One cycle: check the input, build the rows of the active pairs, project."""
+        """One cycle: check the input, the index of every pair, project onto the active rows."""
         pk = inp.pairs
         count = pk.count
         if not self._inputs_finite(inp):
@@ -89,52 +90,57 @@ class SafeSetFilter:
             out.min_distance = np.inf
             np.clip(inp.u_ref, inp.lo, inp.hi, out=out.u)
             return SafetyResult.INACTIVE
-        d, phi, L, S = self._constraints(pk, count)
+        d, phi = self._index(pk, count)
         out.min_distance = float(d.min())
-        return self._project(inp, out, L, S, phi)
-
-    def _project(self, inp: SafetyInput, out: SafetyOutput, L: np.ndarray, S: np.ndarray,
-                 phi: np.ndarray) -> SafetyResult:
-        count = inp.pairs.count
         out.phi[:] = -np.inf
         out.phi[:count] = phi
+        out.max_slack = 0.0
         # A pair whose robot capsule the joints cannot move along the normal (the base,
         # the shoulder for a radial approach) gives a row L ~ 0 that no control can
         # satisfy; in the slack QP it would drive u to the box for nothing. Such pairs
         # are left out of the projection and watched: inside the margin they stop the robot.
-        movable = np.abs(inp.pairs.nJ[:count]).sum(axis=1) >= self.min_gradient
-        if bool((~movable & (inp.pairs.distance[:count] < self.margin)).any()):
-            self._stop(inp, out)
-            out.active = 0
-            out.max_slack = 0.0
-            return SafetyResult.PROTECTIVE_STOP
+        movable = np.abs(pk.nJ[:count]).sum(axis=1) >= self.min_gradient
+        if bool((~movable & (pk.distance[:count] < self.margin)).any()):
+            return self._protective_stop(inp, out)
         active = (phi >= 0.0) & movable
-        m = int(active.sum())
+        m = int(np.count_nonzero(active))
+        out.active = 0
+        if m == 0:                    # nobody near: no rows, no jerk terms, no QP
+            np.clip(inp.u_ref, inp.lo, inp.hi, out=out.u)
+            return SafetyResult.INACTIVE
+        rows = self._rows(pk, count)
+        if rows is None:
+            self._stop(inp, out)
+            return SafetyResult.ERROR_INPUT
+        L, S = rows
         if m > self.max_constraints:          # keep the most violated pairs
             order = np.argsort(-np.where(active, phi, -np.inf))[:self.max_constraints]
             active = np.zeros(count, dtype=bool)
             active[order] = True
             m = self.max_constraints
         out.active = m
-        out.max_slack = 0.0
-        if m:
-            self._L[:m] = L[active]
-            self._S[:m] = S[active]
+        self._L[:m] = L[active]
+        self._S[:m] = S[active]
         res = self.qp.solve(inp.u_ref, self._L, self._S, m, inp.lo, inp.hi, out.u)
-        if res == ProjectionResult.FAILED or not np.isfinite(out.u).all():
-            self._stop(inp, out)
-            return SafetyResult.PROTECTIVE_STOP
+        if res == ProjectionResult.FAILED or not math.isfinite(float(out.u.sum())):
+            return self._protective_stop(inp, out)
         if res == ProjectionResult.SLACK:
             out.max_slack = float(self.qp.last_slack[:m].max())
             return SafetyResult.SLACK
-        if m == 0:
-            return SafetyResult.INACTIVE
         return SafetyResult.PROJECTED
 
+    def _protective_stop(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
+        self._stop(inp, out)
+        out.active = 0
+        out.max_slack = 0.0
+        return SafetyResult.PROTECTIVE_STOP
+
     def _inputs_finite(self, inp: SafetyInput) -> bool:
-        """Every input finite (a sum is non-finite as soon as one term is: one check each)."""
+        """Every input finite (a sum is non-finite as soon as one term is: one check each).
+
+        The jerk drift is checked where it is used (``_rows``): it is computed lazily."""
         c = inp.pairs.count
         pk = inp.pairs
         total = (inp.u_ref.sum() + inp.q.sum() + inp.dq.sum() + inp.ddq.sum() + pk.p[:c].sum()
-                 + pk.v[:c].sum() + pk.a[:c].sum() + pk.nJ[:c].sum() + pk.j_drift[:c].sum())
+                 + pk.v[:c].sum() + pk.a[:c].sum() + pk.nJ[:c].sum())
         return math.isfinite(float(total))

@@ -23,14 +23,36 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["distance_derivatives", "jssa_index", "jssa_constraint_terms", "ssa_index",
+__all__ = ["DistanceRates", "distance_derivatives", "jssa_index", "jssa_constraint_terms", "ssa_index",
            "ssa_constraint_terms", "RHO_MIN"]
 
 RHO_MIN = 1e-6   # guards the divisions by rho when two axes touch
 
 
-def _dot(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    return np.einsum("ki,ki->k", x, y)
+_dot = np.vecdot      # row-wise dot product of (K, 3) arrays
+
+
+class DistanceRates:
+    """d, d', d'' of K pairs, and d''' on demand from the same intermediate terms (JSSA
+    needs d''' only when a pair is active)."""
+
+    __slots__ = ("d", "d1", "d2", "n", "rho", "na", "tangential")
+
+    def __init__(self, p: np.ndarray, v: np.ndarray, a: np.ndarray, radius_sum: np.ndarray) -> None:
+        rho = np.maximum(np.sqrt(_dot(p, p)), RHO_MIN)
+        n = p / rho[:, None]
+        d1 = _dot(n, v)
+        na = _dot(n, a)
+        tangential = np.maximum(_dot(v, v) - d1 * d1, 0.0)
+        self.d = rho - radius_sum
+        self.d1 = d1
+        self.d2 = na + tangential / rho
+        self.n, self.rho, self.na, self.tangential = n, rho, na, tangential
+
+    def third(self, v: np.ndarray, a: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """d''' for the relative jerk ``j`` (``v``, ``a``: the same pairs' as in the constructor)."""
+        rho, d1 = self.rho, self.d1
+        return _dot(self.n, j) + 3.0 * ((_dot(v, a) - d1 * self.na) / rho - d1 * self.tangential / (rho * rho))
 
 
 def distance_derivatives(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndarray | None,
@@ -40,19 +62,9 @@ def distance_derivatives(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndar
     ``p, v, a, j`` are the relative (robot minus human) position, velocity, acceleration,
     jerk of the witness points; ``radius_sum`` = r_r + r_h.
     """
-    rho = np.sqrt(_dot(p, p))
-    rho = np.maximum(rho, RHO_MIN)
-    n = p / rho[:, None]
-    d = rho - radius_sum
-    d1 = _dot(n, v)
-    vv = _dot(v, v)
-    na = _dot(n, a)
-    tangential = np.maximum(vv - d1 * d1, 0.0)
-    d2 = na + tangential / rho
-    if j is None:
-        return d, d1, d2, None, n, rho
-    d3 = _dot(n, j) + 3.0 * ((_dot(v, a) - d1 * na) / rho - d1 * tangential / (rho * rho))
-    return d, d1, d2, d3, n, rho
+    r = DistanceRates(p, v, a, radius_sum)
+    d3 = None if j is None else r.third(v, a, j)
+    return r.d, r.d1, r.d2, d3, r.n, r.rho
 
 
 def jssa_index(d, d1, d2, margin: float, k1: float, k2: float):

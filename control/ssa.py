@@ -21,7 +21,7 @@ import numpy as np
 
 from handover.control.joint_bounds import JointLimits
 from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult, SafeSetFilter
-from handover.control.safety_index import distance_derivatives, ssa_constraint_terms, ssa_index
+from handover.control.safety_index import DistanceRates, ssa_constraint_terms, ssa_index
 from handover.errors import ConfigError
 
 __all__ = ["SSAParams", "SSA"]
@@ -59,14 +59,16 @@ class SSA(SafeSetFilter):
     def __init__(self, params: SSAParams, limits: JointLimits, dt: float, weights=None) -> None:
         super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights)
         self.params = params
+        self._rates: DistanceRates | None = None
 
-    def _constraints(self, pk, c: int):
+    def _index(self, pk, c: int):
         P = self.params
-        d, d1, d2_drift, _, _, _ = distance_derivatives(pk.p[:c], pk.v[:c], pk.a[:c], None,
-                                                        pk.radius_sum[:c])
-        phi = ssa_index(d, d1, P.margin, P.k)
-        L, S = ssa_constraint_terms(d, d1, d2_drift, pk.nJ[:c], P.k, P.eta)
-        return d, phi, L, S
+        self._rates = r = DistanceRates(pk.p[:c], pk.v[:c], pk.a[:c], pk.radius_sum[:c])
+        return r.d, ssa_index(r.d, r.d1, P.margin, P.k)
+
+    def _rows(self, pk, c: int):
+        P, r = self.params, self._rates
+        return ssa_constraint_terms(r.d, r.d1, r.d2, pk.nJ[:c], P.k, P.eta)
 
     def _stop(self, inp: SafetyInput, out: SafetyOutput) -> None:
         """Velocity to zero as fast as a_max allows, without overshooting zero."""

@@ -35,8 +35,8 @@ import pinocchio as pin
 from handover.models.human import HumanCapsules
 from handover.models.kinematics import RobotData
 
-__all__ = ["PairWitness", "DistanceResult", "robot_human_distance", "segment_closest_points",
-           "capsule_distances", "capsule_distances_coal"]
+__all__ = ["PairWitness", "DistanceResult", "ClosestPairs", "robot_human_distance", "closest_pairs",
+           "segment_closest_points", "capsule_distances", "capsule_distances_coal"]
 
 _DEGENERATE = 1e-12       # squared length under which an axis is a point (1e-6 m)
 _PARALLEL = 1e-10         # sin^2 of the angle under which two axes are parallel
@@ -359,23 +359,107 @@ def robot_human_distance(data: RobotData, human: HumanCapsules, k: int = 1,
     if m == 0:
         return DistanceResult(min_distance=float("inf"), pairs=(), distances=np.zeros((n_robot, 0)))
     scene = _scene(data, human)
-    gm, gd = scene.geometry_model, scene.geometry_data
-    pin.updateGeometryPlacements(data.robot.pin_model, data.pin_data, gm, gd)
-    order = [pin.computeDistances(gm, gd)]
+    first = _closest_pass(data, scene)
     distances = scene.all_distances() if all_pairs else None
-    k = min(max(int(k), 1), n_robot * m)
-    if k > 1:
-        # The next closest pairs: switch off the pairs found so far and let Coal find the
-        # minimum of the rest again (k C++ passes are far cheaper than reading all pairs).
-        try:
-            while len(order) < k:
-                gd.deactivateCollisionPair(order[-1])
-                order.append(pin.computeDistances(gm, gd))
-        finally:
-            for index in order:
-                gd.activateCollisionPair(index)
+    order = _more_pairs(scene, [first], k)
     pairs = tuple(_witness(data, i, human, j) for i, j in map(scene.pair, order))
     return DistanceResult(min_distance=pairs[0].distance, pairs=pairs, distances=distances)
+
+
+def _closest_pass(data: RobotData, scene: _CoalScene) -> int:
+    """Place the robot capsules and run Coal over every active pair: the closest pair."""
+    gm, gd = scene.geometry_model, scene.geometry_data
+    pin.updateGeometryPlacements(data.robot.pin_model, data.pin_data, gm, gd)
+    return pin.computeDistances(gm, gd)
+
+
+def _more_pairs(scene: _CoalScene, order: list[int], k: int) -> list[int]:
+    """Extend ``order`` (the closest pair) to the k closest pairs, closest first: switch
+    off the pairs found so far and let Coal find the minimum of the rest again (k C++
+    passes are far cheaper than reading all pairs back into Python)."""
+    gm, gd = scene.geometry_model, scene.geometry_data
+    k = min(max(int(k), 1), scene.n_robot * scene.count)
+    try:
+        while len(order) < k:
+            gd.deactivateCollisionPair(order[-1])
+            order.append(pin.computeDistances(gm, gd))
+    finally:
+        for index in order:
+            gd.activateCollisionPair(index)
+    return order
+
+
+class ClosestPairs:
+    """The k closest robot/human capsule pairs as preallocated arrays, closest first.
+
+    ``count`` rows are valid: capsule indices, surface ``distance``, axis witness points
+    ``p_robot``/``p_human`` and their segment parameters ``s_robot``/``t_human`` (the
+    witness is ``seg[0] + s (seg[1] - seg[0])``), the unit ``normal`` from the human
+    toward the robot. No gradient: a caller that needs n^T J for all pairs gets it from
+    one Jacobian pass (``handover.control.relative_kinematics``).
+    """
+
+    __slots__ = ("k", "count", "min_distance", "robot_capsule", "human_capsule", "distance",
+                 "p_robot", "p_human", "normal", "s_robot", "t_human")
+
+    def __init__(self, k: int) -> None:
+        self.k = int(k)
+        self.count = 0
+        self.min_distance = float("inf")
+        self.robot_capsule = np.zeros(k, dtype=np.intp)
+        self.human_capsule = np.zeros(k, dtype=np.intp)
+        self.distance = np.zeros(k)
+        self.p_robot = np.zeros((k, 3))
+        self.p_human = np.zeros((k, 3))
+        self.normal = np.zeros((k, 3))
+        self.s_robot = np.zeros(k)
+        self.t_human = np.zeros(k)
+
+
+def closest_pairs(data: RobotData, human: HumanCapsules, out: ClosestPairs) -> int:
+    """The ``out.k`` closest pairs of the last ``data.update`` and ``human`` into ``out``.
+
+    The same pairs, witness points, normals and distances as ``robot_human_distance(data,
+    human, k=out.k)`` (a test checks it), computed for all pairs at once in numpy instead
+    of one Python witness object per pair: the per-tick form for the control loop.
+    Returns ``out.count`` (0 when the human has no capsules).
+    """
+    m = human.segments.shape[0]
+    if m == 0:
+        out.count = 0
+        out.min_distance = float("inf")
+        return 0
+    scene = _scene(data, human)
+    order = np.array(_more_pairs(scene, [_closest_pass(data, scene)], out.k), dtype=np.intp)
+    c = len(order)
+    hk, rk = np.divmod(order, scene.n_robot)
+    P = data.capsule_segments[rk]
+    Q = human.segments[hk]
+    u = P[:, 1] - P[:, 0]
+    v = Q[:, 1] - Q[:, 0]
+    w = P[:, 0] - Q[:, 0]
+    s, t = _closest_parameters(np.vecdot(u, u), np.vecdot(u, v), np.vecdot(v, v),
+                               np.vecdot(u, w), np.vecdot(v, w))
+    p_r = P[:, 0] + s[:, None] * u
+    p_h = Q[:, 0] + t[:, None] * v
+    diff = p_r - p_h
+    rho = np.sqrt(np.vecdot(diff, diff))
+    touching = rho <= _TOUCHING
+    normal = diff / np.where(touching, 1.0, rho)[:, None]
+    for i in np.flatnonzero(touching):          # rare: axes touch, the rule of _witness
+        normal[i] = _touching_normal(P[i], Q[i])
+    out.count = c
+    out.robot_capsule[:c] = rk
+    out.human_capsule[:c] = hk
+    np.subtract(rho, data.capsule_radii[rk], out=out.distance[:c])
+    out.distance[:c] -= human.radii[hk]
+    out.p_robot[:c] = p_r
+    out.p_human[:c] = p_h
+    out.normal[:c] = normal
+    out.s_robot[:c] = s
+    out.t_human[:c] = t
+    out.min_distance = float(out.distance[0])
+    return c
 
 
 def robot_human_distance_numpy(data: RobotData, human: HumanCapsules, k: int = 1) -> DistanceResult:

@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handover.control.integrator import integrate_jerk
-from handover.control.jpc import (FANUC_CYCLE_S, JPCInput, JPCOutput, JPCResult, MinNormJPC, RuckigJPC,
+from handover.control.jpc import (FANUC_CYCLE_S, BrakingProfile, JPCInput, JPCOutput, JPCResult, MinNormJPC,
+                                  RuckigJPC,
                                   min_norm_travel_time)
 from handover.control.joint_bounds import JointLimits
 from handover.models import load_robot
@@ -167,3 +168,64 @@ def test_ruckig_is_markedly_shorter_than_the_bound_respecting_min_norm(fanuc_lim
     ratios = np.array(ratios)
     print(f"ruckig / min-norm duration: median {np.median(ratios):.3f}, max {ratios.max():.3f}")
     assert ratios.max() < 0.9
+
+
+def _replan_every_cycle(jpc, goal, steps, integrate):
+    """Hand ruckig a state it did not predict every cycle, as the tick does after a JSSA
+    intervention: the integrated held jerk (``integrate``) or its own sample nudged by
+    1e-12 rad. Returns the first FINISHED time (or None) and the final state."""
+    inp, out = JPCInput(goal.size), JPCOutput(goal.size)
+    inp.goal[:] = goal
+    finished = None
+    for k in range(steps):
+        if jpc.step(inp, out) == JPCResult.FINISHED and finished is None:
+            finished = (k + 1) * DT
+        if integrate:
+            integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, DT, inp.q, inp.dq, inp.ddq)
+        else:
+            inp.set_state(out.q + 1e-12, out.dq, out.ddq)
+    return finished, inp
+
+
+def test_minimum_duration_counts_from_the_goal_not_from_each_replan(fanuc_limits):
+    """Every replan used to put the goal a full minimum duration ahead: the motion crept."""
+    goal = np.array([0.5, 0.3, -0.2, 0.4, 0.1, -0.3])
+    for T in (1.0, 2.0):
+        finished, state = _replan_every_cycle(RuckigJPC(fanuc_limits, minimum_duration=T), goal,
+                                              int((T + 0.5) / DT), False)
+        # replans on the cycle grid may add a few cycles, never a full T
+        assert finished is not None and T - 1e-9 <= finished <= T + 0.1
+        assert np.abs(state.q - goal).max() < 1e-9
+    # with the integrated held jerk written back the arm is at the goal after T as well
+    # (within 1e-4 rad: a held jerk cannot follow ruckig's switches inside a cycle)
+    _, state = _replan_every_cycle(RuckigJPC(fanuc_limits, minimum_duration=1.0), goal,
+                                   int(1.05 / DT), True)
+    assert np.abs(state.q - goal).max() < 1e-4
+
+
+def test_a_new_goal_restarts_the_minimum_duration(fanuc_limits):
+    jpc = RuckigJPC(fanuc_limits, minimum_duration=1.0)
+    q, v, a, j, res = _run(jpc, np.zeros(6), {0: np.full(6, 0.2), 50: np.full(6, 0.25)}, 250)
+    done = [k for k, r in enumerate(res) if r == JPCResult.FINISHED]
+    assert done and (done[0] + 1) * DT == pytest.approx(50 * DT + 1.0, abs=1e-9)
+    _within(fanuc_limits, q, v, a, j)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_braking_ends_exactly_at_rest_within_the_bounds(fanuc_limits, seed):
+    """The held jerk of the last braking cycle used to leave up to j_max dt^2 of velocity."""
+    rng = np.random.default_rng(seed)
+    lim = fanuc_limits
+    brake = BrakingProfile(lim, DT)
+    q = np.zeros(6)
+    ddq = rng.uniform(-0.95, 0.95, 6) * lim.a_max
+    # a state it can brake from without passing v_max (the acceleration still adds speed)
+    dq = rng.uniform(-0.95, 0.95, 6) * (lim.v_max - ddq ** 2 / (2 * lim.j_max))
+    u = np.zeros(6)
+    for _ in range(250):
+        brake.step(q, dq, ddq, u)
+        assert (np.abs(u) <= lim.j_max + 1e-9).all()
+        integrate_jerk(q, dq, ddq, u, DT, q, dq, ddq)
+        assert (np.abs(ddq) <= lim.a_max + 1e-9).all() and (np.abs(dq) <= lim.v_max + 1e-9).all()
+    assert np.abs(dq).max() < 1e-12 and np.abs(ddq).max() < 1e-10
