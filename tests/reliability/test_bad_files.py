@@ -32,8 +32,9 @@ _WORD = st.text(alphabet=string.ascii_letters + string.digits + " _-.", max_size
 # KortexConfig checks its ranges itself and load_profile passes that ConfigError on
 # without the file and line (it adds them only to msgspec's errors); see
 # test_kortex_range_errors_name_the_line. These [kortex] keys are left out here.
-_KORTEX_SELF_CHECKED = {"deadman_timeout_s", "rate_hz", "joint_speed_limit_rad_s",
-                        "joint_accel_limit_rad_s2", "gripper_stroke_m"}
+_KORTEX_SELF_CHECKED = {"deadman_timeout_s", "rate_hz", "call_timeout_ms",
+                        "joint_speed_limit_rad_s", "joint_accel_limit_rad_s2",
+                        "gripper_stroke_m"}
 
 
 def _toml(value) -> str:
@@ -159,7 +160,9 @@ def test_broken_scenarios_name_the_field_and_line(scenario):
                    "errors; a ConfigError from KortexConfig's own range checks comes out "
                    "without them (daemon/profile.py)")
 @pytest.mark.parametrize("key, value", [("deadman_timeout_s", "0.0"), ("rate_hz", "100.0"),
-                                        ("gripper_stroke_m", "-1.0")])
+                                        ("call_timeout_ms", "1001"),
+                                        ("gripper_stroke_m", "-1.0"),
+                                        ("joint_speed_limit_rad_s", "[1.0]")])
 def test_kortex_range_errors_name_the_line(tmp_path, key, value):
     text = (CONFIG_DIR / "kinova_gen3_7dof.toml").read_text()
     text = re.sub(r'config_file = "[^"]*"', 'config_file = ""', text)

@@ -76,22 +76,28 @@ def _datagram(draw) -> tuple[str, bytes, bool]:
 
 
 class _Streamer(threading.Thread):
-    """Owns the client: streams the targets, then comes to rest (fanuc_support.stream)."""
+    """Owns the client: streams the targets until ``finish`` is set, then a little more
+    (every datagram sent before ``finish`` is drained) and comes to rest."""
 
-    def __init__(self, client: StreamMotionClient, seconds: float) -> None:
+    def __init__(self, client: StreamMotionClient) -> None:
         super().__init__(name="streamer", daemon=True)
-        self.client, self.seconds = client, seconds
+        self.client = client
         self.answered = 0
         self.error: BaseException | None = None
-        self.started_streaming = threading.Event()
+        self.streaming = threading.Event()
+        self.finish = threading.Event()
 
     def run(self) -> None:
+        shuttle = RuckigStreamer(self.client, TARGETS)
         try:
-            self.started_streaming.set()
-            self.answered = stream(self.client, RuckigStreamer(self.client, TARGETS),
-                                   self.seconds)
+            self.answered = stream(self.client, shuttle, 0.2, rest=False)
+            self.streaming.set()
+            while not self.finish.is_set():
+                self.answered += stream(self.client, shuttle, 0.2, rest=False)
+            self.answered += stream(self.client, shuttle, 0.5)
         except BaseException as exc:     # handed to the test thread
             self.error = exc
+            self.streaming.set()
 
 
 def test_bad_datagrams_from_the_robot_address_are_counted_and_ignored_while_streaming():
@@ -108,11 +114,9 @@ def test_bad_datagrams_from_the_robot_address_are_counted_and_ignored_while_stre
         client.activate()
         client_addr = ("127.0.0.1", client.sock.getsockname()[1])
         n_examples = examples(400, 3000)
-        # long enough for every datagram to land mid-stream (about 3 ms each), then rest
-        streamer = _Streamer(client, seconds=3.0 + 0.005 * n_examples)
+        streamer = _Streamer(client)
         streamer.start()
-        streamer.started_streaming.wait(5)
-        time.sleep(0.2)                                   # a few statuses in: seq > 1
+        assert streamer.streaming.wait(10)                # a few statuses in: seq > 1
         before = client.counters.as_dict()
         sent = dict.fromkeys(("malformed_packets", "unexpected_packets", "stale_statuses",
                               "foreign_packets"), 0)
@@ -126,6 +130,7 @@ def test_bad_datagrams_from_the_robot_address_are_counted_and_ignored_while_stre
             time.sleep(0.002)
 
         one()
+        streamer.finish.set()
         streamer.join(timeout=60)
         assert not streamer.is_alive() and streamer.error is None, streamer.error
         after = client.counters.as_dict()
