@@ -19,13 +19,14 @@ from handover.models.human import human_from_keypoints
 from handover.proto import codec
 from handover.proto.checks import ProtocolError, check_human_frame
 from handover.proto.messages import Event, EventKind, Lifecycle, Motion
-from handover.proto.rpc import (CommandReply, ConfigReply, ErrorCode,
+from handover.proto.rpc import (CommandReply, ConfigReply, ErrorCode, GripperRequest,
                                 MoveReply, MoveRequest, Reply, StatusReply)
 from handover.rt_loop.bridge import Verb
 
 __all__ = ["Handlers"]
 
-_COMMAND_VERBS = {"stop": Verb.STOP, "estop": Verb.ESTOP, "reset": Verb.RESET}
+_COMMAND_VERBS = {"stop": Verb.STOP, "estop": Verb.ESTOP, "reset": Verb.RESET,
+                  "gripper": Verb.GRIPPER}
 _REJECTION_EVENT_EVERY_S = 1.0   # at most one REJECTED event per input kind per second
 _RECENT_ERRORS = 20
 
@@ -68,6 +69,8 @@ class Handlers:
                 return self._config()
             if verb == "move":
                 return self._move(request)
+            if verb == "gripper":
+                return await self._gripper(request)
             return await self._command(verb)
         except ProtocolError as exc:
             self._remember(f"rpc/{verb}: {exc}")
@@ -96,15 +99,18 @@ class Handlers:
                                 field="lifecycle", value=lifecycle and lifecycle.value,
                                 allowed="active")
 
-    def _move(self, request: MoveRequest) -> MoveReply:
-        self._require_active("move")
+    def _require_unlatched(self, verb: str) -> None:
         state = self.link.read_state()
         if state is not None and state.motion in (Motion.ESTOPPED, Motion.FAULT):
             raise ProtocolError(ErrorCode.INVALID_OPERATION,
-                                f"move refused: the robot is {state.motion.value}; send reset "
+                                f"{verb} refused: the robot is {state.motion.value}; send reset "
                                 f"once the cause is cleared",
                                 field="motion", value=state.motion.value,
                                 allowed="idle, moving, protective_stop")
+
+    def _move(self, request: MoveRequest) -> MoveReply:
+        self._require_active("move")
+        self._require_unlatched("move")
         q = self.goals.check(request.q, request.speed_scale, v=request.v, what="move request")
         goal_id = self._accept_goal(q, request.speed_scale)
         return MoveReply(goal_id=goal_id, q=tuple(q.tolist()), speed_scale=request.speed_scale)
@@ -119,14 +125,21 @@ class Handlers:
         self.link.write_goal(goal_id, q, speed_scale, time.monotonic())
         return goal_id
 
-    async def _command(self, verb: str) -> CommandReply:
-        """Hand stop/estop/reset to the rt loop and wait for its acknowledgement."""
+    async def _gripper(self, request: GripperRequest) -> CommandReply:
+        """Close or open the gripper through the robot adapter (a refusal of a latched
+        robot is answered here; the rt loop checks again)."""
+        self._require_active("gripper")
+        self._require_unlatched("gripper")
+        return await self._command("gripper", 1.0 if request.close else 0.0)
+
+    async def _command(self, verb: str, arg: float = 0.0) -> CommandReply:
+        """Hand stop/estop/reset/gripper to the rt loop and wait for its acknowledgement."""
         alive, _ = self._rt_info()
         if not alive:
             raise ProtocolError(ErrorCode.UNAVAILABLE, f"{verb}: the rt loop is not running",
                                 field="rt_alive", value=False, allowed="true")
         async with self._command_lock:  # one command in flight: none overtakes another
-            counter = self.link.send_command(_COMMAND_VERBS[verb])
+            counter = self.link.send_command(_COMMAND_VERBS[verb], arg)
             deadline = time.monotonic() + self._ack_timeout_s
             while not self.link.command_acked(counter):
                 if time.monotonic() > deadline:

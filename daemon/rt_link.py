@@ -15,7 +15,7 @@ import numpy as np
 
 from handover.proto.messages import (Counters, Event, EventKind, Lifecycle, LoopStats, Motion,
                                      RobotState)
-from handover.rt_loop.bridge import Bridge, Verb
+from handover.rt_loop.bridge import Bridge, GripperState, Verb
 from handover.rt_loop.bridge import Lifecycle as RtLifecycle
 from handover.rt_loop.bridge import Motion as RtMotion
 
@@ -30,6 +30,9 @@ class DaemonCounters:
     def __init__(self) -> None:
         self.goals_rejected = 0
         self.human_frames_rejected = 0
+
+
+_GRIPPER = {int(GripperState.CLOSED): True, int(GripperState.OPEN): False}
 
 
 def _finite_or_none(value: float) -> float | None:
@@ -74,11 +77,12 @@ class RtLink:
         finally:
             self.bridge.human.end_write()
 
-    def send_command(self, verb: Verb) -> int:
-        """Write a command; return its counter, which ``command_acked`` waits for."""
+    def send_command(self, verb: Verb, arg: float = 0.0) -> int:
+        """Write a command (``arg``: GRIPPER 1.0 close, 0.0 open); return its counter,
+        which ``command_acked`` waits for."""
         self._command_counter += 1
         self.bridge.command.write(counter=self._command_counter, verb=int(verb),
-                                  t_mono=time.monotonic())
+                                  t_mono=time.monotonic(), arg=arg)
         return self._command_counter
 
     def command_acked(self, counter: int) -> bool:
@@ -139,7 +143,8 @@ class RtLink:
                               rejected_commands=int(v["rejected_commands"]),
                               goals_rejected=self.counters.goals_rejected,
                               human_frames_rejected=self.counters.human_frames_rejected,
-                              events_dropped=self.bridge.events.dropped))
+                              events_dropped=self.bridge.events.dropped),
+            gripper=_GRIPPER.get(int(v["gripper"])))
 
     def drain_events(self, limit: int = 64) -> list[Event]:
         """Events the rt loop pushed since the last call, as proto messages."""

@@ -156,7 +156,8 @@ class RobotState(_Message, tag="state", kw_only=True):
 
     ``min_distance`` is the smallest robot-human surface distance (m), None without a
     fresh human; ``active_constraints`` how many safety constraints shaped the last
-    command; ``human_age_s`` the age of the human data used (None if there is none).
+    command; ``human_age_s`` the age of the human data used (None if there is none);
+    ``gripper`` True closed, False open, as the robot last confirmed it (None: not yet).
     """
 
     seq: NonNegativeInt
@@ -173,6 +174,7 @@ class RobotState(_Message, tag="state", kw_only=True):
     goal_reached: bool = False
     stats: LoopStats | None = None
     counters: Counters = Counters()
+    gripper: bool | None = None
 
 
 class Event(_Message, tag="event", kw_only=True):

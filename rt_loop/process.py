@@ -112,7 +112,9 @@ def make_pipeline(profile, model):
 def _fail(bridge: Bridge, text: str) -> int:
     print(f"handover rt: {text}", file=sys.stderr, flush=True)
     bridge.events.try_push(time.monotonic(), EventKind.FAULT, _STARTUP_FAILED, text[:96])
-    bridge.state.write(t_mono=time.monotonic(), lifecycle=Lifecycle.ERROR)
+    # min_distance: no measurement (the slot starts zeroed, which would read as contact)
+    bridge.state.write(t_mono=time.monotonic(), lifecycle=Lifecycle.ERROR,
+                       min_distance=float("inf"))
     return _STARTUP_FAILED
 
 

@@ -194,3 +194,56 @@ def test_a_grasp_that_stops_on_an_object_is_confirmed_closed():
         assert watch.observe(opening) == GripperState.UNKNOWN
     states = [watch.observe(0.031) for _ in range(3)]           # the object stops the fingers
     assert states == [GripperState.UNKNOWN, GripperState.UNKNOWN, GripperState.CLOSED]
+
+
+# --- the daemon's side: rpc/gripper to the command slot, the state slot to RobotState -------
+
+def test_the_gripper_rpc_reaches_the_rt_loop_and_its_state_comes_back():
+    import asyncio
+
+    from handover.daemon.handlers import Handlers
+    from handover.daemon.rt_link import RtLink
+    from handover.proto import codec
+    from handover.proto.rpc import CommandReply, ErrorCode, ErrorReply, GripperRequest
+    from handover.rt_loop.bridge import Lifecycle
+
+    profile = load_profile("fanuc_lrmate200id7l")
+    model = load_robot(profile.robot.id)
+    bridge = Bridge.create(None, model.nq)
+    link = RtLink(bridge, profile.rt.period)
+    handlers = Handlers(profile, model, link, lambda event: None, lambda: (True, 1),
+                        command_ack_timeout_s=1.0)
+
+    def rt_state(motion: Motion, gripper: GripperState, ack: int) -> None:
+        bridge.state.write(t_mono=time.monotonic(), lifecycle=int(Lifecycle.ACTIVE),
+                           motion=int(motion), command_ack=ack, gripper=int(gripper),
+                           min_distance=np.inf, human_age_s=np.inf)
+
+    async def request_and_ack(close: bool):
+        task = asyncio.create_task(handlers.handle_request(
+            "gripper", codec.encode_request(GripperRequest(close=close))))
+        await asyncio.sleep(0.05)
+        bridge.command.read()
+        command = bridge.command.value.copy()
+        rt_state(Motion.IDLE, GripperState.CLOSED if close else GripperState.OPEN,
+                 int(command["counter"]))           # the rt loop took it in
+        return await task, command
+
+    try:
+        rt_state(Motion.IDLE, GripperState.UNKNOWN, 0)
+        assert link.read_state().gripper is None
+        reply, command = asyncio.run(request_and_ack(True))
+        assert isinstance(reply, CommandReply) and reply.verb == "gripper"
+        assert int(command["verb"]) == Verb.GRIPPER and float(command["arg"]) == 1.0
+        assert link.read_state().gripper is True
+        reply, command = asyncio.run(request_and_ack(False))
+        assert float(command["arg"]) == 0.0 and link.read_state().gripper is False
+        rt_state(Motion.ESTOPPED, GripperState.OPEN, reply.counter)
+        refused = asyncio.run(handlers.handle_request(
+            "gripper", codec.encode_request(GripperRequest(close=True))))
+        assert isinstance(refused, ErrorReply) and refused.code == ErrorCode.INVALID_OPERATION
+        bridge.command.read()
+        assert int(bridge.command.value["counter"]) == reply.counter    # nothing sent
+    finally:
+        bridge.close()
+        bridge.unlink()
