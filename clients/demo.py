@@ -286,7 +286,7 @@ class Watch:
     def _state(self, state) -> None:
         self.last_state = state
         self.states += 1
-        if state.min_distance is not None:
+        if state.min_distance is not None and state.lifecycle.value == "active":
             self.distances.append((state.t, state.min_distance))
 
     def close(self) -> None:
@@ -576,8 +576,24 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
         adaptation=_solve_stats(solves, watch.adaptations),
         loop=_loop_stats(state, watch.states),
         robot_alarms=_robot_alarms(run),
-        events=_event_counts(events))
+        events=_event_counts(events),
+        person=_person_events(run))
     return summary
+
+
+def _person_events(run: _Run) -> list[dict]:
+    """What the simulated person did in reaction to the robot (its JSON lines on stderr)."""
+    events = []
+    for child in run.children:
+        if child.name != "perception":
+            continue
+        for line in child.log_path.read_text(errors="replace").splitlines():
+            if line.startswith('{"person"'):
+                try:
+                    events.append(json.loads(line))
+                except ValueError:
+                    continue
+    return events
 
 
 def _phase_at(changes: list[tuple[float, str]], t: float) -> str:
