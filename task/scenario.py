@@ -24,7 +24,7 @@ import msgspec
 from handover.errors import ConfigError
 
 __all__ = [
-    "Scenario", "Camera", "Room", "Person", "Noise", "SceneObject", "Action",
+    "Scenario", "Camera", "Room", "Person", "Noise", "SceneObject", "Expect", "Action",
     "Stand", "Request", "Reach", "Take", "RestArm", "LeanIn", "Walk", "HandBack", "Leave",
     "load_scenario", "parse_scenario", "ROBOTS", "SENSORS", "LIGHTINGS",
 ]
@@ -101,9 +101,9 @@ class Take(_Action, tag="take", kw_only=True):
     """Close the hand on ``object`` and hold it there for ``duration_s``; it is now held.
 
     With a robot to watch (``wait_for_tool``, the default), the person first waits, up to
-    ``timeout_s``, until the robot's tool has rested (0.8 s) within ``reach_m`` of where
-    the hand closes, then moves the hand onto it at a human hand speed. Without one: where
-    the hand is."""
+    ``timeout_s``, until the robot's tool has rested (0.8 s) within ``reach_m`` of the
+    hand, then moves the hand onto it at a human hand speed. Without one: where the hand
+    is."""
     object: str
     wait_for_tool: bool = True
     timeout_s: Duration = 20.0
@@ -122,10 +122,13 @@ class LeanIn(_Action, tag="lean_in", kw_only=True):
 
 
 class Walk(_Action, tag="walk", kw_only=True):
-    """Walk to ``to`` at ``speed_mps``; the duration is distance / speed when not given."""
+    """Walk to ``to`` at ``speed_mps``; the duration is distance / speed when not given.
+    ``arms = "keep"`` carries the arms' pose along (a hand held out stays out), "down"
+    lowers them."""
     to: Vec2
     speed_mps: Annotated[float, msgspec.Meta(gt=0.0, le=2.0)] = 1.0
     duration_s: Duration | None = None  # type: ignore[assignment]
+    arms: Literal["down", "keep"] = "down"
 
 
 class HandBack(_Action, tag="hand_back", kw_only=True):
@@ -140,8 +143,8 @@ class HandBack(_Action, tag="hand_back", kw_only=True):
     target: Vec3 | None = None
     wait_for_robot: bool = True
     timeout_s: Duration = 30.0
-    release_radius_m: Annotated[float, msgspec.Meta(gt=0.0, le=0.5)] = 0.10
-    release_hold_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.5
+    release_radius_m: Annotated[float, msgspec.Meta(gt=0.0, le=0.5)] = 0.15
+    release_hold_s: Annotated[float, msgspec.Meta(gt=0.0, le=10.0)] = 0.4
 
 
 class Leave(_Action, tag="leave", kw_only=True):
@@ -153,6 +156,15 @@ class Leave(_Action, tag="leave", kw_only=True):
 
 
 Action = Stand | Request | Reach | Take | RestArm | LeanIn | Walk | HandBack | Leave
+
+
+class Expect(_Base, kw_only=True):
+    """What a run of the scenario against the whole system must show (the reliability
+    suite checks it): whether the handover completes (None: either way, as long as the
+    robot stays safe) and whether the distance may dip below the safety margin (a person
+    walking into a robot at rest can close the gap however the robot behaves)."""
+    completed: bool | None = None
+    margin_may_be_breached: bool = False
 
 
 class Scenario(_Base, kw_only=True):
@@ -168,6 +180,7 @@ class Scenario(_Base, kw_only=True):
     person: Person = Person()
     noise: Noise = Noise()
     objects: tuple[SceneObject, ...] = ()
+    expect: Expect = Expect()
     timeline: Annotated[tuple[Action, ...], msgspec.Meta(min_length=1)]
 
     @property

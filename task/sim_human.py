@@ -308,8 +308,8 @@ class SimulatedPerson:
         end = seg.end
         if seg.walk:  # the feet move linearly; the posture blends as for any action
             s = min(max((t - seg.t0) / (seg.t1 - seg.t0), 0.0), 1.0)
-            end = replace(end, xy=tuple(np.add(np.multiply(seg.start.xy, 1 - s),
-                                               np.multiply(seg.end.xy, s))))
+            end = _moved(end, tuple(np.add(np.multiply(seg.start.xy, 1 - s),
+                                           np.multiply(seg.end.xy, s))))
         a, b = body_points(seg.start), body_points(end)
         blend_s = seg.blend_s if seg.blend_s is not None else min(TRANSITION_S, seg.t1 - seg.t0)
         blend = _smoothstep((t - seg.t0) / blend_s)
@@ -369,11 +369,23 @@ HAND_SPEED_MPS = 0.6       # peak hand speed of a reach-to-grasp (smoothstep: 1.
 MIN_MOVE_S = 0.3           # the shortest hand move toward the tool
 # A tool offered to the hand rests there until it is taken; at the table it rests only
 # while the gripper closes (the planner's grasp_s, 0.6 s). The person reaches for a tool
-# that came to rest after they asked for it (moving less than 1 cm for 0.8 s): not for
-# the gripper idling at home before the robot set off.
-OFFERED_REST_S, STILL_TOLERANCE_M = 0.8, 0.01
+# that came toward the hand after they asked for it and rests there (moving less than
+# 1 cm for 0.8 s): not for the gripper idling at home before the robot set off, nor for
+# one that went back home. "Came from" is the last place it rested at least 0.3 s.
+OFFERED_REST_S, STILL_TOLERANCE_M, ORIGIN_REST_S = 0.8, 0.01, 0.3
 # Taking an object back, the gripper slows to a stop at the hand: under 5 cm/s counts.
 SLOW_MPS, SLOW_WINDOW_S = 0.05, 0.1
+
+
+def _moved(pose: Pose, xy: tuple[float, float]) -> Pose:
+    """``pose`` with the feet at ``xy``; a hand held out moves with the body."""
+    dx, dy = xy[0] - pose.xy[0], xy[1] - pose.xy[1]
+
+    def carried(arm: Arm) -> Arm:
+        if arm.wrist is None:
+            return arm
+        return Arm((arm.wrist[0] + dx, arm.wrist[1] + dy, arm.wrist[2]), arm.hand_dir)
+    return replace(pose, xy=tuple(xy), right=carried(pose.right), left=carried(pose.left))
 
 
 def _lean_to_reach(pose: Pose, side: str, point: np.ndarray) -> Pose:
@@ -399,21 +411,36 @@ def _grasp_point(pts: dict[str, np.ndarray], tag: str, layout: str) -> np.ndarra
 
 
 def _hand_on(pose: Pose, side: str, point: np.ndarray, layout: str) -> Pose:
-    """``pose`` with the hand closed on ``point``: leaning in if the arm is too short,
-    the wrist placed so that the grasp point lands on ``point`` (clamped to the reach)."""
+    """``pose`` with the hand closed on ``point``: the wrist placed so that the grasp point
+    lands on ``point``, leaning in (a tool too far) or straightening up (a tool offered
+    next to the shoulder of a person leaning over it) as far as that takes, at most 0.5 m;
+    clamped to the arm's reach when no lean gets there."""
+    best, best_error = pose, math.inf
+    for lean in sorted(np.arange(0.0, 0.501, 0.05), key=lambda x: abs(x - pose.lean_m)):
+        trial, error = _place_grasp(replace(pose, lean_m=float(lean)), side, point, layout)
+        if error < best_error - 1e-3:      # the nearest lean that does clearly better
+            best, best_error = trial, error
+        if best_error < 1e-3:
+            break
+    return best
+
+
+def _place_grasp(pose: Pose, side: str, point: np.ndarray, layout: str) -> tuple[Pose, float]:
+    """The wrist that puts the grasp point on ``point`` (fixed point: the forearm's
+    direction depends on the wrist) and how far from ``point`` it stays (m)."""
     tag = side[0]
     shoulder = body_points(pose)[f"shoulder_{tag}"]
     away = (point - shoulder) / max(float(np.linalg.norm(point - shoulder)), 1e-9)
     wrist = point - away * 0.10
-    pose = _lean_to_reach(pose, side, wrist)
     trial = pose.with_arm(side, Arm(tuple(wrist)))
-    for _ in range(8):  # the forearm's direction depends on the wrist: fixed point
-        error = point - _grasp_point(body_points(trial), tag, layout)
+    error = point - _grasp_point(body_points(trial), tag, layout)
+    for _ in range(8):
         if np.linalg.norm(error) < 1e-4:
             break
         wrist = wrist + error
         trial = pose.with_arm(side, Arm(tuple(wrist)))
-    return trial
+        error = point - _grasp_point(body_points(trial), tag, layout)
+    return trial, float(np.linalg.norm(error))
 
 
 def _hand_distance(pose: Pose, side: str, point: np.ndarray) -> float:
@@ -456,6 +483,7 @@ class _Timeline:
         self._wait: _Wait | None = None
         self._tool_track: deque[tuple[float, np.ndarray]] = deque()
         self._rest: tuple[float, np.ndarray] | None = None   # since when, where the tool rests
+        self._origin: np.ndarray | None = None                # where it last rested a while
         self._last_t = -math.inf
         self._resolve()
 
@@ -517,8 +545,11 @@ class _Timeline:
                     facing = tuple(scn.person.facing)   # coming back: facing the work again
                 if isinstance(action, sc.Walk) and math.dist(to, facing) < 0.05:
                     facing = tuple(np.add(to, f[:2]))   # walking onto the point it faced
-                pose = replace(pose, xy=tuple(to), facing=facing, lean_m=0.0, right=Arm(),
-                               left=Arm(), visible=not isinstance(action, sc.Leave))
+                if isinstance(action, sc.Walk) and action.arms == "keep":
+                    pose = replace(_moved(pose, tuple(to)), facing=facing, visible=True)
+                else:
+                    pose = replace(pose, xy=tuple(to), facing=facing, lean_m=0.0, right=Arm(),
+                                   left=Arm(), visible=not isinstance(action, sc.Leave))
             case sc.HandBack():
                 self._append(duration, self._offer_pose(action), action)
                 self._held = None
@@ -574,13 +605,18 @@ class _Timeline:
         """Remember the tool's recent path and since when it rests where it is."""
         if tool is None:
             self._tool_track.clear()
-            self._rest = None
+            self._rest = self._origin = None
             return
         point = np.asarray(tool, float).copy()
         self._tool_track.append((t, point))
         while self._tool_track[0][0] < t - SLOW_WINDOW_S - 0.05:
             self._tool_track.popleft()
-        if self._rest is None or np.linalg.norm(point - self._rest[1]) > STILL_TOLERANCE_M:
+        rest = self._rest
+        if rest is None or np.linalg.norm(point - rest[1]) > STILL_TOLERANCE_M:
+            if rest is None:
+                self._origin = point
+            elif t - rest[0] >= ORIGIN_REST_S:
+                self._origin = rest[1]
             self._rest = (t, point)
 
     def _tool_within(self, t: float, window_s: float, tolerance_m: float) -> bool:
@@ -595,12 +631,12 @@ class _Timeline:
 
     def _take(self, t: float, tool: np.ndarray | None, timed_out: bool) -> bool:
         wait, action = self._wait, self._wait.action
-        rest = self._rest
+        rest, origin = self._rest, self._origin
         ready = (tool is not None and rest is not None and rest[0] > wait.asked_t
                  and t - rest[0] >= OFFERED_REST_S
-                 and float(np.linalg.norm(_grasp_point(body_points(wait.pose), wait.side[0],
-                                                       self.scn.layout) - tool))
-                 <= action.reach_m)
+                 and _hand_distance(wait.pose, wait.side, tool) <= action.reach_m
+                 and _hand_distance(wait.pose, wait.side, tool)
+                 < _hand_distance(wait.pose, wait.side, origin))
         if not ready and not timed_out:
             return False
         self._close_wait(t)
@@ -617,6 +653,8 @@ class _Timeline:
         self._held = action.object
         self.events.append(PersonEvent(self._t, "take", f"holding '{action.object}'"))
         self._append(float(action.duration_s), on_tool, action)
+        # ... and brings it in: a hand left out in front would read as handing it back
+        self._append(TRANSITION_S, on_tool.with_arm(wait.side, Arm()), action)
         return True
 
     def _handed_back(self, t: float, tool: np.ndarray | None, timed_out: bool) -> bool:

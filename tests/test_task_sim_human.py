@@ -101,3 +101,16 @@ def test_same_seed_same_frames():
     c = [f.positions for f in SimulatedPerson(s, seed=99).frames(end_s=1.0)]
     np.testing.assert_array_equal(np.nan_to_num(a), np.nan_to_num(b))
     assert not np.allclose(np.nan_to_num(a), np.nan_to_num(c))
+
+
+def test_walking_with_the_arms_kept_carries_the_offered_hand_along():
+    s = _scenario(sc.Reach(target=(0.8, -0.15, 0.25), duration_s=1.0),
+                  sc.Walk(to=(0.9, 0.0), speed_mps=0.5, arms="keep"),
+                  person=sc.Person(position=(1.2, 0.0)))
+    person = SimulatedPerson(s)
+    assert person.duration == pytest.approx(1.0 + 0.6)
+    start, end = _point(person, "RWrist", 1.0), _point(person, "RWrist", person.duration)
+    np.testing.assert_allclose(end - start, (-0.3, 0.0, 0.0), atol=0.01)
+    middle = _point(person, "RWrist", 1.3)
+    assert end[0] < middle[0] < start[0]
+    assert middle[2] == pytest.approx(start[2], abs=0.01)      # held out all the way

@@ -68,7 +68,8 @@ def test_take_waits_for_the_tool_then_closes_the_hand_on_it(sensor):
     # held for the action's duration, then carried away with the arm down
     assert person.holding_at(event.t + 0.9) == "drill"
     np.testing.assert_allclose(hand_end(_truth_frame(person, event.t + 0.9)), tool_at, atol=0.005)
-    assert person.action_at(event.t + 1.1) == "stand" and person.holding_at(event.t + 1.1) == "drill"
+    assert person.action_at(event.t + 1.9) == "stand" and person.holding_at(event.t + 1.9) == "drill"
+    assert not hand_offered(_truth_frame(person, event.t + 1.9))      # brought in
 
 
 def test_take_ignores_a_tool_that_was_there_before_the_person_asked():
@@ -100,7 +101,7 @@ def test_take_ignores_a_moving_or_distant_tool_and_gives_up_after_its_timeout():
 
 
 def test_take_out_of_reach_leans_in_and_keeps_the_arm_whole():
-    tool_at = np.array([0.35, -0.1, 0.25])      # 0.6 m in front of the person's chest
+    tool_at = np.array([0.22, -0.1, 0.25])      # 0.73 m in front of the chest: beyond the arm
     person = SimulatedPerson(_scenario(REACH, sc.Take(object="drill", reach_m=0.5)),
                              tool=lambda t: FAR if t < 2.0 else tool_at)
     _play(person, 5.0)
@@ -147,8 +148,8 @@ def test_hand_back_is_held_out_until_the_robot_has_taken_the_object():
     _play(person, 10.0)
     (event,) = person.events
     assert event.action == "hand_back" and "taken back" in event.outcome
-    # slow (0.1 s to tell), then 0.5 s within 0.1 m: the gripper has closed
-    assert event.t == pytest.approx(5.0 + 0.1 + 0.5, abs=0.07)
+    # slow (0.1 s to tell), then 0.4 s within 0.15 m: the gripper has closed
+    assert event.t == pytest.approx(5.0 + 0.1 + 0.4, abs=0.07)
     for t in np.arange(1.4, event.t, 0.1):
         assert hand_offered(_truth_frame(person, t))          # the planner sees it offered
         assert person.holding_at(t) == "drill"

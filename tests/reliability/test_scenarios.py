@@ -1,0 +1,98 @@
+"""Issue 9, item 1: the scenario suite through the whole system.
+
+Each scenario file of the suite (``tests/scenarios/``, docs/scenarios.md "The reliability
+suite") is played by ``handover.clients.demo.run_demo``: the robot stand-in, the daemon,
+the planner and the simulated person (who takes the tool from the robot and hands it
+back) as real processes on loopback Zenoh. Each run reports the minimum distance, the
+time below the safety margin, the protective stops and whether the handover completed,
+into the reliability JSON report (kind ``scenario``) and against the scenario's
+``[expect]``: the robot raises no alarm, keeps the margin (outside the contact phases,
+where the hand is meant to be at the tool) unless the file allows otherwise, and
+completes (or not) as the file says.
+
+CI runs ``CI_SUBSET``; ``HANDOVER_RELIABILITY=full`` (``make reliability``) runs them all.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from handover.bench.reliability import full_run, record
+from handover.task.scenario import load_scenario
+
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+# The suite: the issue's situations (the E1/E2 files are the paper's experiments, not
+# handover cycles, and stay with the task tests).
+SUITE_PREFIXES = ("approach_", "reach_across_", "rest_arm_", "lean_in_", "leave_", "dark_",
+                  "fanuc_tool_handover", "kinova_workpiece_handover")
+CI_SUBSET = ("approach_deliver_front_v10_fanuc",)
+RUN_TIMEOUT_S = 120.0
+
+
+def suite(full: bool | None = None) -> list[Path]:
+    """The scenario files to run: all of the suite, or the CI subset."""
+    files = sorted(p for p in SCENARIO_DIR.glob("*.toml") if p.stem.startswith(SUITE_PREFIXES))
+    if full if full is not None else full_run():
+        return files
+    return [p for p in files if p.stem in CI_SUBSET]
+
+
+def run_scenario(path: Path, out: Path, *, timeout_s: float = RUN_TIMEOUT_S) -> dict:
+    """Play one scenario through the demo orchestration; what the report records of it."""
+    from handover.clients.demo import DemoOptions, run_demo
+
+    scenario = load_scenario(path)
+    robot = "fanuc" if scenario.robot.startswith("fanuc") else "kinova"
+    result = run_demo(DemoOptions(robot=robot, scenario=path, out=out, timeout_s=timeout_s))
+    s = result.summary
+    return {
+        "scenario": path.stem,
+        "robot": robot,
+        "completed": bool(s["completed"]),
+        "outcome": s["outcome"],
+        "margin_m": s["margin_m"],
+        "min_distance_m": s["min_distance_m"],
+        "time_below_margin_s": s["time_below_margin_s"],
+        "min_distance_outside_contact_m": s.get("min_distance_outside_contact_m"),
+        "time_below_margin_outside_contact_s": s.get("time_below_margin_outside_contact_s", 0.0),
+        "margin_breached": bool(s["margin_breached"]),
+        "protective_stops": int(s.get("events", {}).get("protective_stop", 0)),
+        "robot_alarms": len(s["robot_alarms"]),
+        "person": [f"{e['person']}: {e['outcome']}" for e in s.get("person", [])],
+        "elapsed_s": s["elapsed_s"],
+        "out": str(out),
+    }
+
+
+def test_the_suite_covers_the_issue():
+    """Every situation of issue 9 item 1 has its file, for both robots."""
+    stems = {p.stem for p in suite(full=True)}
+    for phase in ("grab", "deliver", "return"):
+        for side in ("front", "side"):
+            for speed in ("05", "10", "16"):
+                assert f"approach_{phase}_{side}_v{speed}_fanuc" in stems
+    for situation in ("reach_across_", "rest_arm_", "lean_in_", "leave_", "dark_"):
+        assert any(s.startswith(situation) for s in stems), situation
+    robots = {load_scenario(SCENARIO_DIR / f"{s}.toml").robot for s in stems}
+    assert robots == {"fanuc_lrmate200id7l", "kinova_gen3_7dof"}
+    assert set(CI_SUBSET) <= stems
+
+
+@pytest.mark.integration
+@pytest.mark.timeout(RUN_TIMEOUT_S + 90)
+@pytest.mark.parametrize("path", suite(), ids=lambda p: p.stem)
+def test_scenario(path, tmp_path):
+    expect = load_scenario(path).expect
+    summary = run_scenario(path, tmp_path / path.stem)
+    details = {("run_outcome" if k == "outcome" else k): v for k, v in summary.items()}
+    record("scenario", path.stem, outcome="completed" if summary["completed"] else "not_completed",
+           distance_breaches=int(summary["margin_breached"]), **details)
+    told = json.dumps(summary, indent=1)
+    assert summary["robot_alarms"] == 0, told
+    if not expect.margin_may_be_breached:
+        assert not summary["margin_breached"], told
+    if expect.completed is not None:
+        assert summary["completed"] == expect.completed, told
