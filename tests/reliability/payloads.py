@@ -292,25 +292,32 @@ def _array_defect(draw, kind: str, cls: type, wire: list, int_fields: tuple[str,
 
 
 @st.composite
-def _time_defect(draw, kind: str, cls: type, wire: list, field: str, max_age_s: float) -> Case:
-    """A timestamp older than the daemon accepts, or in this host's future."""
+def _time_defect(draw, kind: str, wire: list, max_age_s: float) -> Case:
+    """A frame captured longer before its sending than the daemon accepts, captured after
+    its own sending, or stamped with no time at all (both stamps are the sender's clock)."""
+    at_capture = position(HumanFrame, "t_capture")
     if kind == "stale":
-        wire[position(cls, field)] -= max_age_s + draw(st.floats(0.05, 1e6))
-        return Case(f"stale {field}", _MSGPACK.encode(wire), ErrorCode.STALE, mentions=field)
-    wire[position(cls, field)] += draw(st.floats(0.5, 1e6))
-    return Case(f"{field} in the future", _MSGPACK.encode(wire), ErrorCode.STALE,
-                mentions="future")
+        wire[at_capture] -= max_age_s + draw(st.floats(0.05, 1e6))
+        return Case("stale frame", _MSGPACK.encode(wire), ErrorCode.STALE,
+                    mentions="t_capture")
+    if kind == "future":
+        wire[at_capture] += draw(st.floats(0.5, 1e6))
+        return Case("captured after sending", _MSGPACK.encode(wire), ErrorCode.STALE,
+                    mentions="future")
+    name = draw(st.sampled_from(["t_capture", "t_sent"]))
+    wire[position(HumanFrame, name)] = draw(_NON_FINITE)
+    return Case(f"non-finite {name}", _MSGPACK.encode(wire), ErrorCode.NOT_FINITE,
+                mentions=name)
 
 
 @st.composite
-def _goal_defect(draw, home, lower, upper, max_age_s: float) -> Case:
+def _goal_defect(draw, home, lower, upper) -> Case:
     q = [h + draw(st.floats(-0.2, 0.2)) for h in home]
     wire = _goal(q)
     at_q, n = position(JointGoal, "q"), len(home)
     i = draw(st.integers(0, n - 1))
     kind = draw(st.sampled_from(["non_finite", "out_of_limits", "wrong_length", "huge",
-                                 "speed_scale", "stale", "future", "negative_id",
-                                 *_ARRAY_DEFECTS]))
+                                 "speed_scale", "clock", "negative_id", *_ARRAY_DEFECTS]))
     if kind == "non_finite":
         wire[at_q][i] = draw(_NON_FINITE)
         return Case("non-finite joint", _MSGPACK.encode(wire), ErrorCode.NOT_FINITE,
@@ -333,8 +340,12 @@ def _goal_defect(draw, home, lower, upper, max_age_s: float) -> Case:
         code = ErrorCode.OUT_OF_LIMITS if math.isfinite(s) else ErrorCode.NOT_FINITE
         return Case("speed scale outside (0, 1]", _MSGPACK.encode(wire), code,
                     mentions="speed_scale")
-    if kind in ("stale", "future"):
-        return draw(_time_defect(kind, JointGoal, wire, "t_sent", max_age_s))
+    if kind == "clock":
+        # a goal's age counts from its arrival (clocks of other hosts are never compared),
+        # so its only timestamp defect is a value that is no time at all
+        wire[position(JointGoal, "t_sent")] = draw(_NON_FINITE)
+        return Case("non-finite t_sent", _MSGPACK.encode(wire), ErrorCode.NOT_FINITE,
+                    mentions="t_sent")
     if kind == "negative_id":
         return _malformed_at(JointGoal, wire, "goal_id", draw(st.integers(-2**63, -1)),
                              "negative goal id")
@@ -349,7 +360,7 @@ def _human_defect(draw, max_age_s: float) -> Case:
     wire = _frame()
     at = {name: position(HumanFrame, name) for name in ("keypoints", "confidence", "std")}
     kind = draw(st.sampled_from(["layout", "count", "huge", "keypoint", "confidence", "std",
-                                 "stale", "future", "not_detected", "negative_seq",
+                                 "stale", "future", "clock", "not_detected", "negative_seq",
                                  *_ARRAY_DEFECTS]))
     if kind == "layout":
         layout = draw(st.text(max_size=12).filter(lambda t: t not in KEYPOINT_LAYOUTS))
@@ -381,8 +392,8 @@ def _human_defect(draw, max_age_s: float) -> Case:
         wire[at["std"]][i] = std
         return Case("negative or non-finite std", _MSGPACK.encode(wire), ErrorCode.OUT_OF_LIMITS,
                     mentions=f"std[{i}]")
-    if kind in ("stale", "future"):
-        return draw(_time_defect(kind, HumanFrame, wire, "t_capture", max_age_s))
+    if kind in ("stale", "future", "clock"):
+        return draw(_time_defect(kind, wire, max_age_s))
     if kind == "not_detected":
         # head and neck unseen: the robot cannot keep clear of a head it cannot see
         for k in (_KINECT.index("Neck"), _KINECT.index("Head")):
@@ -409,10 +420,10 @@ def _undecodable(message_codec, valid: st.SearchStrategy[bytes]) -> st.SearchStr
     return valid.flatmap(_byte_mutations).map(refusal).filter(lambda c: c is not None)
 
 
-def goal_cases(home, lower, upper, max_age_s: float) -> st.SearchStrategy[Case]:
+def goal_cases(home, lower, upper) -> st.SearchStrategy[Case]:
     """Goals the daemon must refuse, every one."""
     valid = st.builds(lambda: _MSGPACK.encode(_goal(home)))
-    defect = _goal_defect(home, lower, upper, max_age_s)
+    defect = _goal_defect(home, lower, upper)
     return st.one_of(defect, defect, defect, _undecodable(codec.GOAL, valid))
 
 

@@ -27,11 +27,9 @@ pytestmark = [pytest.mark.integration, pytest.mark.timeout(300)]
 _SUCCESS = {"status": StatusReply, "config": ConfigReply, "move": MoveReply,
             "stop": CommandReply, "estop": CommandReply, "reset": CommandReply,
             "gripper": CommandReply}
-# rpc/gripper is in the wire contract (proto) and the daemon declares its queryable, but
-# daemon/handlers.py does not serve it yet: a valid request dies in the handler (KeyError
-# in _command) and the caller gets no reply at all, which the client reports as refused.
-_NOT_SERVED = {"gripper"}
-# Refusals a request that decodes may still get: its content, or the robot's state
+
+# Refusals a move or gripper request that decodes may still get: its content, or the
+# robot's state
 # (an estop latched by an earlier valid payload refuses moves until reset).
 _SEMANTIC = {ErrorCode.WRONG_LENGTH, ErrorCode.NOT_FINITE, ErrorCode.OUT_OF_LIMITS,
              ErrorCode.INVALID_OPERATION}
@@ -45,7 +43,7 @@ def _check_reply(rig, verb: str, case: Case, reply) -> bool:
         expected = local.code if local is not None else None
     if expected is None:        # decodes: success, or refused for what it asks
         if isinstance(reply, ErrorReply):
-            assert verb == "move" and reply.code in _SEMANTIC, (case, reply)
+            assert verb in ("move", "gripper") and reply.code in _SEMANTIC, (case, reply)
             return True
         assert isinstance(reply, _SUCCESS[verb]), (case, reply)
         return False
@@ -60,14 +58,7 @@ def _check_reply(rig, verb: str, case: Case, reply) -> bool:
     return True
 
 
-def _verbs():
-    for verb in RPC_VERBS:
-        marks = [pytest.mark.xfail(strict=True, reason=f"the daemon does not serve rpc/{verb}")
-                 ] if verb in _NOT_SERVED else []
-        yield pytest.param(verb, marks=marks)
-
-
-@pytest.mark.parametrize("verb", list(_verbs()))
+@pytest.mark.parametrize("verb", RPC_VERBS)
 def test_every_payload_gets_a_reply_naming_its_problem(fanuc_rig, verb):
     rig = fanuc_rig
     if verb != "move":    # the plain valid request is served (move: checked at the end)

@@ -44,10 +44,9 @@ def publishers(fanuc_rig):
 
 
 def _cases(topic: str, rig):
-    profile = load_profile(rig.profile)
     if topic == "goal":
-        return goal_cases(POSES[0], rig.lower, rig.upper, profile.tracking.goal_max_age_s)
-    return human_cases(profile.rt.human_max_age_s)
+        return goal_cases(POSES[0], rig.lower, rig.upper)
+    return human_cases(load_profile(rig.profile).rt.human_max_age_s)
 
 
 @pytest.mark.parametrize("topic", ["goal", "human"])
