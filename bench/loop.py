@@ -12,6 +12,12 @@ Reported (all measured inside the rt process, log-histogram percentiles with 0.5
 bins): wake latency after each 1 ms deadline, compute time per tick, status-to-command
 latency (arrival of the 8 ms status packet to the answer leaving), overruns, missed
 deadlines, statuses answered late; and the emulator's own counters and alarm count.
+
+Then, unless ``--latency-goals 0``, ``goal_latency``: a real ``handover daemon`` against a
+fresh emulator, and ``--latency-goals`` goals sent by a Zenoh client (alternately
+``rpc/move`` and the ``goal`` topic), each timed from its sending to the first Stream
+Motion command that moves toward it (``first_command``) and to the first state showing
+it under way (``state_moving``); see ``handover.bench._goal_latency``.
 """
 
 from __future__ import annotations
@@ -48,7 +54,14 @@ def _options(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--cpu", type=int, default=None, help="pin the rt process (-1 = no pinning)")
     p.add_argument("--no-lock-memory", action="store_true", help="skip mlockall")
     p.add_argument("--goal-every", type=float, default=2.0, help="seconds between goals")
+    p.add_argument("--latency-goals", type=int, default=20,
+                   help="goals for the goal-to-first-command latency through Zenoh with a "
+                   "real daemon (default 20; 0 = skip)")
     args = p.parse_args(argv)
+    if not 0 <= args.latency_goals <= 1000:
+        raise ValidationError(f"--latency-goals {args.latency_goals} is outside [0, 1000]",
+                              field="latency_goals", value=args.latency_goals,
+                              allowed="[0, 1000]")
     if not (math.isfinite(args.seconds) and 1.0 <= args.seconds <= 3600.0):
         raise ValidationError(f"--seconds {args.seconds} is outside [1, 3600] s",
                               field="seconds", value=args.seconds, allowed="[1, 3600]")
@@ -87,11 +100,11 @@ class _Daemon(threading.Thread):
                 next_goal = now + self.goal_every_s
 
 
-def _start_emulator(workdir: Path) -> tuple[subprocess.Popen, str, int, Path]:
+def _start_emulator(workdir: Path, *extra: str) -> tuple[subprocess.Popen, str, int, Path]:
     ready, report = workdir / "ready", workdir / "emulator.json"
     proc = subprocess.Popen([sys.executable, "-m", "handover", "sim-robot", "fanuc",
                              "--address", "127.0.0.1:0", "--ready-file", str(ready),
-                             "--report", str(report)])
+                             "--report", str(report), *extra])
     end = time.monotonic() + 30.0
     while not (ready.exists() and ready.read_text().strip()):
         if time.monotonic() > end or proc.poll() is not None:
@@ -148,6 +161,8 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
             emulator.terminate()
             emulator.wait(timeout=20)
         emu = json.loads(report_path.read_text())
+        latency = _goal_latency(Path(tmp), args.latency_goals, progress) \
+            if args.latency_goals else None
     started = next((e.text for e in events if e.kind == EventKind.STARTED), "")
     faults = [e.text for e in events if e.kind == EventKind.FAULT]
     timing = {name: round(float(state[name]), 1) for name in STATE_TIMING}
@@ -168,7 +183,33 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
         "faults": faults,
         "emulator": {"alarms": len(emu["alarms"]), "counters": emu["counters"],
                      "reply_latency": emu.get("reply_latency")},
+        "goal_latency": latency,
     }
+
+
+def _goal_latency(workdir: Path, goals: int, progress: TextIO | None) -> dict:
+    """The daemon phase: its own emulator, so the rt-loop figures above stay untouched."""
+    from handover.bench._goal_latency import measure
+
+    phase = workdir / "goal-latency"
+    phase.mkdir()
+    if progress:
+        print(f"goal-to-first-command latency: daemon + emulator, {goals} goals",
+              file=progress, flush=True)
+    # coast over a late command instead of alarming: on a loaded machine one late answer
+    # would end the phase; every underflow is counted and reported
+    emulator, host, port, report_path = _start_emulator(phase, "--underflow", "coast",
+                                                        "--coast-cycles", "25")
+    try:
+        out = measure((host, port), phase, goals, progress)
+    finally:
+        emulator.terminate()
+        emulator.wait(timeout=20)
+    emu = json.loads(report_path.read_text())
+    out["emulator"] = {"alarms": len(emu["alarms"]),
+                       "underflows": emu["counters"]["underflows"],
+                       "commands_received": emu["counters"]["commands_received"]}
+    return out
 
 
 if __name__ == "__main__":
