@@ -87,7 +87,7 @@ class DemoOptions:
     lighting: str | None = None       # bright | dark: overrides the scenario's
     sensor: str | None = None         # kinect_v2 | realsense_openpose: overrides the scenario's
     out: Path = Path("handover-demo")
-    timeout_s: float = 110.0
+    timeout_s: float = 100.0
 
     def validate(self) -> DemoOptions:
         if self.robot not in ROBOTS:

@@ -26,8 +26,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="sensor model (paper Table 1), overriding the scenario's")
     parser.add_argument("--out", type=Path, default=Path("handover-demo"), metavar="DIR",
                         help="output directory (default ./handover-demo/)")
-    parser.add_argument("--timeout", type=float, default=110.0, metavar="SECONDS",
-                        help="give up after this long (default 110)")
+    parser.add_argument("--timeout", type=float, default=100.0, metavar="SECONDS",
+                        help="give up after this long (default 100)")
     parser.add_argument("--quiet", action="store_true", help="no live status line")
 
 
