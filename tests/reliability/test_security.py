@@ -52,7 +52,7 @@ PLACEHOLDERS = {"set-by-deployment", "..."}
 _ASSIGNMENT = re.compile(
     r"""(?ix) \b(password|passwd|pwd|secret|token|api[_-]?key|private[_-]?key)\b ["']?
         \s* [:=] \s* ["']([^"'\s]{1,200})["']""")
-_ENV_ASSIGNMENT = re.compile(r"\b[A-Z_]*(?:PASSWORD|SECRET|TOKEN)[A-Z_]*=([^\s\"'$][^\s\"']*)")
+_ENV_ASSIGNMENT = re.compile(r"\b[A-Z_]*(?:PASSWORD|SECRET|TOKEN)[A-Z_]*=([^\s\"'$`][^\s\"'`]*)")
 _KEYS_AND_TOKENS = re.compile(
     r"-----BEGIN [A-Z ]*PRIVATE KEY-----|AKIA[0-9A-Z]{16}|gh[pousr]_[A-Za-z0-9]{36}"
     r"|xox[abpr]-[A-Za-z0-9-]{10,}|sk-[A-Za-z0-9]{32,}")
@@ -87,7 +87,8 @@ def test_no_credentials_in_the_tracked_files():
                 if m.group(2) not in PLACEHOLDERS:
                     found.append(f"{where}: {m.group(1)} = {m.group(2)[:3]}...")
             for m in _ENV_ASSIGNMENT.finditer(line):
-                found.append(f"{where}: {m.group(0)[:40]}")
+                if m.group(1) not in PLACEHOLDERS:
+                    found.append(f"{where}: {m.group(0)[:40]}")
     assert not found, "\n".join(found)
     record("security", "repository credential scan", count=len(files), outcome="clean")
 
@@ -100,6 +101,7 @@ def test_the_scan_finds_what_it_looks_for():
     assert not _ASSIGNMENT.search('password_env = "HANDOVER_KORTEX_PASSWORD"')
     assert _ENV_ASSIGNMENT.search("Environment=HANDOVER_KORTEX_PASSWORD=hunter22")
     assert not _ENV_ASSIGNMENT.search("HANDOVER_KORTEX_PASSWORD=$SECRET")
+    assert not _ENV_ASSIGNMENT.search("as `HANDOVER_ZENOH_PASSWORD=`.")
     assert _KEYS_AND_TOKENS.search("-----BEGIN OPENSSH " + "PRIVATE KEY-----")
     assert _STORES.search("deploy/zenoh/zenoh-users.txt")
 
