@@ -10,14 +10,20 @@ from __future__ import annotations
 
 import math
 import signal
+import threading
 import time
 
 import pytest
 
-from daemon_support import DaemonRig, at_rest, pid_alive, wait_for
+from conftest import zenoh_peer
+from daemon_support import (DaemonProcess, DaemonRig, HumanPublisher, at_rest, pid_alive,
+                            stand_in_profile, standing_person, wait_for)
 from fanuc_support import EmulatorProcess
 from handover.clients import RequestRejected
-from handover.proto.messages import EventKind, Motion
+from handover.errors import CommunicationError
+from handover.proto import codec
+from handover.proto.keys import RobotKeys
+from handover.proto.messages import EventKind, HumanFrame, Motion
 from handover.proto.rpc import ErrorCode
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(90)]
@@ -32,11 +38,29 @@ FAR = (1.2, 0.5, 0.4, 1.0, -1.2, 1.5)
 class Rig(DaemonRig):
     def __init__(self, tmp_path) -> None:
         self.emulator = EmulatorProcess(tmp_path)
-        super().__init__(tmp_path, "fanuc_lrmate200id7l", ROBOT, *self.emulator.address)
+        # DaemonRig opens its client before the daemon listens, which Zenoh client mode
+        # refuses at once; built here with the client opened once the endpoint answers
+        profile, endpoint = stand_in_profile(tmp_path, "fanuc_lrmate200id7l",
+                                             *self.emulator.address)
+        self.daemon = DaemonProcess(profile, endpoint, ROBOT, tmp_path / "daemon.log")
+        self.client = _client_when_listening(self.daemon)
+        self.daemon.wait_ready(self.client)
+        self.human = HumanPublisher(endpoint, ROBOT)
 
     def close(self) -> None:
         super().close()
         self.emulator.kill()
+
+
+def _client_when_listening(daemon: DaemonProcess, timeout_s: float = 25.0):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return daemon.client()
+        except CommunicationError:
+            if daemon.proc.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
 
 
 @pytest.fixture
@@ -158,3 +182,62 @@ def test_sigkill_of_the_daemon_ends_in_a_stop_by_the_rt_process(rig):
     assert report["counters"]["clean_stops"] == 1
     kinds = [e["kind"] for e in report["events"]]
     assert "last_data" in kinds, kinds
+
+
+class _SkewedPerception:
+    """Perception on a host whose monotonic clock reads ``offset_s`` more than ours:
+    the standing person at 30 Hz, each frame ``age_at_sending_s`` old when sent."""
+
+    def __init__(self, endpoint: str, offset_s: float, age_at_sending_s: float) -> None:
+        self.age_at_sending_s = age_at_sending_s
+        self._offset_s = offset_s
+        self._session = zenoh_peer(connect=[endpoint])
+        self._pub = self._session.declare_publisher(RobotKeys(ROBOT).human)
+        self._closed = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        keypoints = standing_person()
+        n = len(keypoints)
+        seq = 0
+        while not self._closed.wait(1 / 30):
+            seq += 1
+            now = time.monotonic() + self._offset_s
+            self._pub.put(codec.HUMAN.encode(HumanFrame(
+                seq=seq, t_capture=now - self.age_at_sending_s, t_sent=now,
+                layout="kinect_v2", keypoints=keypoints, confidence=(0.95,) * n,
+                std=((0.004, 0.004, 0.004),) * n, source="skewed")))
+
+    def close(self) -> None:
+        self._closed.set()
+        self._thread.join(timeout=2)
+        self._pub.undeclare()
+        self._session.close()
+
+
+def test_perception_on_a_host_with_another_clock_keeps_the_robot_tracking(rig):
+    """Frames stamped three hours ahead of the daemon's clock are fresh by their own age;
+    once they leave perception too old (0.5 s after capture) they are refused and the
+    robot stops protectively."""
+    client = rig.client
+    rig.human.pause()
+    events = []
+    sub = client.on_event(events.append)
+    skewed = _SkewedPerception(rig.daemon.endpoint, 3 * 3600.0, age_at_sending_s=0.02)
+    try:
+        goal = client.move(FAR, speed_scale=1.0).goal_id
+        state = _reached(client, FAR, goal)
+        assert state.human_age_s is not None and 0.02 <= state.human_age_s < 0.2
+        assert state.counters.human_frames_rejected == 0
+        skewed.age_at_sending_s = 0.5
+        client.move(HOME, speed_scale=1.0)
+        stopped = wait_for(client, lambda s: s.motion is Motion.PROTECTIVE_STOP
+                           and at_rest(s, 1e-4), 5, "protective stop")
+        assert stopped.counters.human_frames_rejected > 0
+        assert not _close_to(stopped.q, HOME)
+    finally:
+        skewed.close()
+        sub.close()
+    refusals = [e.text for e in events if e.kind is EventKind.REJECTED]
+    assert refusals and "[stale]" in refusals[0] and "500.0 ms when sent" in refusals[0]
