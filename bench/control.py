@@ -54,10 +54,13 @@ def _kinova_states(robot):
     return tick, inp, out
 
 
-def _time_ticks(tick, inp, out, iterations: int, deadline: float):
+def _time_ticks(tick, inp, out, iterations: int, deadline: float, moving: bool = False):
     """Time ``tick.step`` on a fixed, representative state; the state alternates by 1e-9 rad
-    so that ruckig recalculates every tick, as it does after every JSSA intervention."""
+    so that ruckig recalculates every tick, as it does after every JSSA intervention.
+    ``moving``: the human capsules move every tick (1 mm back and forth), as the rt loop's
+    extrapolated human does, so the distance query re-places them each time."""
     q, dq, ddq = inp.q.copy(), inp.dq.copy(), inp.ddq.copy()
+    segments = inp.human.segments.copy()
     samples = []
     active = []
     gc.collect()
@@ -68,6 +71,8 @@ def _time_ticks(tick, inp, out, iterations: int, deadline: float):
             inp.q[0] += 1e-9 * (i % 2)
             inp.dq[:] = dq
             inp.ddq[:] = ddq
+            if moving:
+                np.add(segments, 1e-3 * (i % 2), out=inp.human.segments)
             t0 = time.perf_counter()
             tick.step(inp, out)
             samples.append(time.perf_counter() - t0)
@@ -101,6 +106,20 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
         "target": "p99 < 15 % of 1 ms",
     }
     result["fanuc_tick"]["target_met"] = result["fanuc_tick"]["vs_1ms_rt_loop"]["p99_fraction_of_period"] < 0.15
+    for name, what, moving, far in (
+            ("fanuc_tick_moving_human", "the same, the human capsules moving every tick", True, False),
+            ("fanuc_tick_nobody_near", "the same, the person 3 m away: no pair active", False, True)):
+        tick, inp, out = _fanuc_states(fanuc, args.seconds)
+        if far:
+            inp.human.segments[:, :, 0] += 3.0
+            inp.human.velocity[:] = 0.0
+        _time_ticks(tick, inp, out, 200, time.perf_counter() + 5, moving)
+        if progress:
+            print(f"timing {name} ...", file=progress)
+        samples, active = _time_ticks(tick, inp, out, args.iterations,
+                                      time.perf_counter() + args.seconds, moving)
+        result[name] = {"what": what, "active_constraints": int(np.median(active)),
+                        "vs_1ms_rt_loop": summarize_us(samples, 1e-3)}
     kinova = load_robot("kinova_gen3_7dof")
     tick, inp, out = _kinova_states(kinova)
     _time_ticks(tick, inp, out, 100, time.perf_counter() + 5)

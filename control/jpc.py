@@ -37,7 +37,6 @@ __all__ = ["JPCResult", "JPCInput", "JPCOutput", "RuckigJPC", "MinNormJPC", "Bra
            "min_norm_sequence_matrix", "min_norm_travel_time", "FANUC_CYCLE_S"]
 
 FANUC_CYCLE_S = 0.008
-_JERK_ROUNDING = 1e-9     # rad/s^3 beyond the box that still counts as ruckig's rounding
 
 
 class JPCResult(IntEnum):
@@ -107,12 +106,9 @@ class _JPCBase:
     def _finish(self, inp: JPCInput, out: JPCOutput) -> None:
         """Clip the nominal jerk into the viable box; re-integrate if it changed."""
         self.box.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper)
-        # ruckig meets its own jerk bound up to rounding (~1e-13): clipping that is no
-        # intervention, and re-integrating would make ruckig replan for nothing
-        out.limited = bool((out.jerk < out.jerk_lower - _JERK_ROUNDING).any()
-                           or (out.jerk > out.jerk_upper + _JERK_ROUNDING).any())
-        np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
+        out.limited = bool((out.jerk < out.jerk_lower).any() or (out.jerk > out.jerk_upper).any())
         if out.limited:
+            np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
             integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
 
     def _fail(self, inp: JPCInput, out: JPCOutput, result: JPCResult) -> JPCResult:

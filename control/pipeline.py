@@ -177,7 +177,7 @@ class FanucTick(_Tick):
         # a refused goal gives a braking jerk: it is filtered like any other nominal jerk
         self._filter(self.jssa, inp, inp.ddq, jout.jerk,
                      jout.jerk_lower, jout.jerk_upper, out)
-        if np.array_equal(out.u, jout.jerk):
+        if not (out.u != jout.jerk).any():
             out.q[:] = jout.q
             out.dq[:] = jout.dq
             out.ddq[:] = jout.ddq

@@ -14,6 +14,9 @@ fallback. Two exact shortcuts come first: nothing to do when u_ref is already fe
 and the single-constraint closed form when its result lies inside the box (then it is
 the QP optimum, because it is optimal without the box and feasible with it).
 
+The hard problem of each row count keeps one DAQP workspace (``daqp.Model``: set up
+once, then only its data updated; no allocation per solve).
+
 Infeasible hard problem: a second QP with one slack per constraint, rows normalised so
 that a slack is in control units, cost slack_weight * s^2 (lab M = 1e4), s >= 0.
 If that fails too the caller gets ``FAILED`` and must fall back to a protective stop.
@@ -68,6 +71,7 @@ class SafetyProjection:
         # per active-constraint count m: preallocated hard / slack problems
         self._hard = {}
         self._soft = {}
+        self._models: dict[int, daqp.Model] = {}       # DAQP workspaces of the hard problems
         for m in range(1, max_constraints + 1):
             self._hard[m] = (np.zeros(n + m), np.zeros(n + m), np.zeros(n + m, dtype=np.int32))
             hs = np.zeros((n + m, n + m))
@@ -112,7 +116,15 @@ class SafetyProjection:
         bl[n:] = -_INF
         np.multiply(self.weights, u_ref, out=self._f)
         self._f *= -1.0
-        x, _, exitflag, _ = daqp.solve(self._H, self._f, Lm, bu, bl, sense)
+        model = self._models.get(m)
+        if model is None:                  # set up once per row count, then only updated
+            model = self._models[m] = daqp.Model()
+            if model.setup(self._H, self._f, Lm.copy(), bu, bl, sense)[0] < 0:
+                del self._models[m]
+                return False
+        elif model.update(f=self._f, A=Lm, bupper=bu, blower=bl) < 0:
+            return False
+        x, _, exitflag, _ = model.solve()
         if exitflag != 1 or not np.isfinite(x).all():
             return False
         np.clip(x, lo, hi, out=u_out)      # only the solver's ~1e-9 tolerance on the box
