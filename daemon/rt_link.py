@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import OrderedDict
 
 import numpy as np
 
@@ -20,6 +21,10 @@ from handover.rt_loop.bridge import Lifecycle as RtLifecycle
 from handover.rt_loop.bridge import Motion as RtMotion
 
 __all__ = ["RtLink", "DaemonCounters"]
+
+# Goals whose q the state can still report: the rt loop tracks the newest accepted one,
+# or refuses it and keeps an earlier one, so a few suffice.
+_GOALS_REMEMBERED = 16
 
 
 class DaemonCounters:
@@ -51,9 +56,16 @@ class RtLink:
         self._event_seq = 0
         self._last_rt_ticks = -1
         self._last_rt_progress = time.monotonic()
+        self._goal_q: OrderedDict[int, tuple[float, ...]] = OrderedDict()
 
     # daemon -> rt -------------------------------------------------------------------------
     def write_goal(self, goal_id: int, q, speed_scale: float, t_mono: float) -> None:
+        """Hand a checked goal to the rt loop and remember its ``q`` for the state's
+        ``goal_q`` (the rt loop reports only the id it tracks)."""
+        self._goal_q[goal_id] = tuple(float(x) for x in q)
+        self._goal_q.move_to_end(goal_id)
+        while len(self._goal_q) > _GOALS_REMEMBERED:
+            self._goal_q.popitem(last=False)
         rec = self.bridge.goal.begin_write()
         try:
             rec["goal_id"] = goal_id
@@ -144,7 +156,8 @@ class RtLink:
                               goals_rejected=self.counters.goals_rejected,
                               human_frames_rejected=self.counters.human_frames_rejected,
                               events_dropped=self.bridge.events.dropped),
-            gripper=_GRIPPER.get(int(v["gripper"])))
+            gripper=_GRIPPER.get(int(v["gripper"])),
+            goal_q=self._goal_q.get(int(v["goal_id"])))
 
     def drain_events(self, limit: int = 64) -> list[Event]:
         """Events the rt loop pushed since the last call, as proto messages."""

@@ -157,7 +157,10 @@ class RobotState(_Message, tag="state", kw_only=True):
     ``min_distance`` is the smallest robot-human surface distance (m), None without a
     fresh human; ``active_constraints`` how many safety constraints shaped the last
     command; ``human_age_s`` the age of the human data used (None if there is none);
-    ``gripper`` True closed, False open, as the robot last confirmed it (None: not yet).
+    ``gripper`` True closed, False open, as the robot last confirmed it (None: not yet);
+    ``goal_q`` the joint goal ``goal_id`` stands for (rad, as the daemon accepted it from
+    ``rpc/move`` or the goal topic), None when the daemon has no record of it (no goal
+    yet, or one accepted by an earlier daemon run).
     """
 
     seq: NonNegativeInt
@@ -175,6 +178,7 @@ class RobotState(_Message, tag="state", kw_only=True):
     stats: LoopStats | None = None
     counters: Counters = Counters()
     gripper: bool | None = None
+    goal_q: tuple[float, ...] | None = None
 
 
 class Event(_Message, tag="event", kw_only=True):

@@ -247,3 +247,17 @@ def test_published_goals_are_checked_like_moves_including_their_age(rig):
     assert events[0].kind is EventKind.REJECTED and "t_sent" in events[0].text
     assert "[stale]" in events[0].text and "since received" in events[0].text
     assert "t_sent is nan" in handlers.recent_errors[-1]
+
+
+def test_state_reports_the_q_of_the_goal_the_rt_loop_tracks_from_either_source(rig):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge)
+    assert handlers.link.read_state().goal_q is None          # no goal yet
+    moved = _move(handlers, [0.1, 0.2, 0.1, 0.0, -0.5, 0.3])
+    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=900, t_sent=1.0,
+                                                     q=(0.2, 0.1, 0.0, 0.1, -0.4, 0.0))))
+    for goal_id, q in ((moved.goal_id, moved.q), (900, (0.2, 0.1, 0.0, 0.1, -0.4, 0.0))):
+        bridge.state.write(goal_id=goal_id)   # the rt side reports the goal it tracks
+        assert handlers.link.read_state().goal_q == pytest.approx(q)
+    bridge.state.write(goal_id=12345)         # an id this daemon never accepted
+    assert handlers.link.read_state().goal_q is None

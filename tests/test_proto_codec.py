@@ -68,6 +68,15 @@ def test_a_field_appended_by_a_newer_sender_is_ignored_and_a_missing_one_default
     assert decoded.speed_scale == 1.0 and decoded.source == ""
 
 
+def test_a_state_from_a_daemon_before_goal_q_decodes_with_none_and_now_carries_it():
+    state = _state(goal_q=(0.1, -0.2, 0.3, 0.0, -1.0, 0.5))
+    wire = msgspec.msgpack.decode(codec.STATE.encode(state))
+    assert wire[-1] == list(state.goal_q)                     # appended last
+    older = codec.STATE.decode(msgspec.msgpack.encode(wire[:-1]))
+    assert older.goal_q is None and older == _state()
+    assert codec.STATE.decode(codec.STATE.encode(state)) == state
+
+
 def test_a_wrong_type_names_the_element_and_is_malformed():
     raw = msgspec.msgpack.decode(codec.GOAL.encode(JointGoal(goal_id=1, t_sent=0.0,
                                                              q=(0.0,) * 6)))
