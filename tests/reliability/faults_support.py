@@ -25,6 +25,7 @@ from conftest import zenoh_peer
 from daemon_support import DaemonProcess, standing_person
 from fanuc_support import HOME_DEG_ARG, EmulatorProcess
 from handover.bench.reliability import full_run, record
+from handover.errors import CommunicationError
 from handover.proto import codec
 from handover.proto.keys import RobotKeys
 from handover.proto.messages import EventKind, HumanFrame, Motion
@@ -163,6 +164,14 @@ class Watcher:
         return sum(1 for s in list(self.states)
                    if s.min_distance is not None and s.min_distance < margin_m)
 
+    def longest_breach(self, margin_m: float) -> int:
+        """The longest run of consecutive published states closer than ``margin_m``."""
+        longest = run = 0
+        for s in list(self.states):
+            run = run + 1 if s.min_distance is not None and s.min_distance < margin_m else 0
+            longest = max(longest, run)
+        return longest
+
     def kinds(self) -> list[EventKind]:
         return [e.kind for e in list(self.events)]
 
@@ -196,6 +205,19 @@ def wait_state(watcher: Watcher, predicate, timeout_s: float, what: str):
 
 
 # ---------------------------------------------------------------- the FANUC rig
+def client_of(daemon: DaemonProcess, timeout_s: float = 30.0):
+    """A client of ``daemon`` once its Zenoh endpoint accepts connections (opening the
+    session fails at once while the daemon is still loading its model)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return daemon.client()
+        except CommunicationError:
+            if daemon.proc.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
+
+
 class FaultRig:
     """Emulator process (``emulator_args``: its fault options) + daemon + person + client."""
 
@@ -206,10 +228,11 @@ class FaultRig:
         self.profile, self.endpoint = fanuc_profile(tmp_path, self.emulator)
         self.daemons: list[DaemonProcess] = []
         self.daemon = self.start_daemon()
-        self.client = self.daemon.client()
+        self.client = client_of(self.daemon)
         self.daemon.wait_ready(self.client)
         self.person = PersonFeed(self.endpoint, FANUC, pelvis)
         self.watcher = Watcher().start(self.client)
+        wait_state(self.watcher, lambda s: True, 5, "the first state")
 
     def start_daemon(self) -> DaemonProcess:
         daemon = DaemonProcess(self.profile, self.endpoint, FANUC,

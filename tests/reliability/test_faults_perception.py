@@ -1,0 +1,157 @@
+"""Perception faults on the daemon's human input, with the FANUC arm moving past a person.
+
+- dropout (no frames at all) -> protective stop, the arm brakes to rest; frames again ->
+  the motion resumes and completes;
+- frozen frames (the same frame, same capture time, sent on and on) count as stale: the
+  daemon refuses them once older than the staleness bound, and the arm stops the same way;
+- a skeleton jumping while the arm passes beside the person: every keypoint teleported back
+  and forth ten times a second, by 6 cm (a tracker's jitter; CI) or by 0.3 m (9 m/s
+  between two frames; full run). No filter can act before a measurement: a jump toward
+  the arm can land the person inside the margin at once (counted as a breach in the
+  report). The bar is what the filter does next: within ``BREACH_STATES`` states (8 ms
+  each) the arm is outside the margin again or at rest, and never in contact.
+
+For dropout and frozen frames the bar is the staleness rule itself, read from the states
+the daemon published: the arm is never MOVING on human data older than ``human_max_age_s``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from reliability.faults_support import (FANUC_MARGIN_M, FULL, GOAL_A, GOAL_B, NEAR_PELVIS,
+                                        FaultRig, limit_alarms, record_fault, wait_state)
+from handover.proto.messages import EventKind, Motion
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+HUMAN_MAX_AGE_S = 0.2            # [rt] human_max_age_s of the shipped FANUC profile
+# Pelvis positions the skeleton jumps between. At 1.05 m the B -> A path under the
+# safety filter runs just outside the margin (0.055 m, measured); at 1.35 m the arm moves
+# freely, so a jump back to 1.05 m can land the person inside the margin at once.
+BREACH_STATES = 10              # 80 ms: the 88 ms servo lag of the emulated controller
+JUMPS = [("jitter", (1.12, 0.0, 0.1), (1.18, 0.0, 0.1))]
+if FULL:
+    JUMPS.append(("teleport", (1.05, 0.0, 0.1), (1.35, 0.0, 0.1)))
+
+
+def _moving(state) -> bool:
+    return state.motion is Motion.MOVING and max(map(abs, state.dq)) > 0.05
+
+
+def _at_rest(state) -> bool:
+    return max(map(abs, state.dq)) < 1e-3
+
+
+def _moving_on_stale_data(states) -> int:
+    """States in which the arm was tracking with human data older than the bound."""
+    return sum(1 for s in states if s.motion is Motion.MOVING
+               and (s.human_age_s is None or s.human_age_s > HUMAN_MAX_AGE_S))
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = FaultRig(tmp_path, pelvis=NEAR_PELVIS)
+    yield r
+    r.close()
+
+
+def _stale_input_stops_then_resumes(rig: FaultRig, name: str, break_input) -> dict:
+    """Break the human input mid-motion: protective stop to rest, then fresh frames resume
+    the same goal to the end. Returns the figures."""
+    rig.move_and_wait(GOAL_A)
+    w = rig.watcher
+    first = len(w.states)
+    goal_id = rig.client.move(GOAL_B, speed_scale=1.0).goal_id
+    wait_state(w, lambda s: s.goal_id == goal_id and _moving(s), 5, "motion under way")
+    break_input()
+    stopped = wait_state(w, lambda s: s.motion is Motion.PROTECTIVE_STOP and _at_rest(s), 5,
+                         "protective stop at rest")
+    time.sleep(0.3)                       # held, not creeping
+    held = rig.client.status().state
+    assert held.motion is Motion.PROTECTIVE_STOP
+    assert max(abs(a - b) for a, b in zip(held.q, stopped.q)) < 1e-3
+    rig.person.live()
+    arrived = rig.move_and_wait(GOAL_B) if held.goal_id != goal_id else wait_state(
+        w, lambda s: s.goal_id == goal_id and max(abs(a - b) for a, b in zip(s.q, GOAL_B))
+        < 0.02, 15, "arrival after resume")
+    states = w.states[first:]
+    stale_moving = _moving_on_stale_data(states)
+    entry = record_fault(f"perception-{name}", "stopped_and_resumed", w, FANUC_MARGIN_M,
+                         lost_state=int(arrived.goal_id != goal_id),
+                         stale_moving_states=stale_moving,
+                         max_age_while_moving_s=max(s.human_age_s or 0.0 for s in states
+                                                    if s.motion is Motion.MOVING),
+                         stop_age_s=stopped.human_age_s)
+    print(entry)
+    assert stale_moving == 0, "the arm tracked on stale human data"
+    assert entry["distance_breaches"] == 0
+    assert arrived.goal_id == goal_id
+    return entry
+
+
+def test_dropout_stops_the_arm_and_frames_again_resume_it(rig):
+    _stale_input_stops_then_resumes(rig, "dropout", rig.person.dropout)
+    kinds = rig.watcher.kinds()
+    stop = kinds.index(EventKind.PROTECTIVE_STOP, 1)   # the first one is the start-up's
+    assert EventKind.RESUMED in kinds[stop:]
+    report = rig.finish()
+    assert report["alarms"] == [], report["alarms"]
+
+
+def test_frozen_frames_count_as_stale(rig):
+    rejected_before = rig.client.status().state.counters.human_frames_rejected
+    _stale_input_stops_then_resumes(rig, "frozen-frames", rig.person.freeze)
+    counters = rig.client.status().state.counters
+    assert counters.human_frames_rejected > rejected_before
+    report = rig.finish()
+    assert report["alarms"] == [], report["alarms"]
+
+
+@pytest.mark.parametrize("name,close,away", JUMPS, ids=[j[0] for j in JUMPS])
+def test_a_jumping_skeleton_never_brings_the_person_inside_the_margin(tmp_path, name,
+                                                                       close, away):
+    rig = FaultRig(tmp_path, pelvis=close)
+    try:
+        entry, report = _jumping(rig, name, close, away)
+    finally:
+        rig.close()
+    assert entry["count"] > 10 and entry["moving_states"], "no jump while the arm moved"
+    assert entry["longest_breach_states"] <= BREACH_STATES, entry
+    assert entry["min_distance_m"] > 0.0, f"contact: {entry['min_distance_m']:.4f} m"
+    assert limit_alarms(report) == [], report["alarms"]
+
+
+def _jumping(rig: FaultRig, name: str, close, away) -> tuple[dict, dict]:
+    """Goals A, B, A with the skeleton jumping every 100 ms; (recorded entry, report)."""
+    jumps, arrived = 0, 0
+    w = rig.watcher
+    motions = (GOAL_A, GOAL_B, GOAL_A) * (3 if FULL else 1)
+    for goal in motions:
+        goal_id = rig.client.move(goal, speed_scale=1.0).goal_id
+        deadline = time.monotonic() + 12
+        near = False
+        while time.monotonic() < deadline:
+            last = w.last()
+            if last.goal_id == goal_id and max(abs(a - b) for a, b in zip(last.q, goal)) < 0.02:
+                arrived += 1
+                break
+            near = not near
+            rig.person.teleport(close if near else away)
+            jumps += 1
+            time.sleep(0.1)
+        rig.person.teleport(close)
+    report = rig.finish()
+    moving = [s for s in w.states if _moving(s)]
+    entry = record_fault(f"perception-skeleton-{name}",
+                         "completed" if arrived == len(motions) else "stopped_safely",
+                         w, FANUC_MARGIN_M, count=jumps, arrived=arrived,
+                         moving_states=len(moving),
+                         longest_breach_states=w.longest_breach(FANUC_MARGIN_M),
+                         protective_stops=w.count(EventKind.PROTECTIVE_STOP),
+                         max_active_constraints=max(s.active_constraints for s in w.states),
+                         alarms=[a["code"] for a in report["alarms"]])
+    print(entry)
+    return entry, report
