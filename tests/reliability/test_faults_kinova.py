@@ -1,0 +1,100 @@
+"""Kortex faults under the daemon: the Gen3 stand-in (``handover sim-robot kinova``, its own
+process) stops answering mid-motion; the daemon's rt loop must stop the arm and, after a
+reset, drive it again.
+
+The fault travels on the fake's own test hook (``RemoteFakeBackend.inject``): the next
+replies are dropped, so the rt loop's Kortex calls time out (``call_timeout_ms``).
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+import time
+
+import pytest
+
+from daemon_support import DaemonProcess, write_profile
+from handover.adapters.kortex.fake_server import RemoteFakeBackend
+from handover.proto.messages import Motion
+from reliability.faults_support import (PersonFeed, Watcher, client_of, record_fault,
+                                        wait_state)
+from reliability.rig import close_to
+
+pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
+
+GEN3 = "gen3"
+GEN3_MARGIN_M = 0.05                       # [safety] margin_m of the shipped Gen3 profile
+GOAL = (0.3, 0.2, 0.0, 0.5, 0.0, 0.3, 0.0)
+OTHER = (-0.2, 0.1, 0.0, 0.3, 0.0, -0.2, 0.0)
+_LISTENING = re.compile(r"listening on ([\d.]+):(\d+)")
+
+
+class KinovaRig:
+    def __init__(self, tmp_path) -> None:
+        self.fake = subprocess.Popen(
+            [sys.executable, "-m", "handover.clients.cli.main", "sim-robot", "kinova",
+             "--port", "0"], stdout=subprocess.PIPE, text=True)
+        match = _LISTENING.search(self.fake.stdout.readline())
+        assert match, "the fake Gen3 did not start"
+        self.address = (match.group(1), int(match.group(2)))
+        profile, self.endpoint = write_profile(tmp_path, "kinova_gen3_7dof", {
+            r'^backend = "[^"]*"': 'backend = "fake-remote"',
+            r'^address = "[^"]*"': f'address = "{self.address[0]}"',
+            r"^port = \d+": f"port = {self.address[1]}",
+            r"^lock_memory = true": "lock_memory = false",
+        })
+        self.daemon = DaemonProcess(profile, self.endpoint, GEN3, tmp_path / "daemon.log")
+        self.client = client_of(self.daemon)
+        self.daemon.wait_ready(self.client)
+        self.person = PersonFeed(self.endpoint, GEN3, pelvis=(2.5, 0.0, 0.1))
+        self.watcher = Watcher().start(self.client)
+        self.hook = RemoteFakeBackend(*self.address, call_timeout_s=1.0)
+        self.hook.connect()
+
+    def move_and_wait(self, goal, timeout_s: float = 20.0):
+        goal_id = self.client.move(goal, speed_scale=1.0).goal_id
+        return wait_state(self.watcher, lambda s: s.goal_id == goal_id
+                          and close_to(s.q, goal, 0.03), timeout_s, f"arrival at {goal}")
+
+    def close(self) -> None:
+        self.watcher.stop()
+        self.hook.close()
+        self.person.close()
+        self.client.close()
+        self.daemon.terminate()
+        self.daemon.close()
+        self.fake.terminate()
+        self.fake.wait(timeout=10)
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = KinovaRig(tmp_path)
+    yield r
+    r.close()
+
+
+def test_kortex_timeouts_mid_motion_stop_the_arm_and_a_reset_recovers(rig):
+    w = rig.watcher
+    rig.move_and_wait(OTHER)
+    goal_id = rig.client.move(GOAL, speed_scale=1.0).goal_id
+    wait_state(w, lambda s: s.goal_id == goal_id and s.motion is Motion.MOVING
+               and max(map(abs, s.dq)) > 0.05, 10, "motion under way")
+    rig.hook.inject(drop_replies=3)          # three Kortex calls of the rt loop time out
+    stopped = wait_state(w, lambda s: s.motion is Motion.FAULT
+                         and max(map(abs, s.dq)) < 1e-2, 10, "a stop on the timeouts")
+    assert not close_to(stopped.q, GOAL, 0.03)
+    time.sleep(0.5)
+    held = rig.client.status().state
+    assert held.motion is Motion.FAULT and close_to(held.q, stopped.q, 0.01)
+    rig.client.reset()
+    wait_state(w, lambda s: s.motion is Motion.IDLE, 10, "reset")
+    reached = rig.move_and_wait(GOAL)
+    entry = record_fault("kinova-kortex-timeouts", "stopped_and_recovered", w,
+                         GEN3_MARGIN_M, count=3, stopped_q=list(stopped.q),
+                         fault_texts=[e.text for e in w.events if e.kind.value == "fault"])
+    print(entry)
+    assert reached.motion in (Motion.MOVING, Motion.IDLE)
+    assert entry["distance_breaches"] == 0
