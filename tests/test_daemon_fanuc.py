@@ -16,11 +16,10 @@ import time
 import pytest
 
 from conftest import zenoh_peer
-from daemon_support import (DaemonProcess, DaemonRig, HumanPublisher, at_rest, pid_alive,
-                            stand_in_profile, standing_person, wait_for)
+from daemon_rig import ListeningDaemonRig
+from daemon_support import at_rest, pid_alive, standing_person, wait_for
 from fanuc_support import EmulatorProcess
 from handover.clients import RequestRejected
-from handover.errors import CommunicationError
 from handover.proto import codec
 from handover.proto.keys import RobotKeys
 from handover.proto.messages import EventKind, HumanFrame, Motion
@@ -35,32 +34,14 @@ GOAL_B = (-0.3, 0.1, 0.1, -0.2, -0.4, -0.4)
 FAR = (1.2, 0.5, 0.4, 1.0, -1.2, 1.5)
 
 
-class Rig(DaemonRig):
+class Rig(ListeningDaemonRig):
     def __init__(self, tmp_path) -> None:
         self.emulator = EmulatorProcess(tmp_path)
-        # DaemonRig opens its client before the daemon listens, which Zenoh client mode
-        # refuses at once; built here with the client opened once the endpoint answers
-        profile, endpoint = stand_in_profile(tmp_path, "fanuc_lrmate200id7l",
-                                             *self.emulator.address)
-        self.daemon = DaemonProcess(profile, endpoint, ROBOT, tmp_path / "daemon.log")
-        self.client = _client_when_listening(self.daemon)
-        self.daemon.wait_ready(self.client)
-        self.human = HumanPublisher(endpoint, ROBOT)
+        super().__init__(tmp_path, "fanuc_lrmate200id7l", ROBOT, *self.emulator.address)
 
     def close(self) -> None:
         super().close()
         self.emulator.kill()
-
-
-def _client_when_listening(daemon: DaemonProcess, timeout_s: float = 25.0):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return daemon.client()
-        except CommunicationError:
-            if daemon.proc.poll() is not None or time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
 
 
 @pytest.fixture

@@ -16,7 +16,8 @@ import time
 import numpy as np
 import pytest
 
-from daemon_support import DaemonRig, at_rest, pid_alive, wait_for
+from daemon_rig import ListeningDaemonRig
+from daemon_support import at_rest, pid_alive, wait_for
 from handover.adapters.kortex.fake_server import RemoteFakeBackend
 from handover.clients import RequestRejected
 from handover.proto.messages import Motion
@@ -57,7 +58,7 @@ class FakeGen3Process:
             self.proc.wait(timeout=10)
 
 
-class Rig(DaemonRig):
+class Rig(ListeningDaemonRig):
     def __init__(self, tmp_path) -> None:
         self.fake = FakeGen3Process()
         super().__init__(tmp_path, "kinova_gen3_7dof", ROBOT, *self.fake.address,
