@@ -113,11 +113,12 @@ class Planner:
 
     def __init__(self, session, robot_name: str, robot_id: str, config: TaskConfig, *,
                  capsule_set: str = "full", tool: str = "default",
-                 home: tuple[float, ...] | None = None) -> None:
+                 home: tuple[float, ...] | None = None, margin_m: float = 0.05) -> None:
         self.session = session
         self.keys = RobotKeys(robot_name)
         self.task_keys = task.TaskKeys(robot_name)
         self.config = config
+        self.margin_m = margin_m
         self.robot: RobotModel = load_robot(robot_id, capsule_set=capsule_set, tool=tool)
         self._data = self.robot.make_data()
         self.lighting = LightingParams(**{f: getattr(config.lighting, f)
@@ -340,15 +341,43 @@ class Planner:
         human = human_from_keypoints(frame.layout, frame.keypoint_dict(
             self.lighting.min_confidence), missing="inflate")
         q0 = None if state is None else np.asarray(state.q)
-        try:
-            result = adapt(self.robot, human, goal.position, q0=q0,
-                           method=self.config.adaptation.method, params=self.adapt_params)
-        except NoSolutionFound as exc:
-            self.errors.append(f"delivery point {goal.position.round(3).tolist()} unreachable: {exc}")
+        found = self._clear_delivery(goal, human, q0)
+        if found is None:
             return
+        position, result = found
         self._goal_hand = smoothed
         self._publish_goal(tuple(float(x) for x in result.q_adapted))
-        self._publish_adaptation(goal, result)
+        self._publish_adaptation(goal, position, result)
+
+    def _clear_delivery(self, goal, human, q0):
+        """f() at g()'s point, and farther out along u_safe until the arm keeps the margin.
+
+        g() places the tool next to the hand; f() then moves the links away from the
+        person while the tool stays there. When even the adapted arm would come closer
+        than the margin (a person leaning over the table, a hand held against the body),
+        the delivery point itself moves away from the person in ``clearance_step_m``
+        steps, up to ``clearance_max_m``: the person reaches a little farther, the arm
+        stays clear. The first clear point wins; if none is clear, the clearest.
+        """
+        cfg = self.config
+        best = None
+        steps = int(round(cfg.clearance_max_m / cfg.clearance_step_m))
+        for k in range(steps + 1):
+            position = goal.position + k * cfg.clearance_step_m * goal.u_safe
+            try:
+                result = adapt(self.robot, human, position, q0=q0,
+                               method=cfg.adaptation.method, params=self.adapt_params)
+            except NoSolutionFound as exc:
+                self.errors.append(f"delivery point {position.round(3).tolist()} unreachable: {exc}")
+                continue
+            if best is None or result.d_adapted > best[1].d_adapted:
+                best = (position, result)
+            if result.d_adapted >= self.margin_m:
+                break
+        if best is not None and best[1].d_adapted < self.margin_m:
+            self.errors.append(f"no delivery point keeps the margin: best {best[1].d_adapted:.3f} m "
+                               f"at {best[0].round(3).tolist()}")
+        return best
 
     def _publish_goal(self, q) -> None:
         self._goal_id += 1
@@ -356,12 +385,12 @@ class Planner:
                          speed_scale=self.config.speed_scale, source="planner")
         self._goal_pub.put(codec.GOAL.encode(goal))
 
-    def _publish_adaptation(self, goal, result) -> None:
+    def _publish_adaptation(self, goal, position, result) -> None:
         self._seq["adaptation"] += 1
         report = task.Adaptation(
             seq=self._seq["adaptation"], t=time.monotonic(), hand=tuple(goal.wrist.tolist()),
             sigma=tuple(np.nan_to_num(goal.sigma).tolist()), nominal_position=tuple(goal.nominal.tolist()),
-            goal_position=tuple(goal.position.tolist()), q_nominal=tuple(result.q_nominal.tolist()),
+            goal_position=tuple(float(x) for x in position), q_nominal=tuple(result.q_nominal.tolist()),
             q_adapted=tuple(result.q_adapted.tolist()), d_nominal=float(result.d_nominal),
             d_adapted=float(result.d_adapted), position_error_m=float(result.position_error_m),
             solve_ms=float(result.solve_s * 1e3), iterations=int(result.iterations))

@@ -91,6 +91,8 @@ class TaskConfig(_Section):
     take_timeout_s: Positive = 20.0
     return_timeout_s: Positive | None = None
     goal_refresh_m: Positive = 0.05        # the hand moved this far: new delivery goal
+    clearance_step_m: Positive = 0.03      # delivery point moved out by this per try ...
+    clearance_max_m: NonNegative = 0.15    # ... up to this, until the arm keeps the margin
     hand_window: Annotated[int, msgspec.Meta(ge=1, le=100)] = 10
     human_max_age_s: Positive = 0.5         # older frames are not used for goals
     speed_scale: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 1.0

@@ -222,6 +222,9 @@ def test_bad_requests_are_refused_with_reasons(bus):
         client.handover()
     client.cancel(abort=True)
     _wait_phase(planner, "aborted")
+    deadline = time.monotonic() + 5.0
+    while daemon.stops == 0 and time.monotonic() < deadline:  # the stop RPC follows the transition
+        time.sleep(0.02)
     assert daemon.stops == 1
     client.cancel()                                 # from ABORTED: reset
     _wait_phase(planner, "idle", timeout_s=20.0)

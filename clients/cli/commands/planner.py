@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         planner = Planner(session, profile.robot.key_name, profile.robot.id, config,
                           capsule_set=profile.robot.capsule_set, tool=profile.robot.tool,
-                          home=profile.robot.home)
+                          home=profile.robot.home, margin_m=profile.safety.margin_m)
         planner.start()
         print(f"planner for '{profile.robot.key_name}' ready: objects "
               f"{', '.join(sorted(planner.fsm.config.objects))}", file=sys.stderr, flush=True)
