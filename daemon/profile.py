@@ -78,6 +78,8 @@ class SafetyConfig(_Section):
     slack that keeps the QP feasible under the jerk/acceleration bounds.
     ``human_min_confidence``: keypoints at or below this confidence count as not detected
     (their limb is covered by an inflated sphere; a frame missing head or torso is refused).
+    ``contact_speed_scale``: the speed scale a contact goal (one with ``contact_parts``,
+    a delivery to the hand) is capped at.
     Defaults are the lab's (Stream_Motion_Controller: margin 0.05 m, k1 0.1, k2 0.001).
     """
 
@@ -88,6 +90,7 @@ class SafetyConfig(_Section):
     max_constraints: Annotated[int, msgspec.Meta(ge=1, le=16)] = 2
     slack_weight: Positive = 1e4
     human_min_confidence: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.3
+    contact_speed_scale: Fraction = 0.3
 
 
 class TrackingConfig(_Section):
@@ -204,6 +207,9 @@ def load_profile(profile: str | Path) -> RobotProfile:
             message += f"; known robots: {', '.join(get_args(RobotId))}"
         raise ConfigError(message, path=str(path), field=field,
                           line=_line_of(text, field)) from None
+    except ConfigError as exc:  # a section's own range checks (__post_init__) know no file
+        raise ConfigError(exc.reason, path=str(path), field=exc.field,
+                          line=_line_of(text, exc.field)) from None
     return _checked(decoded, path, text)
 
 
@@ -235,7 +241,7 @@ def _checked(profile: RobotProfile, path: Path, text: str) -> RobotProfile:
         if profile.fanuc is not None:
             profile.fanuc.validate(str(path))
     except ConfigError as exc:
-        raise ConfigError(str(exc).split(": ", 2)[-1], path=str(path), field=exc.field,
+        raise ConfigError(exc.reason, path=str(path), field=exc.field,
                           line=_line_of(text, exc.field)) from None
     if profile.zenoh.config_file:
         resolved = (path.parent / profile.zenoh.config_file).resolve()

@@ -44,6 +44,7 @@ class ConfigError(HandoverError):
         if field:
             where.append(f"field '{field}'")
         super().__init__(f"{': '.join(where)}: {message}" if where else message)
+        self.reason = message
         self.path = path
         self.field = field
         self.line = line

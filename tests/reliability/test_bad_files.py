@@ -156,9 +156,6 @@ def test_broken_scenarios_name_the_field_and_line(scenario):
            outcome="refused_or_accepted", refused=refused)
 
 
-@pytest.mark.xfail(strict=True, reason="load_profile adds file and line only to msgspec "
-                   "errors; a ConfigError from KortexConfig's own range checks comes out "
-                   "without them (daemon/profile.py)")
 @pytest.mark.parametrize("key, value", [("deadman_timeout_s", "0.0"), ("rate_hz", "100.0"),
                                         ("call_timeout_ms", "1001"),
                                         ("gripper_stroke_m", "-1.0"),
