@@ -82,6 +82,14 @@ def test_take_ignores_a_tool_that_was_there_before_the_person_asked():
     brought = SimulatedPerson(s, tool=lambda t: FAR if t < 1.2 else tool_at)
     _play(brought, 8.0)
     assert "holding" in brought.events[0].outcome
+    # brought to the hand, then (before the person got to it) taken away to rest nearby
+    near_home = tool_at + np.array([-0.12, 0.0, 0.05])
+
+    def withdrawn(t):
+        return FAR if t < 1.2 else tool_at if t < 1.6 else near_home
+    gone = SimulatedPerson(s, tool=withdrawn)
+    _play(gone, 8.0)
+    assert "gave up" in gone.events[0].outcome
 
 
 def test_take_ignores_a_moving_or_distant_tool_and_gives_up_after_its_timeout():

@@ -28,7 +28,7 @@ SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 # handover cycles, and stay with the task tests).
 SUITE_PREFIXES = ("approach_", "reach_across_", "rest_arm_", "lean_in_", "leave_", "dark_",
                   "fanuc_tool_handover", "kinova_workpiece_handover")
-CI_SUBSET = ("approach_deliver_front_v10_fanuc",)
+CI_SUBSET = ("approach_grab_front_v10_fanuc",)
 RUN_TIMEOUT_S = 120.0
 
 
