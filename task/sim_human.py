@@ -12,6 +12,13 @@ y down, z along the optical axis = depth) and rotated into the base frame, plus,
 the dark, dropouts (a keypoint missing) and false detections (an arm keypoint thrown
 10-40 cm off with a low confidence). ``expected_std_base()`` is what the 10-frame std of a
 still keypoint should converge to, which is what the E1 test compares g() against.
+
+Given the robot's tool point (``tool``: a callable of time, e.g. the perception process's
+``RobotToolPoint``), the person reacts: a ``take`` waits until the robot has brought the
+tool to the hand and it rests there, then closes the hand on it where the planner looks
+for the grasp; a ``hand_back`` is held out until the robot's gripper has stopped at the
+hand long enough to close. The timeline is then resolved as time goes on (``_Timeline``);
+without ``tool`` it is fixed when the person is made, and every call is pure.
 """
 
 from __future__ import annotations
