@@ -2,7 +2,8 @@
 
 A goal from ``rpc/move`` or from the ``goal`` topic passes the same checks: schema version,
 joint count, finite, inside the model's joint limits, the FANUC's J2/J3 interaction limit,
-speed scale in (0, 1], and (for published goals) freshness: a goal's age is the time since
+speed scale in (0, 1], contact parts among the human model's parts, and (for published
+goals) freshness: a goal's age is the time since
 the daemon received it (its age at sending is nil by definition; the sender's clock is
 never compared with the daemon's, so a planner on another host is judged the same). The
 rt loop checks again, but only this side can tell the sender what was wrong.
@@ -14,11 +15,34 @@ import numpy as np
 
 from handover.errors import ValidationError
 from handover.models.fanuc_coupling import check_j2_j3_interaction
+from handover.models.human import PART_NAMES
 from handover.proto.checks import (ProtocolError, check_fresh, check_joint_vector,
                                    check_speed_scale, check_version)
 from handover.proto.rpc import ErrorCode
 
-__all__ = ["GoalChecker"]
+__all__ = ["GoalChecker", "check_contact_parts", "contact_speed_scale"]
+
+
+def check_contact_parts(parts) -> frozenset[str]:
+    """The goal's contact parts as a set; an unknown or repeated name is refused, naming it."""
+    for i, part in enumerate(parts):
+        if part not in PART_NAMES:
+            raise ProtocolError(ErrorCode.OUT_OF_LIMITS,
+                                f"contact_parts[{i}] = {part!r} is not a human part",
+                                field=f"contact_parts[{i}]", value=part,
+                                allowed=", ".join(PART_NAMES))
+        if part in parts[:i]:
+            raise ProtocolError(ErrorCode.OUT_OF_LIMITS,
+                                f"contact_parts[{i}] = {part!r} is given twice",
+                                field=f"contact_parts[{i}]", value=part,
+                                allowed="each part once")
+    return frozenset(parts)
+
+
+def contact_speed_scale(speed_scale: float, contact_parts, cap: float) -> float:
+    """The speed scale a goal runs at: a contact goal (a delivery to the hand, which the
+    safety filter lets the tool approach) is capped at the profile's ``cap``."""
+    return min(speed_scale, cap) if contact_parts else speed_scale
 
 
 class GoalChecker:

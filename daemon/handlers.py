@@ -11,7 +11,7 @@ import asyncio
 import time
 from collections.abc import Callable
 
-from handover.daemon.goals import GoalChecker
+from handover.daemon.goals import GoalChecker, check_contact_parts, contact_speed_scale
 from handover.daemon.profile import RobotProfile
 from handover.daemon.rt_link import RtLink
 from handover.errors import ValidationError
@@ -55,6 +55,7 @@ class Handlers:
         self._ack_timeout_s = command_ack_timeout_s
         self._command_lock = asyncio.Lock()
         self._next_goal_id = 1
+        self._contact_goal: tuple[int, frozenset[str]] = (-1, frozenset())
         self._last_rejection_event: dict[str, float] = {}
         self.recent_errors: list[str] = []
 
@@ -112,17 +113,25 @@ class Handlers:
         self._require_active("move")
         self._require_unlatched("move")
         q = self.goals.check(request.q, request.speed_scale, v=request.v, what="move request")
-        goal_id = self._accept_goal(q, request.speed_scale)
-        return MoveReply(goal_id=goal_id, q=tuple(q.tolist()), speed_scale=request.speed_scale)
+        parts = check_contact_parts(request.contact_parts)
+        speed_scale = contact_speed_scale(request.speed_scale, parts,
+                                          self.profile.safety.contact_speed_scale)
+        goal_id = self._accept_goal(q, speed_scale, parts)
+        return MoveReply(goal_id=goal_id, q=tuple(q.tolist()), speed_scale=speed_scale,
+                         contact_parts=request.contact_parts)
 
-    def _accept_goal(self, q, speed_scale: float, goal_id: int | None = None) -> int:
+    def _accept_goal(self, q, speed_scale: float, contact_parts: frozenset[str],
+                     goal_id: int | None = None) -> int:
         """Hand a checked goal to the rt loop. RPC moves are numbered by the daemon; a goal
         from the goal topic keeps its sender's ``goal_id``, so the sender (the planner)
-        can follow its own goal in the state stream without a round trip."""
+        can follow its own goal in the state stream without a round trip. Its contact
+        parts mark the human capsules of the following frames (``handle_human``)."""
         if goal_id is None:
             goal_id = self._next_goal_id
             self._next_goal_id += 1
-        self.link.write_goal(goal_id, q, speed_scale, time.monotonic())
+        self._contact_goal = (goal_id, contact_parts)
+        self.link.write_goal(goal_id, q, speed_scale, time.monotonic(),
+                             contact=bool(contact_parts))
         return goal_id
 
     async def _gripper(self, request: GripperRequest) -> CommandReply:
@@ -163,11 +172,14 @@ class Handlers:
             q = self.goals.check(goal.q, goal.speed_scale, v=goal.v, what="joint goal",
                                  t_sent=goal.t_sent, received=_or(received, now), now=now,
                                  max_age_s=self.profile.tracking.goal_max_age_s)
+            parts = check_contact_parts(goal.contact_parts)
         except ProtocolError as exc:
             self.link.counters.goals_rejected += 1
             self._reject("goal", f"goal refused: {exc}", exc.code)
             return
-        self._accept_goal(q, goal.speed_scale, goal_id=goal.goal_id)
+        speed_scale = contact_speed_scale(goal.speed_scale, parts,
+                                          self.profile.safety.contact_speed_scale)
+        self._accept_goal(q, speed_scale, parts, goal_id=goal.goal_id)
 
     def handle_human(self, payload: bytes, received: float | None = None) -> None:
         """A skeleton frame: checked, turned into capsules, written for the rt loop.
@@ -206,7 +218,10 @@ class Handlers:
             self.link.counters.human_frames_rejected += 1
             self._reject("human", f"human frame refused: {exc}", exc.code)
             return
-        self.link.write_human(now - age, capsules.segments, capsules.radii)
+        goal_id, parts = self._contact_goal
+        self.link.write_human(now - age, capsules.segments, capsules.radii,
+                              contact=[name in parts for name in capsules.names],
+                              contact_goal_id=goal_id)
 
     # ---------------------------------------------------------------- helpers
     def _reject(self, source: str, text: str, code: ErrorCode) -> None:

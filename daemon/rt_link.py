@@ -59,9 +59,11 @@ class RtLink:
         self._goal_q: OrderedDict[int, tuple[float, ...]] = OrderedDict()
 
     # daemon -> rt -------------------------------------------------------------------------
-    def write_goal(self, goal_id: int, q, speed_scale: float, t_mono: float) -> None:
+    def write_goal(self, goal_id: int, q, speed_scale: float, t_mono: float, *,
+                   contact: bool = False) -> None:
         """Hand a checked goal to the rt loop and remember its ``q`` for the state's
-        ``goal_q`` (the rt loop reports only the id it tracks)."""
+        ``goal_q`` (the rt loop reports only the id it tracks). ``contact``: the goal has
+        contact parts (which capsules those are travels with the human capsules)."""
         self._goal_q[goal_id] = tuple(float(x) for x in q)
         self._goal_q.move_to_end(goal_id)
         while len(self._goal_q) > _GOALS_REMEMBERED:
@@ -72,10 +74,15 @@ class RtLink:
             rec["t_mono"] = t_mono
             rec["q"] = q
             rec["speed_scale"] = speed_scale
+            rec["contact"] = contact
         finally:
             self.bridge.goal.end_write()
 
-    def write_human(self, t_capture: float, segments: np.ndarray, radii: np.ndarray) -> None:
+    def write_human(self, t_capture: float, segments: np.ndarray, radii: np.ndarray, *,
+                    contact=None, contact_goal_id: int = -1) -> None:
+        """Human capsules for the rt loop; ``contact[i]`` marks capsule i as a contact part
+        of goal ``contact_goal_id`` (the rt loop exempts it only while it tracks that goal
+        and the goal carries the contact flag)."""
         n = len(radii)
         if n > self.bridge.max_human_capsules:
             raise ValueError(f"{n} human capsules, the bridge holds "
@@ -86,6 +93,8 @@ class RtLink:
             rec["n"] = n
             rec["segments"][:n] = segments
             rec["radii"][:n] = radii
+            rec["contact"][:n] = False if contact is None else contact
+            rec["contact_goal_id"] = contact_goal_id
         finally:
             self.bridge.human.end_write()
 
@@ -157,7 +166,11 @@ class RtLink:
                               human_frames_rejected=self.counters.human_frames_rejected,
                               events_dropped=self.bridge.events.dropped),
             gripper=_GRIPPER.get(int(v["gripper"])),
-            goal_q=self._goal_q.get(int(v["goal_id"])))
+            goal_q=self._goal_q.get(int(v["goal_id"])),
+            contact=bool(v["contact"]),
+            contact_distance=(_finite_or_none(float(v["contact_distance"]))
+                              if v["contact"] else None),
+            body_distance=_finite_or_none(float(v["body_distance"])))
 
     def drain_events(self, limit: int = 64) -> list[Event]:
         """Events the rt loop pushed since the last call, as proto messages."""

@@ -117,6 +117,11 @@ class JointGoal(_Message, tag="goal", kw_only=True):
 
     ``speed_scale`` in (0, 1] scales the profile's velocity limits for this motion.
     ``goal_id`` is the sender's number for it; state reports the goal being tracked.
+    ``contact_parts`` names the human parts (``handover.models.PART_NAMES``, e.g.
+    ``"hand_right"``) the robot's *tool capsule* may approach while this goal is tracked
+    (a delivery to the hand): the safety filter keeps every link clear of the rest of the
+    body, and any other robot capsule coming within the margin of a contact part is a
+    protective stop. Empty: an ordinary goal, every part kept clear.
     """
 
     goal_id: NonNegativeInt
@@ -124,6 +129,7 @@ class JointGoal(_Message, tag="goal", kw_only=True):
     q: tuple[float, ...]
     speed_scale: float = 1.0
     source: str = ""
+    contact_parts: tuple[str, ...] = ()
 
 
 class LoopStats(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
@@ -161,6 +167,14 @@ class RobotState(_Message, tag="state", kw_only=True):
     ``goal_q`` the joint goal ``goal_id`` stands for (rad, as the daemon accepted it from
     ``rpc/move`` or the goal topic), None when the daemon has no record of it (no goal
     yet, or one accepted by an earlier daemon run).
+
+    Contact mode (a goal with ``contact_parts``): ``contact`` is True while the rt loop
+    exempts those parts from the tool's margin; ``contact_distance`` is then the
+    tool-to-contact-parts surface distance (m, None outside contact mode), never a reason
+    to stop. ``min_distance`` stays the distance over every pair, contact or not;
+    ``body_distance`` is the distance over every pair except tool-to-contact-part, the
+    one that must keep the margin at all times (equal to ``min_distance`` outside contact
+    mode).
     """
 
     seq: NonNegativeInt
@@ -179,6 +193,9 @@ class RobotState(_Message, tag="state", kw_only=True):
     counters: Counters = Counters()
     gripper: bool | None = None
     goal_q: tuple[float, ...] | None = None
+    contact: bool = False
+    contact_distance: float | None = None
+    body_distance: float | None = None
 
 
 class Event(_Message, tag="event", kw_only=True):

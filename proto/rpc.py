@@ -37,11 +37,15 @@ class StatusRequest(_Request, tag="status", kw_only=True):
 
 
 class MoveRequest(_Request, tag="move", kw_only=True):
-    """Move to joint goal ``q`` (rad, URDF order); ``speed_scale`` in (0, 1] caps the speed."""
+    """Move to joint goal ``q`` (rad, URDF order); ``speed_scale`` in (0, 1] caps the speed.
+
+    ``contact_parts``: the human parts the tool may approach during this move, as in
+    ``handover.proto.messages.JointGoal``."""
 
     q: tuple[float, ...]
     speed_scale: float = 1.0
     t_sent: float = 0.0
+    contact_parts: tuple[str, ...] = ()
 
 
 class StopRequest(_Request, tag="stop", kw_only=True):
@@ -105,11 +109,14 @@ class StatusReply(_Reply, tag="status", kw_only=True):
 
 
 class MoveReply(_Reply, tag="move", kw_only=True):
-    """The goal was checked and handed to the rt loop under ``goal_id``."""
+    """The goal was checked and handed to the rt loop under ``goal_id``; ``speed_scale``
+    is the one applied (a contact goal's is capped by the profile's
+    ``safety.contact_speed_scale``)."""
 
     goal_id: int
     q: tuple[float, ...]
     speed_scale: float
+    contact_parts: tuple[str, ...] = ()
 
 
 class CommandReply(_Reply, tag="command", kw_only=True):

@@ -39,7 +39,9 @@ __all__ = ["Bridge", "SeqlockSlot", "EventRing", "Event", "Lifecycle", "Motion",
            "GripperState", "EventKind", "TEXT_BYTES", "STATE_TIMING"]
 
 _MAGIC = 0x48414E444F564552  # "HANDOVER"
-_LAYOUT_VERSION = 2  # 2: command ``arg`` (the gripper verb), state ``gripper``
+_LAYOUT_VERSION = 3  # 2: command ``arg`` (the gripper verb), state ``gripper``
+# 3: contact mode: goal ``contact``, human ``contact_goal_id`` / ``contact``, state
+#    ``contact`` / ``contact_distance`` / ``body_distance``
 _HEADER = struct.Struct("<QIIII4x")  # magic, version, nq, max_human_capsules, ring capacity
 TEXT_BYTES = 96
 
@@ -95,13 +97,15 @@ class EventKind(enum.IntEnum):
 
 def goal_dtype(nq: int) -> np.dtype:
     return np.dtype([("goal_id", "<i8"), ("t_mono", "<f8"), ("q", "<f8", (nq,)),
-                     ("speed_scale", "<f8")], align=True)
+                     ("speed_scale", "<f8"), ("contact", "?")], align=True)
 
 
 def human_dtype(max_capsules: int) -> np.dtype:
     return np.dtype([("t_capture_mono", "<f8"), ("n", "<i8"),
                      ("segments", "<f8", (max_capsules, 2, 3)),
-                     ("radii", "<f8", (max_capsules,))], align=True)
+                     ("radii", "<f8", (max_capsules,)),
+                     ("contact_goal_id", "<i8"), ("contact", "?", (max_capsules,))],
+                    align=True)
 
 
 COMMAND_DTYPE = np.dtype([("counter", "<i8"), ("verb", "<i8"), ("t_mono", "<f8"),
@@ -122,7 +126,8 @@ def state_dtype(nq: int) -> np.dtype:
               ("min_distance", "<f8"), ("active_constraints", "<i8"),
               ("human_age_s", "<f8"), ("goal_id", "<i8"), ("goal_reached", "<i8"),
               ("command_ack", "<i8"), ("fault_code", "<i8"),
-              ("sched_fifo", "<i8"), ("memory_locked", "<i8"), ("gripper", "<i8")]
+              ("sched_fifo", "<i8"), ("memory_locked", "<i8"), ("gripper", "<i8"),
+              ("contact", "<i8"), ("contact_distance", "<f8"), ("body_distance", "<f8")]
     fields += [(name, "<i8") for name in _STATE_COUNTERS]
     fields += [(name, "<f8") for name in STATE_TIMING]
     return np.dtype(fields, align=True)

@@ -11,6 +11,12 @@ Every tick (1 ms):
   the newest human capsules (one FK pass, ``robot_human_distance``);
 - ``write``: the command answering that status leaves in the same tick.
 
+Contact mode (``inputs.contact``, a delivery to the hand): FanucTick's JSSA sees the
+human without the goal's contact capsules (``HumanFeed.without``), and after every
+update ``ContactMonitor`` measures, at the commanded state, every pair: the full
+minimum, the tool-to-contact distance and whether another robot capsule is within the
+margin of a contact capsule (the supervisor's protective stop).
+
 The gripper is a digital output (``gripper_io_*``) carried by every command from the one
 after the request on (``StreamMotionClient.set_gripper``). Its state is what the robot
 confirms: where the status's I/O read-back (``read_io_*``) covers the gripper point, the
@@ -45,6 +51,7 @@ from handover.control.safe_set import SafetyResult
 from handover.errors import ConfigError
 from handover.models import HumanCapsules, robot_human_distance
 from handover.rt_loop.bridge import GripperState
+from handover.rt_loop.contact import ContactMonitor
 from handover.rt_loop.human_feed import HumanFeed
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs, TickOutputs
 
@@ -113,6 +120,7 @@ class FanucPipeline(Pipeline):
         self.dt = client.config.period_s
         self.outputs = TickOutputs(self.nq)
         self.human = HumanFeed(human_max_age_s)
+        self.contact = ContactMonitor(model, safety.margin_m)
         self._data = model.make_data()
         self._names = tuple(f"human_{i}" for i in range(256))
         self._monitored: HumanCapsules | None = None
@@ -213,9 +221,10 @@ class FanucPipeline(Pipeline):
         # still gets its own jerk-bounded command (never an interpolated jump).
         tracked = (n > 0 and inputs.mode == Mode.TRACK and inputs.goal_active
                    and self.human.state_at(t))
+        exempt = inputs.human_contact[:inputs.human_n] if inputs.contact else None
         for k in range(n):
             if tracked:
-                self._track(inputs)
+                self._track(inputs, exempt)
             else:
                 self._brake_step()
                 integrate_jerk(self.q, self.dq, self.ddq, self._jerk, self.dt, self.q,
@@ -223,8 +232,13 @@ class FanucPipeline(Pipeline):
             self._commands[k] = self.q
             self._seqs[k] = pending[k]
         self._n_commands = n
-        if not tracked:               # FanucTick measured the distance when it ran
-            self._monitor_distance(inputs)
+        if exempt is not None and self._monitored is not None:
+            self.contact.measure(self.q, self._monitored.segments, self._monitored.radii,
+                                 exempt, self.outputs)
+        else:
+            if not tracked:           # FanucTick measured the distance when it ran
+                self._monitor_distance(inputs)
+            self.contact.outside(self.outputs)
         self._publish_state(inputs)
         return Result.OK
 
@@ -293,15 +307,16 @@ class FanucPipeline(Pipeline):
             self._planners[key] = planner
         return planner
 
-    def _track(self, inputs: TickInputs) -> None:
-        """One FanucTick: JPC toward the goal, d(q, E), JSSA, the next commanded state."""
+    def _track(self, inputs: TickInputs, exempt: np.ndarray | None) -> None:
+        """One FanucTick: JPC toward the goal, d(q, E), JSSA, the next commanded state;
+        the capsules ``exempt`` marks (contact mode) are left out of d(q, E)."""
         tick, tin, tout = self._tick, self._tick_in, self._tick_out
         tick.jpc = self._planner(inputs.speed_scale)
         tin.q[:] = self.q
         tin.dq[:] = self.dq
         tin.ddq[:] = self.ddq
         tin.goal[:] = inputs.goal_q
-        tin.human = self.human.state
+        tin.human = self.human.without(exempt)
         self.safety_result = tick.step(tin, tout)
         self.q[:] = tout.q
         self.dq[:] = tout.dq

@@ -10,6 +10,11 @@ round trip -> ``KinovaTick``: PD -> d(q, E) -> SSA on the acceleration -> joint 
   measured position, so only the damping acts and the arm comes to rest where it is;
 - ESTOP: the arm's own emergency stop (it halts and latches a fault); ``reset`` clears it.
 
+Contact mode (``inputs.contact``, a delivery to the hand): SSA sees the human without
+the goal's contact capsules, and ``ContactMonitor`` measures every pair at the measured
+position after each cycle (the full minimum, the tool-to-contact distance, and whether
+another robot capsule is within the margin of a contact capsule: a protective stop).
+
 Joint speeds persist on the arm until replaced, so the backend's deadman (and ``finish``,
 which always ends with Stop) cover a loop that stops calling.
 
@@ -31,6 +36,7 @@ from handover.adapters.kortex.control_path import CycleResult, KinovaControlPath
 from handover.control.ssa import SSAParams
 from handover.errors import ConfigError
 from handover.rt_loop.bridge import GripperState
+from handover.rt_loop.contact import ContactMonitor
 from handover.rt_loop.human_feed import HumanFeed
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs, TickOutputs
 
@@ -136,6 +142,8 @@ class KinovaPipeline(Pipeline):
         self._gripper_request: bool | None = None
         self.tracking = tracking
         self.human = HumanFeed(human_max_age_s)
+        self.contact = ContactMonitor(model, safety.margin_m)
+        self._exempt: np.ndarray | None = None
         self.outputs = TickOutputs(self.nq)
         self._estopped = False
         self._activated = False
@@ -192,6 +200,7 @@ class KinovaPipeline(Pipeline):
             self.human.take(inputs, inputs.human_t_capture)
         self._goal_active = inputs.goal_active
         self._goal_q[:] = inputs.goal_q
+        self._exempt = inputs.human_contact[:inputs.human_n] if inputs.contact else None
         if inputs.gripper_new:
             self._gripper_request = inputs.gripper_close
         if inputs.mode == Mode.ESTOP:
@@ -203,7 +212,7 @@ class KinovaPipeline(Pipeline):
         if self._result not in (CycleResult.OK, CycleResult.OVERRUN):
             return Result.OK
         fresh = self.human.state_at(t)
-        self.path.human = self.human.state
+        self.path.human = self.human.without(self._exempt)
         track = inputs.mode == Mode.TRACK and inputs.goal_active and fresh
         self.path.update(inputs.goal_q if track else None)
         return Result.OK
@@ -247,6 +256,11 @@ class KinovaPipeline(Pipeline):
         out.ddq[:] = rep.u
         out.min_distance = rep.min_distance
         out.active_constraints = rep.active_constraints
+        state = self.human.state
+        if self._exempt is not None and len(state) == len(self._exempt):
+            self.contact.measure(rep.q, state.segments, state.radii, self._exempt, out)
+        else:
+            self.contact.outside(out)
         out.at_rest = bool(np.max(np.abs(rep.dq_measured)) < _REST_SPEED
                            and (self._estopped or np.max(np.abs(rep.dq_command)) < _REST_SPEED))
         error = rep.q - self._goal_q

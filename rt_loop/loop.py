@@ -109,6 +109,9 @@ class RtLoop:
         rec["sched_fifo"] = bool(self.realtime and self.realtime.sched_fifo)
         rec["memory_locked"] = bool(self.realtime and self.realtime.memory_locked)
         rec["gripper"] = out.gripper
+        rec["contact"] = out.contact
+        rec["contact_distance"] = out.contact_distance
+        rec["body_distance"] = out.body_distance
         rec["ticks"] = self.ticks
         rec["overruns"] = self.stats.overruns
         rec["missed_deadlines"] = self.stats.missed_deadlines

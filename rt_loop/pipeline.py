@@ -47,6 +47,13 @@ class TickInputs:
     is False when there is no goal to track; ``goal_new`` is True on the tick a new goal
     was accepted. ``gripper_new`` is True on the tick a gripper command was accepted;
     ``gripper_close`` says which way (True: close, False: open).
+
+    Contact mode: ``goal_contact`` is the tracked goal's contact flag,
+    ``human_contact[:human_n]`` marks the capsules that are contact parts of goal
+    ``human_contact_goal_id``; ``contact`` (decided by the supervisor every tick) is True
+    while the tracked goal is that goal, carries the flag and some capsule is marked: the
+    marked capsules are then kept clear of every robot capsule but the tool by the
+    distance monitor (a protective stop), not by the safety filter.
     """
 
     def __init__(self, nq: int, max_human_capsules: int) -> None:
@@ -56,11 +63,15 @@ class TickInputs:
         self.goal_active = False
         self.goal_new = False
         self.speed_scale = 1.0
+        self.goal_contact = False
         self.human_segments = np.zeros((max_human_capsules, 2, 3))
         self.human_radii = np.zeros(max_human_capsules)
         self.human_n = 0
         self.human_new = False
         self.human_t_capture = float("-inf")
+        self.human_contact = np.zeros(max_human_capsules, dtype=bool)
+        self.human_contact_goal_id = -1
+        self.contact = False
         self.gripper_close = False
         self.gripper_new = False
 
@@ -72,6 +83,12 @@ class TickOutputs:
     the cause of the last ERROR; ``replied`` says whether a robot packet was answered this
     tick and ``missed_replies`` counts the robot packets left unanswered; ``gripper`` is
     a ``GripperState`` value: the gripper as the robot last confirmed it.
+
+    Contact mode (``contact``): ``contact_distance`` is the tool-to-contact-capsules
+    distance (never a reason to stop), ``body_distance`` the distance over every pair but
+    those, and ``contact_breach`` True when a robot capsule other than the tool is within
+    the margin of a contact capsule (``contact_breach_text`` says which): the supervisor
+    then stops the robot. Outside contact mode ``body_distance`` equals ``min_distance``.
     """
 
     def __init__(self, nq: int) -> None:
@@ -88,6 +105,11 @@ class TickOutputs:
         self.fault_code = 0
         self.fault_text = ""
         self.gripper = int(GripperState.UNKNOWN)
+        self.contact = False
+        self.contact_distance = float("inf")
+        self.body_distance = float("inf")
+        self.contact_breach = False
+        self.contact_breach_text = ""
 
 
 class Pipeline(ABC):

@@ -6,6 +6,10 @@ more than a socket), and decides the tick's ``Mode``:
 
 - human capsules absent, or captured longer ago than ``human_max_age_s`` -> protective
   stop (HOLD, motion PROTECTIVE_STOP); fresh data again -> RESUMED, tracking goes on;
+- contact mode (``inputs.contact``): the tracked goal carries the contact flag and the
+  newest capsules mark that goal's contact parts; a robot capsule other than the tool
+  within the margin of a contact part (the pipeline's ``contact_breach``) -> protective
+  stop, until it is clear again;
 - ESTOP latches until RESET; STOP drops the goal (the robot comes to rest and holds);
 - GRIPPER (``arg`` 1.0 close, 0.0 open) is handed to the pipeline for this tick, unless
   the robot is ESTOPPED or in FAULT (refused: nothing moves until RESET);
@@ -59,6 +63,9 @@ class Supervisor:
         self._goal_version = bridge.goal.version
         self._human_version = bridge.human.version
         self._last_counter = 0
+        self._contact_breach = False
+        self._breach_text = ""
+        self._stopped_for = ""
 
     # -- events ----------------------------------------------------------------------
     def emit(self, now: float, kind: EventKind, text: str = "", code: int = 0) -> None:
@@ -167,6 +174,7 @@ class Supervisor:
         inp.goal_q[:] = rec["q"]
         inp.goal_id = goal_id
         inp.speed_scale = speed_scale
+        inp.goal_contact = bool(rec["contact"])
         inp.goal_active = True
         inp.goal_new = True
         self.goal_reached = False
@@ -203,6 +211,8 @@ class Supervisor:
             else:
                 inp.human_segments[:n] = rec["segments"][:n]
                 inp.human_radii[:n] = rec["radii"][:n]
+                inp.human_contact[:n] = rec["contact"][:n]
+                inp.human_contact_goal_id = int(rec["contact_goal_id"])
                 inp.human_n = n
                 inp.human_new = True
                 inp.human_t_capture = t_capture
@@ -226,7 +236,11 @@ class Supervisor:
         self._poll_goal(now)
         self._poll_human(now)
         self._poll_heartbeat(now)
-        self.inputs.mode = mode = self._decide(now)
+        inp = self.inputs
+        inp.contact = bool(inp.goal_active and inp.goal_contact
+                           and inp.human_contact_goal_id == inp.goal_id
+                           and inp.human_contact[:inp.human_n].any())
+        inp.mode = mode = self._decide(now)
         return mode
 
     def _decide(self, now: float) -> Mode:
@@ -238,24 +252,37 @@ class Supervisor:
             return Mode.HOLD
         fresh = self.human_age_s <= self.config.human_max_age_s
         if not fresh:
-            if self.motion != Motion.PROTECTIVE_STOP:
-                self.motion = Motion.PROTECTIVE_STOP
-                what = ("no human data" if math.isinf(self.human_age_s)
-                        else f"human data {self.human_age_s * 1e3:.0f} ms old")
-                self.emit(now, EventKind.PROTECTIVE_STOP,
-                          f"{what} (limit {self.config.human_max_age_s * 1e3:.0f} ms)")
+            what = ("no human data" if math.isinf(self.human_age_s)
+                    else f"human data {self.human_age_s * 1e3:.0f} ms old")
+            self._protective_stop(now, "stale", f"{what} (limit "
+                                  f"{self.config.human_max_age_s * 1e3:.0f} ms)")
+            return Mode.HOLD
+        if self._contact_breach and self.inputs.contact:
+            self._protective_stop(now, "contact", self._breach_text)
             return Mode.HOLD
         if self.motion == Motion.PROTECTIVE_STOP:
             self.motion = Motion.MOVING if self._moving_goal() else Motion.IDLE
             self.emit(now, EventKind.RESUMED,
-                      f"human data fresh ({self.human_age_s * 1e3:.0f} ms old)")
+                      "robot clear of the contact parts" if self._stopped_for == "contact"
+                      else f"human data fresh ({self.human_age_s * 1e3:.0f} ms old)")
         return Mode.TRACK
+
+    def _protective_stop(self, now: float, cause: str, text: str) -> None:
+        """Enter (or stay in) PROTECTIVE_STOP; one event per entry or change of cause."""
+        if self.motion != Motion.PROTECTIVE_STOP or self._stopped_for != cause:
+            self.motion = Motion.PROTECTIVE_STOP
+            self._stopped_for = cause
+            self.emit(now, EventKind.PROTECTIVE_STOP, text)
 
     def _moving_goal(self) -> bool:
         return self.inputs.goal_active and not self.goal_reached
 
     def observe(self, now: float, result: Result, out: TickOutputs) -> None:
-        """Take the pipeline's verdict on the tick: faults, goal reached."""
+        """Take the pipeline's verdict on the tick: faults, goal reached, a robot link
+        other than the tool too close to a contact part (acted on at the next poll)."""
+        self._contact_breach = out.contact_breach
+        if out.contact_breach:
+            self._breach_text = out.contact_breach_text
         if result == Result.ERROR and self.motion not in (Motion.FAULT, Motion.ESTOPPED):
             self.motion = Motion.FAULT
             self.inputs.goal_active = False

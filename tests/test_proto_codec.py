@@ -63,7 +63,7 @@ def test_a_field_appended_by_a_newer_sender_is_ignored_and_a_missing_one_default
     goal = JointGoal(goal_id=2, t_sent=1.0, q=(0.1,) * 6, speed_scale=0.5, source="x")
     newer = msgspec.msgpack.decode(codec.GOAL.encode(goal)) + ["a field from the future"]
     assert codec.GOAL.decode(msgspec.msgpack.encode(newer)) == goal
-    older = msgspec.msgpack.decode(codec.GOAL.encode(goal))[:-2]  # no speed_scale, no source
+    older = msgspec.msgpack.decode(codec.GOAL.encode(goal))[:-3]  # no speed_scale, source, contact_parts
     decoded = codec.GOAL.decode(msgspec.msgpack.encode(older))
     assert decoded.speed_scale == 1.0 and decoded.source == ""
 
@@ -71,10 +71,21 @@ def test_a_field_appended_by_a_newer_sender_is_ignored_and_a_missing_one_default
 def test_a_state_from_a_daemon_before_goal_q_decodes_with_none_and_now_carries_it():
     state = _state(goal_q=(0.1, -0.2, 0.3, 0.0, -1.0, 0.5))
     wire = msgspec.msgpack.decode(codec.STATE.encode(state))
-    assert wire[-1] == list(state.goal_q)                     # appended last
-    older = codec.STATE.decode(msgspec.msgpack.encode(wire[:-1]))
+    assert wire[-4] == list(state.goal_q)       # appended before contact mode's three
+    older = codec.STATE.decode(msgspec.msgpack.encode(wire[:-4]))
     assert older.goal_q is None and older == _state()
     assert codec.STATE.decode(codec.STATE.encode(state)) == state
+
+
+def test_contact_fields_are_appended_last_and_default_for_an_older_sender():
+    state = _state(contact=True, contact_distance=0.004, body_distance=0.071)
+    wire = msgspec.msgpack.decode(codec.STATE.encode(state))
+    assert wire[-3:] == [True, 0.004, 0.071]
+    assert codec.STATE.decode(msgspec.msgpack.encode(wire[:-3])) == _state()
+    goal = JointGoal(goal_id=3, t_sent=1.0, q=(0.1,) * 6, contact_parts=("hand_right",))
+    raw = msgspec.msgpack.decode(codec.GOAL.encode(goal))
+    assert raw[-1] == ["hand_right"]
+    assert codec.GOAL.decode(msgspec.msgpack.encode(raw[:-1])).contact_parts == ()
 
 
 def test_a_wrong_type_names_the_element_and_is_malformed():
