@@ -80,8 +80,6 @@ class SafetyConfig(_Section):
     (their limb is covered by an inflated sphere; a frame missing head or torso is refused).
     ``contact_speed_scale``: the speed scale a contact goal (one with ``contact_parts``,
     a delivery to the hand) is capped at.
-    ``contact_speed_scale``: the speed scale a contact goal (one with ``contact_parts``,
-    a delivery to the hand) is capped at.
     Defaults are the lab's (Stream_Motion_Controller: margin 0.05 m, k1 0.1, k2 0.001).
     """
 
