@@ -22,10 +22,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from conftest import zenoh_peer
+from daemon_rig import client_when_listening
 from daemon_support import DaemonProcess, standing_person
 from fanuc_support import HOME_DEG_ARG, EmulatorProcess
 from handover.bench.reliability import full_run, record
-from handover.errors import CommunicationError
 from handover.proto import codec
 from handover.proto.keys import RobotKeys
 from handover.proto.messages import EventKind, HumanFrame, Motion
@@ -205,19 +205,6 @@ def wait_state(watcher: Watcher, predicate, timeout_s: float, what: str):
 
 
 # ---------------------------------------------------------------- the FANUC rig
-def client_of(daemon: DaemonProcess, timeout_s: float = 30.0):
-    """A client of ``daemon`` once its Zenoh endpoint accepts connections (opening the
-    session fails at once while the daemon is still loading its model)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return daemon.client()
-        except CommunicationError:
-            if daemon.proc.poll() is not None or time.monotonic() > deadline:
-                raise
-            time.sleep(0.2)
-
-
 class FaultRig:
     """Emulator process (``emulator_args``: its fault options) + daemon + person + client."""
 
@@ -228,7 +215,7 @@ class FaultRig:
         self.profile, self.endpoint = fanuc_profile(tmp_path, self.emulator)
         self.daemons: list[DaemonProcess] = []
         self.daemon = self.start_daemon()
-        self.client = client_of(self.daemon)
+        self.client = client_when_listening(self.daemon)
         self.daemon.wait_ready(self.client)
         self.person = PersonFeed(self.endpoint, FANUC, pelvis)
         self.watcher = Watcher().start(self.client)

@@ -15,11 +15,11 @@ import time
 
 import pytest
 
+from daemon_rig import client_when_listening
 from daemon_support import DaemonProcess, write_profile
 from handover.adapters.kortex.fake_server import RemoteFakeBackend
 from handover.proto.messages import Motion
-from reliability.faults_support import (PersonFeed, Watcher, client_of, record_fault,
-                                        wait_state)
+from reliability.faults_support import PersonFeed, Watcher, record_fault, wait_state
 from reliability.rig import close_to
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
@@ -44,9 +44,15 @@ class KinovaRig:
             r'^address = "[^"]*"': f'address = "{self.address[0]}"',
             r"^port = \d+": f"port = {self.address[1]}",
             r"^lock_memory = true": "lock_memory = false",
+            # 100 ms per call and a 0.1 s deadman are the arm's budget; the fake is Python
+            # on a shared 2-core VM, where a slow reply or a late tick under load must not
+            # be mistaken for the injected fault (at 0.1 s the deadman tripped at the start
+            # of the first motion in 2 of 3 runs at load average 6-11: reported)
+            r"^call_timeout_ms = \d+": "call_timeout_ms = 300",
+            r"^deadman_timeout_s = [\d.]+": "deadman_timeout_s = 0.3",
         })
         self.daemon = DaemonProcess(profile, self.endpoint, GEN3, tmp_path / "daemon.log")
-        self.client = client_of(self.daemon)
+        self.client = client_when_listening(self.daemon)
         self.daemon.wait_ready(self.client)
         self.person = PersonFeed(self.endpoint, GEN3, pelvis=(2.5, 0.0, 0.1))
         self.watcher = Watcher().start(self.client)
@@ -57,6 +63,9 @@ class KinovaRig:
         goal_id = self.client.move(goal, speed_scale=1.0).goal_id
         return wait_state(self.watcher, lambda s: s.goal_id == goal_id
                           and close_to(s.q, goal, 0.03), timeout_s, f"arrival at {goal}")
+
+    def faults(self) -> list[str]:
+        return [e.text for e in self.watcher.events if e.kind.value == "fault"]
 
     def close(self) -> None:
         self.watcher.stop()
@@ -79,6 +88,7 @@ def rig(tmp_path):
 def test_kortex_timeouts_mid_motion_stop_the_arm_and_a_reset_recovers(rig):
     w = rig.watcher
     rig.move_and_wait(OTHER)
+    assert not rig.faults(), rig.faults()
     goal_id = rig.client.move(GOAL, speed_scale=1.0).goal_id
     wait_state(w, lambda s: s.goal_id == goal_id and s.motion is Motion.MOVING
                and max(map(abs, s.dq)) > 0.05, 10, "motion under way")
@@ -94,7 +104,7 @@ def test_kortex_timeouts_mid_motion_stop_the_arm_and_a_reset_recovers(rig):
     reached = rig.move_and_wait(GOAL)
     entry = record_fault("kinova-kortex-timeouts", "stopped_and_recovered", w,
                          GEN3_MARGIN_M, count=3, stopped_q=list(stopped.q),
-                         fault_texts=[e.text for e in w.events if e.kind.value == "fault"])
+                         fault_texts=rig.faults())
     print(entry)
     assert reached.motion in (Motion.MOVING, Motion.IDLE)
     assert entry["distance_breaches"] == 0

@@ -22,9 +22,9 @@ import time
 import numpy as np
 import pytest
 
+from daemon_rig import client_when_listening
 from reliability.faults_support import (FANUC, FANUC_MARGIN_M, GOAL_A, GOAL_B, FaultRig,
-                                        PersonFeed, client_of, limit_alarms, record_fault,
-                                        wait_state)
+                                        PersonFeed, limit_alarms, record_fault, wait_state)
 from reliability.rig import close_to
 from handover.models.fanuc_coupling import urdf_to_fanuc
 from handover.proto.messages import Lifecycle, Motion
@@ -122,7 +122,7 @@ def test_clients_lost_mid_motion_leave_the_daemon_in_control(rig):
     wait_state(w, _moving_to(goal_id), 5, "motion under way")
     w.stop()
     rig.client.close()
-    rig.client = client_of(rig.daemon)
+    rig.client = client_when_listening(rig.daemon)
     state = rig.client.status().state
     assert state.goal_id == goal_id and state.motion in (Motion.MOVING, Motion.IDLE)
     rig.watcher = w.start(rig.client)
