@@ -88,18 +88,24 @@ def _encode(obj, as_json: bool) -> bytes:
 
 @st.composite
 def _byte_mutations(draw, valid: bytes) -> tuple[str, bytes]:
-    """Truncated, extended, bit-flipped or random bytes, and which."""
+    """Truncated, extended, bit-flipped or random bytes, and which.
+
+    Positions are drawn as fractions of the length: the valid bytes carry a fresh
+    timestamp whose text length varies, and hypothesis must draw the same way on replay.
+    """
+    def at(fraction: float, n: int) -> int:
+        return min(int(fraction * n), n - 1)
+
     kinds = ["truncated", "trailing", "bitflip", "garbage"]
     kind = draw(st.sampled_from(kinds if len(valid) > 1 else kinds[1:]))
     if kind == "truncated":
-        return kind, valid[:draw(st.integers(1, len(valid) - 1))]
+        return kind, valid[:1 + at(draw(st.floats(0.0, 1.0)), len(valid) - 1)]
     if kind == "trailing":
         return kind, valid + draw(st.binary(min_size=1, max_size=16))
     if kind == "bitflip":
         data = bytearray(valid)
         for _ in range(draw(st.integers(1, 4))):
-            i = draw(st.integers(0, len(data) - 1))
-            data[i] ^= 1 << draw(st.integers(0, 7))
+            data[at(draw(st.floats(0.0, 1.0)), len(data))] ^= 1 << draw(st.integers(0, 7))
         return kind, bytes(data)
     return kind, draw(st.binary(max_size=2048))
 

@@ -4,8 +4,8 @@ Hypothesis takes the shipped files (deploy/config/*.toml, tests/scenarios/*.toml
 breaks one line (a value of another type or out of range, an unknown key, a syntax
 error) and loads the result. Loading either succeeds (the new value happens to be
 allowed) or raises ``ConfigError`` whose text starts with ``file:line`` and that names
-the broken key on the broken line, or, for a cross-field check, names the broken key
-or value in its message. Nothing else may escape.
+the broken key on the broken line or, for a cross-field check, another field on exactly
+the line where that field is written. Nothing else may escape.
 """
 
 from __future__ import annotations
@@ -29,12 +29,6 @@ PROFILES = sorted(CONFIG_DIR.glob("*.toml"))
 _KEY_LINE = re.compile(r"^(?P<indent>\s*)(?P<key>[A-Za-z0-9_]+)\s*=")
 _TABLE = re.compile(r"^\s*\[\[?\s*(?P<name>[A-Za-z0-9_.]+)\s*\]\]?")
 _WORD = st.text(alphabet=string.ascii_letters + string.digits + " _-.", max_size=10)
-# KortexConfig checks its ranges itself and load_profile passes that ConfigError on
-# without the file and line (it adds them only to msgspec's errors); see
-# test_kortex_range_errors_name_the_line. These [kortex] keys are left out here.
-_KORTEX_SELF_CHECKED = {"deadman_timeout_s", "rate_hz", "call_timeout_ms",
-                        "joint_speed_limit_rad_s", "joint_accel_limit_rad_s2",
-                        "gripper_stroke_m"}
 
 
 def _toml(value) -> str:
@@ -94,16 +88,20 @@ def _broken(draw, text: str, skip_keys=None) -> tuple[str, int, str, str]:
     return "\n".join(lines) + "\n", number, key, what
 
 
-def _check_refusal(err: ConfigError, path: str, number: int, key: str, what: str) -> None:
+def _check_refusal(err: ConfigError, text_of_file: str, path: str, number: int, key: str,
+                   what: str) -> None:
+    """The refusal points at a real place: the broken key on its line, or (a cross-field
+    check) another field, on exactly the line where that field is written."""
     text = str(err)
     if what == "syntax":
         assert text.startswith(path) and f"line {number}" in text, text
         return
-    assert text.startswith(f"{path}:{err.line}:"), text
-    named_here = err.line == number and err.field is not None and \
-        re.sub(r"\[\d+\]", "", err.field).split(".")[-1] == key
-    cross_field = key in text or (what.strip('"') and what.strip('"') in text)
-    assert named_here or cross_field, (number, key, what, text)
+    assert err.field is not None and text.startswith(f"{path}:{err.line}:"), text
+    named = re.sub(r"\[\d+\]", "", err.field).split(".")[-1]
+    if err.line == number and named == key:
+        return
+    line = text_of_file.splitlines()[err.line - 1]
+    assert re.match(rf"\s*{re.escape(named)}\s*=", line) or named in line, (number, key, text)
 
 
 @pytest.mark.parametrize("profile", PROFILES, ids=lambda p: p.stem)
@@ -114,7 +112,7 @@ def test_broken_profiles_name_the_field_and_line(profile, tmp_path):
     tried = refused = 0
 
     @fuzz_settings(ci_examples=150, full_examples=2000)
-    @given(broken=_broken(text, {"kortex": _KORTEX_SELF_CHECKED}))
+    @given(broken=_broken(text))
     def one(broken) -> None:
         nonlocal tried, refused
         tried += 1
@@ -124,7 +122,7 @@ def test_broken_profiles_name_the_field_and_line(profile, tmp_path):
             load_profile(path)
         except ConfigError as err:
             refused += 1
-            _check_refusal(err, str(path), number, key, what)
+            _check_refusal(err, new, str(path), number, key, what)
 
     one()
     assert refused > 0
@@ -138,7 +136,7 @@ def test_broken_scenarios_name_the_field_and_line(scenario):
     parse_scenario(text, path="s.toml")
     tried = refused = 0
 
-    @fuzz_settings(ci_examples=60, full_examples=800)
+    @fuzz_settings(ci_examples=30, full_examples=300)   # per file; there are dozens
     @given(broken=_broken(text))
     def one(broken) -> None:
         nonlocal tried, refused
@@ -148,7 +146,7 @@ def test_broken_scenarios_name_the_field_and_line(scenario):
             parse_scenario(new, path="s.toml")
         except ConfigError as err:
             refused += 1
-            _check_refusal(err, "s.toml", number, key, what)
+            _check_refusal(err, new, "s.toml", number, key, what)
 
     one()
     assert refused > 0
