@@ -196,10 +196,10 @@ def _goal_latency(workdir: Path, goals: int, progress: TextIO | None) -> dict:
     if progress:
         print(f"goal-to-first-command latency: daemon + emulator, {goals} goals",
               file=progress, flush=True)
-    # coast over a late command instead of alarming: on a loaded machine one late answer
-    # would end the phase; every underflow is counted and reported
-    emulator, host, port, report_path = _start_emulator(phase, "--underflow", "coast",
-                                                        "--coast-cycles", "25")
+    # the deepest command buffer a controller allows ($PKT_STACK 10, 80 ms): a loaded
+    # machine's late answer does not end the phase; the arrival times measured do not
+    # depend on it, and every underflow is still counted and reported
+    emulator, host, port, report_path = _start_emulator(phase, "--buffer-cycles", "10")
     try:
         out = measure((host, port), phase, goals, progress)
     finally:

@@ -68,8 +68,7 @@ def test_the_first_command_toward_the_goal_is_found_not_holds_or_moves_away(rela
 @pytest.mark.integration
 @pytest.mark.timeout(120)
 def test_a_short_run_times_every_goal_through_zenoh(tmp_path):
-    emulator, host, port, report = _start_emulator(tmp_path, "--underflow", "coast",
-                                                   "--coast-cycles", "25")
+    emulator, host, port, report = _start_emulator(tmp_path, "--buffer-cycles", "10")
     try:
         out = measure((host, port), tmp_path, goals=4)
     finally:
