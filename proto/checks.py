@@ -87,9 +87,9 @@ def check_fresh(t_origin: float, t_sent: float, *, received: float, now: float,
     nothing in common, so the two clocks are never compared. The age is the message's
     age when it was sent, ``t_sent - t_origin`` (both on the sender's clock), plus the
     time since it was ``received`` (both on the receiver's clock). The time on the wire
-    in between (one Zenoh hop) is invisible to both clocks and not counted. ``t_origin`` after ``t_sent`` (a capture that happened
-    after its own sending) is refused as from the future. The origin time on the
-    receiver's clock is ``now - age``.
+    in between (one Zenoh hop) is invisible to both clocks and not counted.
+    ``t_origin`` after ``t_sent`` (a capture that happened after its own sending) is
+    refused as from the future. The origin time on the receiver's clock is ``now - age``.
     """
     for name, value in ((field, t_origin), ("t_sent", t_sent)):
         if not math.isfinite(value):
