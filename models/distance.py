@@ -433,7 +433,9 @@ def closest_pairs(data: RobotData, human: HumanCapsules, out: ClosestPairs) -> i
     order = np.array(_more_pairs(scene, [_closest_pass(data, scene)], out.k), dtype=np.intp)
     c = len(order)
     hk, rk = np.divmod(order, scene.n_robot)
-    P = data.capsule_segments[rk]
+    # only the robot capsules in these pairs (usually two or three) are placed
+    placed = {i: data.capsule_segment(i) for i in set(rk.tolist())}
+    P = np.array([placed[i] for i in rk.tolist()])
     Q = human.segments[hk]
     u = P[:, 1] - P[:, 0]
     v = Q[:, 1] - Q[:, 0]
