@@ -80,14 +80,17 @@ class SafetyConfig(_Section):
     (their limb is covered by an inflated sphere; a frame missing head or torso is refused).
     ``contact_speed_scale``: the speed scale a contact goal (one with ``contact_parts``,
     a delivery to the hand) is capped at.
-    Defaults are the lab's (Stream_Motion_Controller: margin 0.05 m, k1 0.1, k2 0.001).
+    Defaults are the closed-loop suite's (docs/control.md): k1 2.0 s, k2 0.6 s^2, eta
+    0.5 m^2/s, 3 constraints (at most 8: each adds a QP row every 8 ms tick). The lab's
+    (Stream_Motion_Controller: k1 0.1, k2 0.001) give the jerk almost no gain in phi', so
+    the constraint is infeasible exactly when the arm must brake (control/jssa.py).
     """
 
     margin_m: NonNegative = 0.05
-    k1: NonNegative = 0.1
-    k2: NonNegative = 0.001
-    eta: NonNegative = 0.1
-    max_constraints: Annotated[int, msgspec.Meta(ge=1, le=16)] = 2
+    k1: NonNegative = 2.0
+    k2: NonNegative = 0.6
+    eta: NonNegative = 0.5
+    max_constraints: Annotated[int, msgspec.Meta(ge=1, le=8)] = 3
     slack_weight: Positive = 1e4
     human_min_confidence: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.3
     contact_speed_scale: Fraction = 0.3
