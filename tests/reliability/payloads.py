@@ -47,7 +47,7 @@ _NOT_AN_ARRAY = st.one_of(st.text(max_size=8), st.none(), st.booleans(), _WIRE_I
                                                        max_size=2))
 _KINECT = list(LAYOUTS["kinect_v2"])
 _NON_FINITE = st.sampled_from([math.nan, math.inf, -math.inf])
-_NEGATIVE = st.floats(max_value=0.0).filter(lambda x: x < 0.0)   # never -0.0
+_NEGATIVE = st.floats(max_value=-1e-9)     # strictly negative: never -0.0 or a denormal
 
 
 @dataclass(frozen=True)
