@@ -26,7 +26,6 @@ the derived inputs and one log per process.
 
 from __future__ import annotations
 
-import bisect
 import contextlib
 import ctypes
 import json
@@ -52,11 +51,9 @@ __all__ = ["DemoOptions", "DemoResult", "run_demo", "ROBOTS", "default_scenario"
 
 _PR_SET_PDEATHSIG = 1
 _STATUS_EVERY_S = 0.25
-# The phases in which the person's hand is meant to be on the object the gripper holds
-# (taking it, handing it back): the robot model has no capsule for the object, so the hand
-# then necessarily meets the gripper's capsule, closer than the margin. Distances are
-# reported for the whole run; a margin breach is one outside these phases.
-CONTACT_PHASES = frozenset({"wait_take", "release", "receive", "grasp_back"})
+# A sample of the state stream holds until the next one, at most this long (a gap in the
+# samples is not counted as time below the margin or in contact mode).
+_SAMPLE_HOLD_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -259,7 +256,8 @@ class Watch:
         keys, task_keys = RobotKeys(robot_name), task.TaskKeys(robot_name)
         self.t0 = t0
         self.lock = threading.Lock()
-        self.distances: list[tuple[float, float]] = []     # (t, d) with a human in view
+        # (t, min distance, body distance, contact, tool-to-hand distance) with a human in view
+        self.distances: list[tuple[float, float, float, bool, float | None]] = []
         self.last_state = None
         self.states = 0
         self.phases: list = []
@@ -287,7 +285,9 @@ class Watch:
         self.last_state = state
         self.states += 1
         if state.min_distance is not None and state.lifecycle.value == "active":
-            self.distances.append((state.t, state.min_distance))
+            body = state.min_distance if state.body_distance is None else state.body_distance
+            self.distances.append((state.t, state.min_distance, body, state.contact,
+                                   state.contact_distance))
 
     def close(self) -> None:
         """Undeclare the subscribers (once; the data stays for the summary)."""
@@ -313,7 +313,7 @@ class Watch:
 
     def d_min(self) -> float | None:
         with self.lock:
-            return min((d for _, d in self.distances), default=None)
+            return min((d for _, d, *_ in self.distances), default=None)
 
 
 # ----------------------------------------------------------------------------- the run
@@ -552,9 +552,10 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
                "elapsed_s": round(elapsed_s, 2), "margin_m": margin, "exit_codes": codes}
     if watch is None:
         summary.update(min_distance_m=None, time_below_margin_s=0.0,
-                       contact_phases=sorted(CONTACT_PHASES),
                        min_distance_outside_contact_m=None,
-                       time_below_margin_outside_contact_s=0.0, margin_breached=False,
+                       time_below_margin_outside_contact_s=0.0, min_body_distance_m=None,
+                       contact_time_s=0.0, closest_tool_to_hand_m=None,
+                       margin_breached=False,
                        phases_completed=[], adaptation=None, loop=None,
                        robot_alarms=_robot_alarms(run), events={})
         return summary
@@ -564,14 +565,19 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
         solves = [a.solve_ms for a in watch.adaptations]
         state = watch.last_state
         events = list(watch.events)
-    outside = [(t, d) for t, d in distances if _phase_at(changes, t) not in CONTACT_PHASES]
+    full = [(t, d) for t, d, *_ in distances]
+    outside = [(t, d) for t, d, _, contact, _ in distances if not contact]
+    body = [(t, b) for t, _, b, _, _ in distances]
+    tool_to_hand = [c for *_, contact, c in distances if contact and c is not None]
     summary.update(
-        min_distance_m=min((d for _, d in distances), default=None),
-        time_below_margin_s=round(_time_below(distances, margin), 4),
-        contact_phases=sorted(CONTACT_PHASES),
+        min_distance_m=min((d for _, d in full), default=None),
+        time_below_margin_s=round(_time_below(full, margin), 4),
         min_distance_outside_contact_m=min((d for _, d in outside), default=None),
         time_below_margin_outside_contact_s=round(_time_below(outside, margin), 4),
-        margin_breached=any(d < margin for _, d in outside),
+        min_body_distance_m=min((b for _, b in body), default=None),
+        contact_time_s=round(_contact_time(distances), 4),
+        closest_tool_to_hand_m=min(tool_to_hand, default=None),
+        margin_breached=_margin_breached(distances, margin),
         phases_completed=_completed_phases([phase for _, phase in changes]),
         adaptation=_solve_stats(solves, watch.adaptations),
         loop=_loop_stats(state, watch.states),
@@ -596,20 +602,28 @@ def _person_events(run: _Run) -> list[dict]:
     return events
 
 
-def _phase_at(changes: list[tuple[float, str]], t: float) -> str:
-    """The planner's phase at monotonic time ``t`` (same clock: one machine)."""
-    i = bisect.bisect_right([tc for tc, _ in changes], t)
-    return changes[i - 1][1] if i else "idle"
-
-
 def _time_below(distances: list[tuple[float, float]], margin: float) -> float:
     """Seconds the distance was below the margin: each sample holds until the next one
-    (at most 0.1 s, so a gap in the samples is not counted as time below)."""
+    (at most ``_SAMPLE_HOLD_S``, so a gap in the samples is not counted as time below)."""
     total = 0.0
     for (t, d), (t_next, _) in zip(distances, distances[1:]):
         if d < margin:
-            total += min(t_next - t, 0.1)
+            total += min(t_next - t, _SAMPLE_HOLD_S)
     return total
+
+
+def _contact_time(distances: list[tuple]) -> float:
+    """Seconds the rt loop was in contact mode (the tool allowed to the receiving hand)."""
+    return sum(min(t_next - t, _SAMPLE_HOLD_S)
+               for (t, _, _, contact, _), (t_next, *_) in zip(distances, distances[1:])
+               if contact)
+
+
+def _margin_breached(distances: list[tuple], margin: float) -> bool:
+    """The margin was broken: the full distance outside contact mode, or, at any time, a
+    pair other than the tool and the contact parts (contact mode exempts only those)."""
+    return any((not contact and d < margin) or body < margin
+               for _, d, body, contact, _ in distances)
 
 
 def _completed_phases(phases: list[str]) -> list[str]:

@@ -165,6 +165,7 @@ class FanucPipeline(Pipeline):
         self.limits = command_limits(client, self.model)
         self._brake = BrakingProfile(self.limits, self.dt)
         self._box = JerkBox(self.limits, self.dt)
+        self.contact.braking(self.limits)
         self._tick = FanucTick(self.model, jpc=self._planner(1.0), params=self.jssa_params,
                                dt=self.dt, limits=self.limits)
         self._tick_in = TickInput(self.nq, self.human.state)
@@ -233,8 +234,8 @@ class FanucPipeline(Pipeline):
             self._seqs[k] = pending[k]
         self._n_commands = n
         if exempt is not None and self._monitored is not None:
-            self.contact.measure(self.q, self._monitored.segments, self._monitored.radii,
-                                 exempt, self.outputs)
+            self.contact.measure(self.q, self.dq, self.ddq, self._monitored.segments,
+                                 self._monitored.radii, exempt, self.outputs)
         else:
             if not tracked:           # FanucTick measured the distance when it ran
                 self._monitor_distance(inputs)

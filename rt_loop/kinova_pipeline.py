@@ -258,7 +258,8 @@ class KinovaPipeline(Pipeline):
         out.active_constraints = rep.active_constraints
         state = self.human.state
         if self._exempt is not None and len(state) == len(self._exempt):
-            self.contact.measure(rep.q, state.segments, state.radii, self._exempt, out)
+            self.contact.measure(rep.q, rep.dq_measured, rep.u, state.segments, state.radii,
+                                 self._exempt, out)
         else:
             self.contact.outside(out)
         out.at_rest = bool(np.max(np.abs(rep.dq_measured)) < _REST_SPEED

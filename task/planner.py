@@ -346,7 +346,8 @@ class Planner:
             return
         position, result = found
         self._goal_hand = smoothed
-        self._publish_goal(tuple(float(x) for x in result.q_adapted))
+        self._publish_goal(tuple(float(x) for x in result.q_adapted),
+                           contact_parts=self._contact_parts())
         self._publish_adaptation(goal, position, result)
 
     def _clear_delivery(self, goal, human, q0):
@@ -379,10 +380,17 @@ class Planner:
                                f"at {best[0].round(3).tolist()}")
         return best
 
-    def _publish_goal(self, q) -> None:
+    def _contact_parts(self) -> tuple[str, str]:
+        """The parts the tool must come to at a delivery or a receive: the receiving hand
+        and its forearm (the daemon's contact mode keeps every other link off them)."""
+        side = self.config.lighting.hand
+        return (f"hand_{side}", f"forearm_{side}")
+
+    def _publish_goal(self, q, contact_parts: tuple[str, ...] = ()) -> None:
         self._goal_id += 1
         goal = JointGoal(goal_id=self._goal_id, t_sent=time.monotonic(), q=tuple(float(x) for x in q),
-                         speed_scale=self.config.speed_scale, source="planner")
+                         speed_scale=self.config.speed_scale, source="planner",
+                         contact_parts=contact_parts)
         self._goal_pub.put(codec.GOAL.encode(goal))
 
     def _publish_adaptation(self, goal, position, result) -> None:
