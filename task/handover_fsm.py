@@ -74,7 +74,8 @@ class Observation:
 
     t: float                                # monotonic seconds
     hand: np.ndarray | None = None          # the person's delivery hand, base frame (m)
-    palm_raised: bool = False               # the request gesture is visible in this frame
+    palm_raised: bool | None = False        # the request gesture is visible in this frame;
+                                            # None: not known (keypoints missing, no frame)
     robot_settled: bool = False             # the daemon reports the planner's *newest* goal
                                             # reached and the arm at rest
     tool_point: np.ndarray | None = None    # where the held object is (gripper TCP), base frame
@@ -133,6 +134,8 @@ class HandoverConfig:
     release_s: float = 0.6             # gripper opening time
     take_radius_m: float = 0.08        # the hand this close to the tool = taking it
     take_hold_s: float = 0.3           # ... for this long
+    take_approach_m: float = 0.02      # ... having come this much closer since the robot arrived
+    gesture_gap_s: float = 0.4         # a gesture survives this long without a detection
     take_timeout_s: float = 20.0       # nobody takes it: bring the tool back
     return_timeout_s: float | None = None   # wait for the hand-back for ever by default
 
@@ -146,7 +149,10 @@ class HandoverConfig:
 class _Timers:
     entered: float = 0.0
     palm_since: float | None = None
+    palm_seen: float = 0.0             # last time the gesture was positively seen
+    palm_down_seen: bool = False       # the gesture was seen *not* held since entering
     near_since: float | None = None
+    take_d0: float | None = None       # hand-to-tool distance when the robot arrived
 
 
 @dataclass
@@ -237,7 +243,7 @@ class HandoverStateMachine:
         return []
 
     def _in_wait_take(self, obs: Observation) -> list[Action]:
-        if self._hand_near_tool_for(obs, self.config.take_hold_s):
+        if self._took(obs):
             return self._go(obs.t, Phase.RELEASE, "hand at the tool", [Gripper(False, "release to the hand")])
         if self._elapsed(obs) > self.config.take_timeout_s:
             self._cycle_failed = "nobody took the tool"
@@ -258,7 +264,10 @@ class HandoverStateMachine:
         return self._go(obs.t, Phase.WAIT_RETURN, "waiting for the tool to come back", [])
 
     def _in_wait_return(self, obs: Observation) -> list[Action]:
-        if self._take_request(obs, allow_rpc=True) is not None:
+        # A hand still out after the take is not a hand-back: the person must first bring
+        # the tool in (the gesture seen down once), then offer it.
+        offered = self._timers.palm_down_seen and self._take_request(obs) is not None
+        if offered or self._take_rpc():
             return self._go(obs.t, Phase.RECEIVE, "hand-back offered",
                             [Gripper(False, "open to receive"), FollowHand("receive from the hand")])
         timeout = self.config.return_timeout_s
@@ -324,6 +333,12 @@ class HandoverStateMachine:
         return self._go(t, Phase.RETURN_TOOL, reason,
                         [MoveToJoints(self.config.objects[name], f"return '{name}' to its place")])
 
+    def _take_rpc(self) -> bool:
+        if self._requested is None:
+            return False
+        self._requested = None
+        return True
+
     def _take_request(self, obs: Observation, allow_rpc: bool = True) -> str | None:
         if allow_rpc and self._requested is not None:
             name, self._requested = self._requested, None
@@ -334,20 +349,38 @@ class HandoverStateMachine:
             return self.object_name or self.config.default_object
         return None
 
-    def _hand_near_tool_for(self, obs: Observation, hold_s: float) -> bool:
+    def _took(self, obs: Observation) -> bool:
+        """The person took the tool: the hand at the tool for ``take_hold_s``, having come
+        to it after the robot arrived (a tool delivered right into an open hand counts once
+        the hand closes in by ``take_approach_m``; the robot's own approach never does)."""
         t0 = self._timers.near_since
-        return t0 is not None and obs.t - t0 >= hold_s
+        return t0 is not None and obs.t - t0 >= self.config.take_hold_s
+
+    def _hand_tool_distance(self, obs: Observation) -> float | None:
+        if obs.hand is None or obs.tool_point is None:
+            return None
+        return float(np.linalg.norm(np.asarray(obs.hand) - np.asarray(obs.tool_point)))
 
     def _update_timers(self, obs: Observation) -> None:
         timers = self._timers
-        if obs.palm_raised and obs.hand is not None:
+        cfg = self.config
+        if obs.palm_raised is None:
+            # unknown (a dropout): the gesture survives a short gap
+            if timers.palm_since is not None and obs.t - timers.palm_seen > cfg.gesture_gap_s:
+                timers.palm_since = None
+        elif obs.palm_raised:
+            timers.palm_seen = obs.t
             if timers.palm_since is None:
                 timers.palm_since = obs.t
         else:
             timers.palm_since = None
-        near = (obs.hand is not None and obs.tool_point is not None
-                and float(np.linalg.norm(np.asarray(obs.hand) - np.asarray(obs.tool_point)))
-                <= self.config.take_radius_m)
+            timers.palm_down_seen = True
+        d = self._hand_tool_distance(obs)
+        if self.phase is Phase.WAIT_TAKE and timers.take_d0 is None and d is not None:
+            timers.take_d0 = d
+        d0 = timers.take_d0
+        came = d0 is not None and d is not None and (d0 > cfg.take_radius_m or d0 - d >= cfg.take_approach_m)
+        near = d is not None and d <= cfg.take_radius_m and came
         if near:
             if timers.near_since is None:
                 timers.near_since = obs.t
@@ -362,4 +395,6 @@ class HandoverStateMachine:
         self.phase = target
         self._timers.entered = t
         self._timers.near_since = None
+        self._timers.take_d0 = None
+        self._timers.palm_down_seen = False
         return actions

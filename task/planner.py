@@ -83,6 +83,17 @@ def palm_raised(frame: SkeletonFrame, side: str = "right", above_m: float = 0.05
     return wrist is not None and shoulder is not None and wrist[2] > shoulder[2] + above_m
 
 
+def _gesture(frame: SkeletonFrame, side: str, phase: Phase) -> bool | None:
+    """The request gesture in this frame: True, False, or None when the wrist or shoulder
+    is not detected (a dropout must not restart the hold time). While waiting for the tool
+    to come back, a hand held out counts as the offer."""
+    wrist = frame.position(wrist_name(frame.layout, side))
+    shoulder = frame.position(_name(_SHOULDER, frame.layout, side))
+    if wrist is None or shoulder is None:
+        return None
+    return palm_raised(frame, side) or (phase is Phase.WAIT_RETURN and hand_offered(frame, side))
+
+
 def hand_offered(frame: SkeletonFrame, side: str = "right", reach_m: float = 0.35) -> bool:
     """A hand held out (handing something back): the wrist far in front of the shoulder."""
     wrist = frame.position(wrist_name(frame.layout, side))
@@ -130,6 +141,7 @@ class Planner:
         self._hands: deque[np.ndarray] = deque(maxlen=config.hand_window)
         self._goal_id = int(time.time() * 1000) % 1_000_000_000
         self._following = False
+        self._awaiting_goal = False
         self._goal_hand: np.ndarray | None = None
         self._seq = {"phase": 0, "adaptation": 0}
         self._history_seen = 0
@@ -301,13 +313,15 @@ class Planner:
         hand = hand_end(frame, side) if frame is not None else None
         if hand is not None:
             self._hands.append(hand)
-        settled = (state is not None and state.goal_id == self._goal_id and state.goal_reached)
+        # "settled" only ever refers to the planner's newest goal: after a FollowHand, the
+        # arm resting at the object is not at the delivery pose yet
+        settled = (not self._awaiting_goal and state is not None
+                   and state.goal_id == self._goal_id and state.goal_reached)
         tool = None
         if state is not None:
             self._data.update(np.asarray(state.q))
             tool = self._data.frame_position(self.robot.ee_frame).copy()
-        raised = frame is not None and (palm_raised(frame, side) or (
-            self.fsm.phase is Phase.WAIT_RETURN and hand_offered(frame, side)))
+        raised = None if frame is None else _gesture(frame, side, self.fsm.phase)
         return Observation(t=now, hand=hand, palm_raised=raised, robot_settled=settled,
                            tool_point=tool,
                            protective_stop=state is not None and state.motion.value == "protective_stop")
@@ -321,6 +335,7 @@ class Planner:
             case FollowHand():
                 self._following = True
                 self._goal_hand = None
+                self._awaiting_goal = True
             case Gripper(close=close):
                 self._gripper(close)
             case StopRobot():
@@ -388,6 +403,7 @@ class Planner:
 
     def _publish_goal(self, q, contact_parts: tuple[str, ...] = ()) -> None:
         self._goal_id += 1
+        self._awaiting_goal = False
         goal = JointGoal(goal_id=self._goal_id, t_sent=time.monotonic(), q=tuple(float(x) for x in q),
                          speed_scale=self.config.speed_scale, source="planner",
                          contact_parts=contact_parts)

@@ -20,6 +20,7 @@ import numpy as np
 
 from conftest import free_port, zenoh_peer
 from handover.clients import Connection, HandoverClient
+from handover.errors import CommunicationError
 from handover.models.human import LAYOUTS
 from handover.proto import codec
 from handover.proto.keys import RobotKeys
@@ -53,7 +54,24 @@ def stand_in_profile(tmp_path: Path, robot_id: str, host: str, port: int,
         # mlockall of the whole interpreter takes longer than the FANUC controller's
         # command buffer on a small VM; a test run needs no locked memory
         r"^lock_memory = true": "lock_memory = false",
+        # at normal priority and unpinned: on 2 cores, rt loops at SCHED_FIFO 80 pinned to
+        # one CPU (the deployment) starve the stand-ins and the test runner beside them
+        r"^priority = \d+": "priority = 0",
+        r"^cpu = \d+": "# cpu: not pinned in tests",
         **(extra or {})})
+
+
+def connect_when_listening(daemon: "DaemonProcess", make, timeout_s: float = 25.0):
+    """``make()`` once it stops failing to connect; the error if the daemon died or its
+    endpoint stayed closed for ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            return make()
+        except CommunicationError:
+            if daemon.proc.poll() is not None or time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
 
 
 class DaemonProcess:
@@ -69,9 +87,13 @@ class DaemonProcess:
              str(profile), "--allow-non-rt", "--ready-timeout", "20"],
             stdout=self._log, stderr=subprocess.STDOUT)
 
-    def client(self, timeout_s: float = 2.0) -> HandoverClient:
-        return HandoverClient(self.robot, Connection(connect=(self.endpoint,)),
-                              timeout_s=timeout_s)
+    def client(self, timeout_s: float = 2.0, connection: Connection | None = None,
+               wait_s: float = 25.0) -> HandoverClient:
+        """A client, as soon as the daemon's endpoint accepts it (clients connect in Zenoh
+        client mode, which fails at once while nobody listens yet)."""
+        connection = connection or Connection(connect=(self.endpoint,))
+        return connect_when_listening(
+            self, lambda: HandoverClient(self.robot, connection, timeout_s=timeout_s), wait_s)
 
     def wait_ready(self, client: HandoverClient, timeout_s: float = 25.0) -> None:
         deadline = time.monotonic() + timeout_s

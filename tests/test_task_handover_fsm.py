@@ -59,13 +59,15 @@ def test_full_cycle_grab_deliver_take_hand_back_return_home():
     actions = run_until(m, c, Phase.DELIVER, robot_settled=True)
     assert any(isinstance(a, FollowHand) for a in actions) and m.holding
     run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    m.step(c.obs(robot_settled=True, tool_point=HAND + 0.1))   # the tool is presented
     # the hand closes on the tool and stays: a take
     actions = run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=HAND + 0.02)
     assert Gripper(False, "release to the hand") in actions
     actions = run_until(m, c, Phase.RETREAT, robot_settled=True)
     assert not m.holding and MoveToJoints(HOME, "retreat home") in actions
     run_until(m, c, Phase.WAIT_RETURN, robot_settled=True)
-    # the person offers the tool back
+    # the person brings the tool in, uses it, then offers it back
+    m.step(c.obs(palm_raised=False, robot_settled=True))
     actions = run_until(m, c, Phase.RECEIVE, palm_raised=True, robot_settled=True)
     assert any(isinstance(a, FollowHand) for a in actions)
     run_until(m, c, Phase.GRASP_BACK, robot_settled=True)
@@ -155,3 +157,39 @@ def test_bad_requests_are_refused_with_reasons():
         m.request()
     with pytest.raises(ValueError, match="default_object 'saw'"):
         HandoverConfig(home=HOME, objects={"drill": DRILL}, default_object="saw")
+
+
+def test_the_robots_own_approach_is_not_a_take():
+    m, c = machine(take_timeout_s=3.0), Clock()
+    m.request()
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    # the tool arrives right at the open hand, and the hand does not move: no take
+    for _ in range(25):
+        m.step(c.obs(robot_settled=True, tool_point=HAND + 0.02))
+    assert m.phase is Phase.WAIT_TAKE
+    # the hand closes in on it by a few centimetres: now it is taken
+    run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=HAND - 0.005)
+
+
+def test_a_request_survives_short_dropouts_but_not_a_lowered_hand():
+    m, c = machine(intention_hold_s=0.5), Clock()
+    for raised in (True, None, True, None, True, True):   # None: keypoints not detected
+        m.step(c.obs(palm_raised=raised))
+    assert m.phase is Phase.REACH_OBJECT
+    m2, c2 = machine(intention_hold_s=0.5), Clock()
+    for raised in (True, True, False, True, True):
+        m2.step(c2.obs(palm_raised=raised))
+    assert m2.phase is Phase.IDLE
+
+
+def test_a_hand_still_out_after_the_take_is_not_a_hand_back():
+    m, c = machine(), Clock()
+    m.request()
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    m.step(c.obs(robot_settled=True, tool_point=HAND + 0.1))
+    run_until(m, c, Phase.WAIT_RETURN, robot_settled=True, tool_point=HAND)
+    for _ in range(30):                       # the arm stays out with the tool in it
+        m.step(c.obs(palm_raised=True, robot_settled=True))
+    assert m.phase is Phase.WAIT_RETURN
+    m.step(c.obs(palm_raised=False, robot_settled=True))
+    run_until(m, c, Phase.RECEIVE, palm_raised=True, robot_settled=True)

@@ -184,7 +184,8 @@ def test_a_full_cycle_driven_by_the_person(bus):
     assert planner.last_adaptation is not None
     adaptation = planner.last_adaptation
     assert adaptation.position_error_m < 1e-3 and adaptation.d_adapted >= adaptation.d_nominal - 1e-9
-    # the robot's tool is at the delivery point; the person's hand closes on it
+    # the robot's tool is at the delivery point; a moment later the hand closes on it
+    time.sleep(0.3)
     daemon_q = daemon.q.copy()
     planner._data.update(daemon_q)
     tool = planner._data.frame_position(planner.robot.ee_frame)
@@ -193,7 +194,9 @@ def test_a_full_cycle_driven_by_the_person(bus):
     assert daemon.gripper[:3] == [False, True, False]     # open, grasp, release to the hand
     status = client.task_status()
     assert status.phase == "wait_return" and not status.holding
-    person.arm = _ARM_OUT                          # hands the tool back
+    person.arm = _ARM_DOWN                         # brings the tool in and uses it ...
+    time.sleep(0.5)
+    person.arm = _ARM_OUT                          # ... then hands it back
     _wait_phase(planner, "idle", timeout_s=20.0)
     assert planner.fsm.completed_cycles == 1
     assert daemon.gripper == [False, True, False, False, True, False]

@@ -10,14 +10,12 @@ input (a valid goal is still reached, no alarm, no fault).
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 
-from daemon_support import DaemonProcess, HumanPublisher, stand_in_profile, wait_for
+from daemon_support import (DaemonProcess, HumanPublisher, connect_when_listening,
+                            stand_in_profile, wait_for)
 from fanuc_support import EmulatorProcess
 from handover.bench.reliability import full_run
-from handover.clients import HandoverClient
-from handover.errors import CommunicationError
 from handover.proto import codec
 from handover.proto.messages import Counters, EventKind, Motion
 from handover.proto.rpc import Reply
@@ -45,20 +43,6 @@ def fanuc_profile(tmp_path: Path, emulator: EmulatorProcess,
                   extra: dict[str, str] | None = None) -> tuple[Path, str]:
     """The shipped FANUC profile pointed at ``emulator`` and a free Zenoh port."""
     return stand_in_profile(tmp_path, PROFILE_ID, *emulator.address, extra)
-
-
-def connect_when_listening(daemon: DaemonProcess, make: Callable[[], HandoverClient],
-                           timeout_s: float = 25.0) -> HandoverClient:
-    """``make()`` a client once the daemon's endpoint accepts it (clients connect in
-    Zenoh client mode, which fails at once while nobody listens yet)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return make()
-        except CommunicationError:
-            if daemon.proc.poll() is not None or time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
 
 
 class FanucRig:
