@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 DEMO_ARGS ?=
 
-.PHONY: demo test install system-deps bench reliability clean
+.PHONY: demo test install system-deps bench reliability soak clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -37,8 +37,13 @@ test: install system-deps
 bench: install
 	for b in distance control stream kinova loop adapt; do $(BIN)/handover bench $$b --json; done
 
+# the full reliability suite (scenarios, faults, bad input, hosts, security) with the
+# large counts; writes reliability.json and fails unless the bar is met
 reliability: install system-deps
-	$(BIN)/python -m handover.bench.reliability
+	$(BIN)/python -m handover.bench.reliability --output reliability.json
+
+soak: install
+	$(BIN)/handover bench soak --minutes 30 --json
 
 clean:
-	rm -rf $(VENV) build *.egg-info handover-demo
+	rm -rf $(VENV) build *.egg-info handover-demo reliability.json
