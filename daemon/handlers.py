@@ -55,7 +55,7 @@ class Handlers:
         self._ack_timeout_s = command_ack_timeout_s
         self._command_lock = asyncio.Lock()
         self._next_goal_id = 1
-        self._contact_goal: tuple[int, frozenset[str]] = (-1, frozenset())
+        self._contact_parts: frozenset[str] = frozenset()   # of the latest accepted goal
         self._last_rejection_event: dict[str, float] = {}
         self.recent_errors: list[str] = []
 
@@ -129,7 +129,7 @@ class Handlers:
         if goal_id is None:
             goal_id = self._next_goal_id
             self._next_goal_id += 1
-        self._contact_goal = (goal_id, contact_parts)
+        self._contact_parts = contact_parts
         self.link.write_goal(goal_id, q, speed_scale, time.monotonic(),
                              contact=bool(contact_parts))
         return goal_id
@@ -218,10 +218,8 @@ class Handlers:
             self.link.counters.human_frames_rejected += 1
             self._reject("human", f"human frame refused: {exc}", exc.code)
             return
-        goal_id, parts = self._contact_goal
         self.link.write_human(now - age, capsules.segments, capsules.radii,
-                              contact=[name in parts for name in capsules.names],
-                              contact_goal_id=goal_id)
+                              contact=[name in self._contact_parts for name in capsules.names])
 
     # ---------------------------------------------------------------- helpers
     def _reject(self, source: str, text: str, code: ErrorCode) -> None:

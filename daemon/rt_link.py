@@ -79,10 +79,10 @@ class RtLink:
             self.bridge.goal.end_write()
 
     def write_human(self, t_capture: float, segments: np.ndarray, radii: np.ndarray, *,
-                    contact=None, contact_goal_id: int = -1) -> None:
+                    contact=None) -> None:
         """Human capsules for the rt loop; ``contact[i]`` marks capsule i as a contact part
-        of goal ``contact_goal_id`` (the rt loop exempts it only while it tracks that goal
-        and the goal carries the contact flag)."""
+        of the latest goal (the rt loop exempts it only while the goal it tracks carries
+        the contact flag)."""
         n = len(radii)
         if n > self.bridge.max_human_capsules:
             raise ValueError(f"{n} human capsules, the bridge holds "
@@ -94,7 +94,6 @@ class RtLink:
             rec["segments"][:n] = segments
             rec["radii"][:n] = radii
             rec["contact"][:n] = False if contact is None else contact
-            rec["contact_goal_id"] = contact_goal_id
         finally:
             self.bridge.human.end_write()
 

@@ -40,7 +40,7 @@ __all__ = ["Bridge", "SeqlockSlot", "EventRing", "Event", "Lifecycle", "Motion",
 
 _MAGIC = 0x48414E444F564552  # "HANDOVER"
 _LAYOUT_VERSION = 3  # 2: command ``arg`` (the gripper verb), state ``gripper``
-# 3: contact mode: goal ``contact``, human ``contact_goal_id`` / ``contact``, state
+# 3: contact mode: goal ``contact``, human ``contact`` (per capsule), state
 #    ``contact`` / ``contact_distance`` / ``body_distance``
 _HEADER = struct.Struct("<QIIII4x")  # magic, version, nq, max_human_capsules, ring capacity
 TEXT_BYTES = 96
@@ -104,7 +104,7 @@ def human_dtype(max_capsules: int) -> np.dtype:
     return np.dtype([("t_capture_mono", "<f8"), ("n", "<i8"),
                      ("segments", "<f8", (max_capsules, 2, 3)),
                      ("radii", "<f8", (max_capsules,)),
-                     ("contact_goal_id", "<i8"), ("contact", "?", (max_capsules,))],
+                     ("contact", "?", (max_capsules,))],
                     align=True)
 
 

@@ -49,11 +49,13 @@ class TickInputs:
     ``gripper_close`` says which way (True: close, False: open).
 
     Contact mode: ``goal_contact`` is the tracked goal's contact flag,
-    ``human_contact[:human_n]`` marks the capsules that are contact parts of goal
-    ``human_contact_goal_id``; ``contact`` (decided by the supervisor every tick) is True
-    while the tracked goal is that goal, carries the flag and some capsule is marked: the
-    marked capsules are then kept clear of every robot capsule but the tool by the
-    distance monitor (a protective stop), not by the safety filter.
+    ``human_contact[:human_n]`` marks the capsules that are contact parts of the daemon's
+    latest goal; ``contact`` (decided by the supervisor every tick) is True while the
+    tracked goal carries the flag and some capsule is marked: the marked capsules are
+    then kept clear of every robot capsule but the tool by the distance monitor (a
+    protective stop), not by the safety filter. A goal whose contact parts differ from
+    the previous goal's is not sent by the planner (always the receiving hand and
+    forearm); if one were, the marks would follow with the next frame.
     """
 
     def __init__(self, nq: int, max_human_capsules: int) -> None:
@@ -70,7 +72,6 @@ class TickInputs:
         self.human_new = False
         self.human_t_capture = float("-inf")
         self.human_contact = np.zeros(max_human_capsules, dtype=bool)
-        self.human_contact_goal_id = -1
         self.contact = False
         self.gripper_close = False
         self.gripper_new = False

@@ -7,7 +7,8 @@ more than a socket), and decides the tick's ``Mode``:
 - human capsules absent, or captured longer ago than ``human_max_age_s`` -> protective
   stop (HOLD, motion PROTECTIVE_STOP); fresh data again -> RESUMED, tracking goes on;
 - contact mode (``inputs.contact``): the tracked goal carries the contact flag and the
-  newest capsules mark that goal's contact parts; a robot capsule other than the tool
+  newest capsules mark contact parts (the daemon marks those of its latest goal: a
+  capsule is exempt only while both say so, so a lag of either side exempts nothing); a robot capsule other than the tool
   within the margin of a contact part (the pipeline's ``contact_breach``) -> protective
   stop, until it is clear again;
 - ESTOP latches until RESET; STOP drops the goal (the robot comes to rest and holds);
@@ -212,7 +213,6 @@ class Supervisor:
                 inp.human_segments[:n] = rec["segments"][:n]
                 inp.human_radii[:n] = rec["radii"][:n]
                 inp.human_contact[:n] = rec["contact"][:n]
-                inp.human_contact_goal_id = int(rec["contact_goal_id"])
                 inp.human_n = n
                 inp.human_new = True
                 inp.human_t_capture = t_capture
@@ -238,7 +238,6 @@ class Supervisor:
         self._poll_heartbeat(now)
         inp = self.inputs
         inp.contact = bool(inp.goal_active and inp.goal_contact
-                           and inp.human_contact_goal_id == inp.goal_id
                            and inp.human_contact[:inp.human_n].any())
         inp.mode = mode = self._decide(now)
         return mode

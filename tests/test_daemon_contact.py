@@ -30,7 +30,7 @@ def _human_slot(bridge):
     bridge.human.read()
     v = bridge.human.value
     n = int(v["n"])
-    return v["contact"][:n].copy(), int(v["contact_goal_id"])
+    return v["contact"][:n].copy()
 
 
 def test_an_unknown_contact_part_is_refused_naming_it(rig):
@@ -66,19 +66,16 @@ def test_human_capsules_are_marked_with_the_contact_parts_of_the_latest_goal(rig
     handlers, bridge, _, _ = rig
     _rt_state(bridge)
     handlers.handle_human(codec.HUMAN.encode(_frame()))
-    marks, goal_id = _human_slot(bridge)
-    assert not marks.any() and goal_id == -1            # no goal yet: nothing exempt
-    reply = _contact_move(handlers, RECEIVING)
+    assert not _human_slot(bridge).any()                # no goal yet: nothing exempt
+    _contact_move(handlers, RECEIVING)
     handlers.handle_human(codec.HUMAN.encode(_frame()))
-    marks, goal_id = _human_slot(bridge)
-    assert goal_id == reply.goal_id
+    marks = _human_slot(bridge)
     # the capsules are built in PART_NAMES order from a full skeleton
     assert [p for p, m in zip(PART_NAMES, marks) if m] == sorted(RECEIVING, key=PART_NAMES.index)
     # a published goal without contact parts clears the marks on the next frame
     handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=77, t_sent=time.monotonic(), q=Q)))
     handlers.handle_human(codec.HUMAN.encode(_frame()))
-    marks, goal_id = _human_slot(bridge)
-    assert goal_id == 77 and not marks.any()
+    assert not _human_slot(bridge).any()
 
 
 def test_a_published_goal_with_an_unknown_part_is_rejected_and_reported(rig):

@@ -13,17 +13,16 @@ from __future__ import annotations
 import os
 import time
 
-import msgspec
 import numpy as np
 import pytest
 
 from handover.models import load_robot
 from handover.rt_loop.bridge import Bridge, EventKind, Motion
-from handover.rt_loop.clock import MonotonicClock
 from handover.rt_loop.fanuc_pipeline import FanucPipeline
-from handover.rt_loop.loop import RtLoop
+from handover.rt_loop.loop import LoopEnd, RtLoop
 
 from rt_helpers import emulator  # noqa: F401 - a fixture
+from test_rt_pipelines import make_loop, shut_down
 
 pytestmark = pytest.mark.integration
 
@@ -85,8 +84,7 @@ class Daemon:
     def beat(self) -> None:
         self.bridge.daemon_heartbeat.write(t_mono=time.monotonic(), pid=os.getpid())
         self.bridge.human.write(t_capture_mono=time.monotonic(), n=3, segments=self.segments,
-                                radii=self.radii, contact=self.contact,
-                                contact_goal_id=self.goal_id)
+                                radii=self.radii, contact=self.contact)
 
     def goal(self, q, *, contact: bool) -> int:
         """A goal; with ``contact`` the hand and forearm are its contact parts."""
@@ -113,17 +111,12 @@ def run(loop: RtLoop, daemon: Daemon, ticks: int, done=lambda s: False) -> list[
     return states
 
 
-def shut_down(loop: RtLoop, daemon: Daemon) -> None:
+def stop(loop: RtLoop, daemon: Daemon) -> None:
     """End the session the daemon's way (robot at rest, last data), so that no status
     goes unanswered while the test checks what it recorded."""
-    loop.request_shutdown("test done")
-    for _ in range(5000):
-        daemon.beat()
-        end = loop.tick()
-        if end is not None:
-            loop.end_session(end)
-            return
-    raise AssertionError("the loop did not bring the robot to rest")
+    end = shut_down(loop, daemon, 5000)
+    assert end == LoopEnd.SHUTDOWN
+    loop.end_session(end)
 
 
 @pytest.fixture
@@ -132,10 +125,7 @@ def rig(emulator):  # noqa: F811 - the fixture imported above
     profile = emulator.profile()
     model = load_robot(profile.robot.id)
     pipeline = FanucPipeline.from_profile(profile, model)
-    bridge = Bridge.create(None, model.nq)
-    rt = msgspec.structs.replace(profile.rt, policy="ignore", priority=0, lock_memory=False)
-    loop = RtLoop(pipeline, bridge, rt, MonotonicClock(), q_lower=model.q_lower,
-                  q_upper=model.q_upper)
+    bridge, loop = make_loop(profile, pipeline, model, model.nq)
     pipeline.activate()
     loop.start()
     try:
@@ -156,7 +146,7 @@ def test_a_contact_goal_reaches_the_hand_and_settles_there(rig):
     states = run(loop, daemon, 12000, lambda s: s["goal_reached"] == 1)
     assert states[-1]["goal_reached"] == 1 and states[-1]["goal_id"] == gid
     held = run(loop, daemon, 500)                         # half a second at the hand
-    shut_down(loop, daemon)
+    stop(loop, daemon)
     final = held[-1]
     np.testing.assert_allclose(final["q"], GOAL, atol=profile.tracking.goal_tolerance_rad)
     assert np.abs(np.array([s["dq"] for s in held])).max() < 1e-5   # still: no swinging
@@ -176,7 +166,7 @@ def test_the_same_goal_without_contact_parts_is_held_off_by_the_filter(rig):
     daemon = Daemon(bridge, *hand_at_tool_tip(model))
     daemon.goal(GOAL, contact=False)
     states = run(loop, daemon, 12000)
-    shut_down(loop, daemon)
+    stop(loop, daemon)
     final = states[-1]
     assert final["goal_reached"] == 0 and final["contact"] == 0
     assert np.abs(final["q"] - GOAL).max() > profile.tracking.goal_tolerance_rad
@@ -193,16 +183,21 @@ def test_a_link_other_than_the_tool_near_the_contact_hand_is_a_protective_stop(r
     states = run(loop, daemon, 12000,
                  lambda s: s["motion"] == Motion.PROTECTIVE_STOP and np.abs(s["dq"]).max() < 1e-5)
     stopped = states[-1]
+    # the planner refreshes its goal meanwhile: the stop holds (no resume per new goal)
+    daemon.goal(GOAL, contact=True)
+    still = run(loop, daemon, 300)[-1]
     stop_events = bridge.events.drain()
     # the person takes the hand away: the arm resumes and reaches the goal
     daemon.segments[1:3] += [0.0, 0.0, 1.0]
     states = run(loop, daemon, 12000, lambda s: s["goal_reached"] == 1)
-    shut_down(loop, daemon)
+    stop(loop, daemon)
     assert stopped["motion"] == Motion.PROTECTIVE_STOP and stopped["goal_reached"] == 0
     assert stopped["contact"] == 1
     # stopped in time: braking was judged at the rest position (measured 0.047 m)
     assert 0.8 * margin < stopped["body_distance"] < margin and stopped["min_distance"] > 0.0
     stops = [e for e in stop_events if e.kind == EventKind.PROTECTIVE_STOP]
     assert len(stops) == 1 and "'link_" in stops[0].text and "only the tool" in stops[0].text
+    assert still["motion"] == Motion.PROTECTIVE_STOP
+    assert EventKind.RESUMED not in [e.kind for e in stop_events]
     assert states[-1]["goal_reached"] == 1
     assert EventKind.RESUMED in [e.kind for e in bridge.events.drain()]
