@@ -12,13 +12,13 @@ import time
 from collections.abc import Callable
 
 from handover.daemon.goals import GoalChecker, check_contact_parts, contact_speed_scale
+from handover.daemon.human_hold import KeypointHold
 from handover.daemon.profile import RobotProfile
 from handover.daemon.rt_link import RtLink
 from handover.errors import ValidationError
-from handover.models.human import human_from_keypoints
 from handover.proto import codec
 from handover.proto.checks import ProtocolError, check_human_frame
-from handover.proto.messages import Event, EventKind, Lifecycle, Motion
+from handover.proto.messages import Event, EventKind, HumanFrame, Lifecycle, Motion
 from handover.proto.rpc import (CommandReply, ConfigReply, ErrorCode, GripperRequest,
                                 MoveReply, MoveRequest, Reply, StatusReply)
 from handover.rt_loop.bridge import Verb
@@ -57,6 +57,9 @@ class Handlers:
         self._next_goal_id = 1
         self._contact_parts: frozenset[str] = frozenset()   # of the latest accepted goal
         self._last_rejection_event: dict[str, float] = {}
+        safety = profile.safety
+        self.keypoint_hold = KeypointHold(safety.keypoint_hold_s, safety.human_speed_mps,
+                                          safety.human_min_confidence)
         self.recent_errors: list[str] = []
 
     # ---------------------------------------------------------------- RPC
@@ -191,24 +194,27 @@ class Handlers:
         (same host, same clock) ages further. A refused frame is simply not forwarded:
         the rt loop's human data then ages and a protective stop follows, which is the
         safe outcome of bad perception.
+
+        Keypoints missed for a moment are held (``KeypointHold``: last detection, radius
+        grown by the distance a body point can have moved since), so a single dropout no
+        longer covers a whole limb with a sphere of its full length.
         """
         try:
             frame = codec.HUMAN.decode(payload)
             now = time.monotonic()
             age = check_human_frame(frame, now=now, received=_or(received, now),
                                     max_age_s=self.profile.rt.human_max_age_s)
-            rows = [(*p, c) for p, c in zip(frame.keypoints, frame.confidence)]
+            held = self.keypoint_hold.fill(frame.layout, frame.keypoints, frame.confidence,
+                                           frame.t_capture, now - age)
             try:
-                capsules = human_from_keypoints(
-                    frame.layout, rows, missing="inflate",
-                    min_confidence=self.profile.safety.human_min_confidence)
+                capsules = self.keypoint_hold.capsules(held)
             except ValidationError as exc:
                 raise ProtocolError(ErrorCode.OUT_OF_LIMITS, str(exc), field=exc.field,
                                     value=exc.value, allowed=exc.allowed) from None
             if capsules.absent:
                 raise ProtocolError(ErrorCode.OUT_OF_LIMITS,
-                                    f"human frame {frame.seq}: parts {', '.join(capsules.absent)} "
-                                    f"not detected; the robot cannot be kept clear of them",
+                                    self._absent_reason(frame, capsules.absent,
+                                                        held.anything_known),
                                     field="confidence", allowed="every part detected")
             if len(capsules) > self.link.bridge.max_human_capsules:
                 raise ProtocolError(ErrorCode.OUT_OF_LIMITS,
@@ -222,6 +228,21 @@ class Handlers:
                               contact=[name in self._contact_parts for name in capsules.names])
 
     # ---------------------------------------------------------------- helpers
+    def _absent_reason(self, frame: HumanFrame, absent: tuple[str, ...],
+                       anything_known: bool) -> str:
+        """Why a frame lacks parts. A stream's first frames carry confidence 0 for every
+        keypoint (perception sends a keypoint only once its std over ``std_window`` frames
+        is known) and there is nothing to hold yet: said so, as it is expected at start."""
+        hold_s = self.keypoint_hold.hold_s
+        if not anything_known and frame.seq < frame.std_window \
+                and not any(c > 0.0 for c in frame.confidence):
+            return (f"human frame {frame.seq}: no keypoint yet, as at the start of every "
+                    f"perception stream (a keypoint is sent with confidence 0 until its "
+                    f"{frame.std_window}-frame std is known) and none seen in the last "
+                    f"{hold_s:g} s to hold")
+        return (f"human frame {frame.seq}: parts {', '.join(absent)} not detected, nor in "
+                f"the last {hold_s:g} s; the robot cannot be kept clear of them")
+
     def _reject(self, source: str, text: str, code: ErrorCode) -> None:
         self._remember(text)
         now = time.monotonic()

@@ -78,6 +78,11 @@ class SafetyConfig(_Section):
     slack that keeps the QP feasible under the jerk/acceleration bounds.
     ``human_min_confidence``: keypoints at or below this confidence count as not detected
     (their limb is covered by an inflated sphere; a frame missing head or torso is refused).
+    ``keypoint_hold_s``: a keypoint not detected in a frame but detected at most this long
+    before is held at its last position instead (0 turns the hold off), and
+    ``human_speed_mps`` grows every part built from a held keypoint by that speed times
+    its age; 2.0 m/s is ISO 13855's hand/arm approach speed, and the floor is its 1.6 m/s
+    walking speed (daemon/human_hold.py).
     ``contact_speed_scale``: the speed scale a contact goal (one with ``contact_parts``,
     a delivery to the hand) is capped at.
     Defaults are the closed-loop suite's (docs/control.md): k1 2.0 s, k2 0.6 s^2, eta
@@ -93,6 +98,8 @@ class SafetyConfig(_Section):
     max_constraints: Annotated[int, msgspec.Meta(ge=1, le=8)] = 3
     slack_weight: Positive = 1e4
     human_min_confidence: Annotated[float, msgspec.Meta(ge=0.0, lt=1.0)] = 0.3
+    keypoint_hold_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.3
+    human_speed_mps: Annotated[float, msgspec.Meta(ge=1.6, le=10.0)] = 2.0
     contact_speed_scale: Fraction = 0.3
 
 
