@@ -38,7 +38,7 @@ import numpy as np
 from handover.models.human import LAYOUTS, HumanCapsules, default_radii, human_from_keypoints
 # Which keypoints each part's ends are built from. models/human.py keeps these tables
 # private; they are read here, not copied, so the hold follows any change of a layout.
-from handover.models.human import _PARTS, _SOURCES
+from handover.models.human import _HAND_EXTRAPOLATION, _PARTS, _SOURCES
 
 __all__ = ["KeypointHold", "HeldKeypoints", "DEFAULT_HOLD_S", "DEFAULT_HUMAN_SPEED_MPS"]
 
@@ -48,18 +48,25 @@ _HELD_CONFIDENCE = 1.0          # a filled row must pass the gate; its doubt is 
 
 
 class HeldKeypoints:
-    """One frame after the hold: ``rows`` for ``human_from_keypoints`` ((x, y, z, c) per
-    keypoint of ``layout``), ``age_s`` per keypoint (0 detected now, the time since its
-    last detection when ``filled`` from the hold, inf missing)."""
+    """One frame after the hold, per keypoint of ``layout``: ``points`` (K, 3) (NaN where
+    missing), ``confidence`` (K,) (a held keypoint passes the gate: its doubt is in the
+    radius), ``age_s`` (K,) (0 detected now, the time since its last detection when
+    ``filled`` from the hold, inf missing)."""
 
-    __slots__ = ("layout", "rows", "age_s", "filled")
+    __slots__ = ("layout", "points", "confidence", "age_s", "filled")
 
-    def __init__(self, layout: str, rows: list[tuple[float, float, float, float]],
+    def __init__(self, layout: str, points: np.ndarray, confidence: np.ndarray,
                  age_s: np.ndarray, filled: np.ndarray) -> None:
         self.layout = layout
-        self.rows = rows
+        self.points = points
+        self.confidence = confidence
         self.age_s = age_s
         self.filled = filled
+
+    @property
+    def rows(self) -> list[tuple[float, float, float, float]]:
+        """(x, y, z, confidence) per keypoint, as ``human_from_keypoints`` takes them."""
+        return [(*p, c) for p, c in zip(self.points.tolist(), self.confidence.tolist())]
 
     @property
     def anything_known(self) -> bool:
@@ -112,61 +119,70 @@ class KeypointHold:
         age = np.where(age <= self.hold_s, np.maximum(age, 0.0), math.inf)
         age[detected] = 0.0
         filled = ~detected & np.isfinite(age)
-        rows = []
-        for i in range(len(age)):
-            if detected[i]:
-                rows.append((*points[i].tolist(), float(conf[i])))
-            elif filled[i]:
-                rows.append((*self._position[i].tolist(), _HELD_CONFIDENCE))
-            else:
-                rows.append((math.nan, math.nan, math.nan, 0.0))
-        return HeldKeypoints(layout, rows, age, filled)
+        out_points = np.where(detected[:, None], points, np.nan)
+        out_points[filled] = self._position[filled]
+        out_conf = np.where(detected, conf, np.where(filled, _HELD_CONFIDENCE, 0.0))
+        return HeldKeypoints(layout, out_points, out_conf, age, filled)
 
     def capsules(self, held: HeldKeypoints) -> HumanCapsules:
         """The human of ``held`` (missing limbs inflated), each part built from a held
-        keypoint grown by ``speed_mps`` times that keypoint's age."""
-        radii = {part: self._radii[part] + self.speed_mps * age
-                 for part, age in part_ages(held.layout, held.age_s).items() if age > 0.0}
+        keypoint grown by how far its ends can have moved since (``part_growth``)."""
+        radii = {part: self._radii[part] + growth
+                 for part, growth in part_growth(held, self.speed_mps).items() if growth > 0.0}
         return human_from_keypoints(held.layout, held.rows, radii=radii, missing="inflate",
                                     min_confidence=self.min_confidence)
 
 
-def part_ages(layout: str, age_s: np.ndarray) -> dict[str, float]:
-    """For each part, the age of the oldest keypoint its two ends are built from (0 when
-    all are detected now; parts with an end that cannot be built take the known end).
+def part_growth(held: HeldKeypoints, speed_mps: float) -> dict[str, float]:
+    """How far (m) each part's capsule can be from the real part now, from its ends.
 
     An end is built from the first of its sources whose keypoints are all known (detected
-    or held), exactly the rule ``human_from_keypoints`` applies to the same rows."""
-    ends = _ends_by_index(layout)
+    or held), the rule ``human_from_keypoints`` applies to the same rows. An end read from
+    keypoints (or their midpoint) is at most ``speed_mps`` times the oldest one's age off.
+    The extrapolated hand end (layouts without hand keypoints: ``_HAND_EXTRAPOLATION`` past
+    the wrist along elbow -> wrist) also turns with the forearm: moving elbow and wrist by
+    ``shift`` each turns that direction by at most ``4 shift / forearm length`` (a unit
+    vector changes by at most ``2 |a - b| / |a|``), and by at most 2 in any case.
+    A part with an end that cannot be built takes the other (an inflated limb's anchor).
+    """
     out = {}
-    for part, (proximal, distal) in ends.items():
-        oldest = 0.0
-        for sources in (proximal, distal):
-            for indices in sources:
-                ages = age_s[list(indices)]
+    for part, ends in _ends_by_index(held.layout).items():
+        growth = 0.0
+        for sources in ends:
+            for indices, extrapolated in sources:
+                ages = held.age_s[list(indices)]
                 if np.isfinite(ages).all():
-                    oldest = max(oldest, float(ages.max()))
+                    shift = speed_mps * float(ages.max())
+                    if extrapolated and shift > 0.0:
+                        elbow, wrist = held.points[list(indices)]
+                        length = float(np.linalg.norm(wrist - elbow))
+                        turn = 2.0 if length < 1e-6 else min(2.0, 4.0 * shift / length)
+                        shift += _HAND_EXTRAPOLATION * turn
+                    growth = max(growth, shift)
                     break
-        out[part] = oldest
+        out[part] = growth
     return out
 
 
-_ENDS_CACHE: dict[str, dict[str, tuple[tuple[tuple[int, ...], ...], ...]]] = {}
+_Source = tuple[tuple[int, ...], bool]        # keypoint indices it reads, extrapolated?
+_ENDS_CACHE: dict[str, dict[str, tuple[tuple[_Source, ...], tuple[_Source, ...]]]] = {}
 
 
-def _ends_by_index(layout: str) -> dict[str, tuple[tuple[tuple[int, ...], ...], ...]]:
-    """part -> (sources of its proximal end, sources of its distal end), each source the
-    indices of the layout keypoints it reads, in the order they are tried."""
+def _ends_by_index(layout: str) -> dict[str, tuple[tuple[_Source, ...], tuple[_Source, ...]]]:
+    """part -> (sources of its proximal end, sources of its distal end), in the order
+    ``human_from_keypoints`` tries them."""
     cached = _ENDS_CACHE.get(layout)
     if cached is None:
         index = {name: i for i, name in enumerate(LAYOUTS[layout])}
 
-        def keypoints_of(source) -> tuple[int, ...]:
-            names = (source,) if isinstance(source, str) else source[1:]
-            return tuple(index[n] for n in names)
+        def source(spec) -> _Source:
+            if isinstance(spec, str):
+                return (index[spec],), False
+            kind, a, b = spec
+            return (index[a], index[b]), kind == "beyond"
 
         sources = _SOURCES[layout]
-        cached = {part: tuple(tuple(keypoints_of(s) for s in sources[point]) for point in pts)
-                  for part, pts in _PARTS.items()}
+        cached = {part: tuple(tuple(source(s) for s in sources[point]) for point in points)
+                  for part, points in _PARTS.items()}
         _ENDS_CACHE[layout] = cached
     return cached

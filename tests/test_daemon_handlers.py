@@ -261,3 +261,58 @@ def test_state_reports_the_q_of_the_goal_the_rt_loop_tracks_from_either_source(r
         assert handlers.link.read_state().goal_q == pytest.approx(q)
     bridge.state.write(goal_id=12345)         # an id this daemon never accepted
     assert handlers.link.read_state().goal_q is None
+
+
+def _human_slot(bridge):
+    bridge.human.read()
+    n = int(bridge.human.value["n"])
+    return n, bridge.human.value["radii"][:n].copy()
+
+
+def test_the_first_frames_of_a_stream_are_refused_as_warm_up_once_a_second_in_events(rig):
+    handlers, bridge, events, _ = rig
+    n = len(LAYOUTS["kinect_v2"])
+    nan3 = (math.nan,) * 3
+    sender = time.monotonic() + HOURS_AHEAD
+    for seq in range(3):     # as perception sends them: confidence 0 until the std is known
+        handlers.handle_human(codec.HUMAN.encode(_frame(
+            seq=seq, t_capture=sender + seq / 30, t_sent=sender + seq / 30 + 0.01,
+            keypoints=(nan3,) * n, confidence=(0.0,) * n, std=(nan3,) * n)))
+    assert bridge.human.version == 0
+    assert handlers.link.counters.human_frames_rejected == 3
+    assert len(events) == 1 and events[0].kind is EventKind.REJECTED
+    assert all("10-frame std is known" in e for e in handlers.recent_errors[-3:])
+    handlers.handle_human(codec.HUMAN.encode(_frame(seq=3, t_capture=sender + 0.1,
+                                                    t_sent=sender + 0.11)))
+    assert _human_slot(bridge)[0] == 12
+
+
+def test_a_part_missed_for_a_frame_is_held_grown_and_refused_after_hold_s(rig):
+    handlers, bridge, events, _ = rig
+    hold_s = handlers.profile.safety.keypoint_hold_s
+    speed = handlers.profile.safety.human_speed_mps
+    sender = time.monotonic() + HOURS_AHEAD
+    handlers.handle_human(codec.HUMAN.encode(_frame(t_capture=sender, t_sent=sender + 0.01)))
+    n_full, radii_full = _human_slot(bridge)
+    conf = [0.9] * 25
+    conf[LAYOUTS["kinect_v2"].index("Head")] = 0.0
+    for age, accepted in ((1 / 30, True), (hold_s + 0.05, False)):
+        version = bridge.human.version
+        handlers.handle_human(codec.HUMAN.encode(_frame(
+            seq=2, t_capture=sender + age, t_sent=sender + age + 0.01,
+            confidence=tuple(conf))))
+        bridge.human.read()
+        assert (bridge.human.version > version) is accepted
+    # held: the same capsules, the head grown by speed x age
+    handlers.handle_human(codec.HUMAN.encode(_frame(t_capture=sender + 1.0,
+                                                    t_sent=sender + 1.01)))
+    handlers.handle_human(codec.HUMAN.encode(_frame(
+        seq=3, t_capture=sender + 1.0 + 1 / 30, t_sent=sender + 1.01 + 1 / 30,
+        confidence=tuple(conf))))
+    n, radii = _human_slot(bridge)
+    assert n == n_full
+    grown = radii - radii_full
+    assert grown[0] == pytest.approx(speed / 30, rel=0.05)   # capsule 0 is the head
+    assert np.all(grown[1:] == 0.0)
+    assert handlers.link.counters.human_frames_rejected == 1
+    assert "head not detected, nor in the last 0.3 s" in handlers.recent_errors[-1]

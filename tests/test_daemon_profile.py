@@ -75,6 +75,11 @@ def test_a_value_outside_its_bound_is_refused(tmp_path):
         load_profile(_fanuc_with(tmp_path, "margin_m = 0.05", "margin_m = -0.05"))
     with pytest.raises(ConfigError, match="field 'rt.human_max_age_s'"):
         load_profile(_fanuc_with(tmp_path, "human_max_age_s = 0.2", "human_max_age_s = 0.0"))
+    # the hold cannot assume a body slower than ISO 13855's walking speed, nor coast for long
+    with pytest.raises(ConfigError, match="field 'safety.human_speed_mps'.*>= 1.6"):
+        load_profile(_fanuc_with(tmp_path, "human_speed_mps = 2.0", "human_speed_mps = 1.0"))
+    with pytest.raises(ConfigError, match="field 'safety.keypoint_hold_s'.*<= 1.0"):
+        load_profile(_fanuc_with(tmp_path, "keypoint_hold_s = 0.3", "keypoint_hold_s = 2.0"))
 
 
 def test_an_unknown_robot_lists_the_known_ones(tmp_path):
