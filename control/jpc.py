@@ -18,6 +18,10 @@ the same difference and replans.
 Joint position limits are enforced here (ruckig's community edition ignores
 ``max_position``): the nominal jerk is clipped into ``JerkBox``'s viable box, and the
 box is handed on in ``out.jerk_lower``/``out.jerk_upper`` for the safety projection.
+Limits on joint combinations (``linear``: the FANUC J2/J3 interaction limit, see
+``linear_limits.py``) are enforced the same way: when the clipped jerk leaves their viable
+rows it is projected onto box and rows, so even an unfiltered nominal motion (two goals
+inside the limit, joints on differently shaped profiles) never crosses them.
 """
 
 from __future__ import annotations
@@ -31,6 +35,8 @@ from ruckig import (ControlInterface, DurationDiscretization, InputParameter, Ou
 
 from handover.control.integrator import integrate_jerk
 from handover.control.joint_bounds import JerkBox, JointLimits
+from handover.control.linear_limits import LinearJerkRows, LinearLimit
+from handover.control.qp import ProjectionResult, SafetyProjection
 from handover.errors import ConfigError
 
 __all__ = ["JPCResult", "JPCInput", "JPCOutput", "RuckigJPC", "MinNormJPC", "BrakingProfile",
@@ -91,7 +97,7 @@ def _finite_state(inp: JPCInput) -> bool:
 
 
 class _JPCBase:
-    def __init__(self, limits: JointLimits, dt: float) -> None:
+    def __init__(self, limits: JointLimits, dt: float, linear: tuple[LinearLimit, ...] = ()) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ConfigError(f"dt = {dt} must be a finite period > 0 s", field="dt")
         self.limits = limits
@@ -99,6 +105,12 @@ class _JPCBase:
         self.n = limits.n
         self.box = JerkBox(limits, dt)
         self._brake = BrakingProfile(limits, dt)
+        self.rows = LinearJerkRows(limits, linear, dt) if linear else None
+        if self.rows is not None:
+            self._proj = SafetyProjection(self.n, 0, fixed_rows=self.rows.K)
+            self._row_lo = np.zeros(self.rows.h)
+            self._row_hi = np.zeros(self.rows.h)
+            self._none = np.zeros((0, self.n))
 
     def _goal_inside(self, goal: np.ndarray) -> bool:
         return bool(((goal >= self.limits.q_lower) & (goal <= self.limits.q_upper)).all())
@@ -109,7 +121,22 @@ class _JPCBase:
         out.limited = bool((out.jerk < out.jerk_lower).any() or (out.jerk > out.jerk_upper).any())
         if out.limited:
             np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
+        out.limited |= self._onto_rows(inp, out)
+        if out.limited:
             integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
+
+    def _onto_rows(self, inp: JPCInput, out: JPCOutput) -> bool:
+        """Project the (box-clipped) jerk onto box and linear-limit rows; True if it moved."""
+        rows = self.rows
+        if rows is None or not rows.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper,
+                                            self._row_lo, self._row_hi):
+            return False
+        ku = rows.K @ out.jerk
+        if bool((ku <= self._row_hi).all() and (ku >= self._row_lo).all()):
+            return False
+        res = self._proj.solve(out.jerk.copy(), self._none, self._none, 0, out.jerk_lower,
+                               out.jerk_upper, out.jerk, self._row_lo, self._row_hi)
+        return res != ProjectionResult.UNCHANGED
 
     def _fail(self, inp: JPCInput, out: JPCOutput, result: JPCResult) -> JPCResult:
         """Bad input or goal: brake to rest within the bounds (a controlled stop)."""
@@ -117,6 +144,7 @@ class _JPCBase:
             self._brake.step(inp.q, inp.dq, inp.ddq, out.jerk)
             self.box.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper)
             np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
+            self._onto_rows(inp, out)
             integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
         else:
             out.jerk[:] = 0.0
@@ -140,8 +168,9 @@ class RuckigJPC(_JPCBase):
     """
 
     def __init__(self, limits: JointLimits, dt: float = FANUC_CYCLE_S, *,
-                 minimum_duration: float | None = None, discrete: bool = True) -> None:
-        super().__init__(limits, dt)
+                 minimum_duration: float | None = None, discrete: bool = True,
+                 linear: tuple[LinearLimit, ...] = ()) -> None:
+        super().__init__(limits, dt, linear)
         self._otg = Ruckig(self.n, self.dt)
         self._inp = InputParameter(self.n)
         self._out = OutputParameter(self.n)
@@ -304,8 +333,9 @@ class MinNormJPC(_JPCBase):
 
     def __init__(self, limits: JointLimits, dt: float = FANUC_CYCLE_S, *, travel_time: float = 1.0,
                  replan_goal_change: float = math.radians(5.0),
-                 idle_tolerance: float = math.radians(1.0)) -> None:
-        super().__init__(limits, dt)
+                 idle_tolerance: float = math.radians(1.0),
+                 linear: tuple[LinearLimit, ...] = ()) -> None:
+        super().__init__(limits, dt, linear)
         self.steps = int(round(travel_time / self.dt))
         self._P, self._AN = min_norm_sequence_matrix(self.steps, self.dt)
         self.travel_time = self.steps * self.dt

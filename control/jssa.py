@@ -3,7 +3,8 @@
 Per active robot/human capsule pair (phi >= 0):
     phi = d_m^2 - d^2 - k1 d' - k2 d'',   phi' <= -eta  <=>  L u <= S   (safety_index.py)
 then u* = argmin |u - u_ref|_W^2 s.t. every L_i u <= S_i and the viable jerk box
-(``JerkBox``: jerk, acceleration, velocity and position limits) *inside* the QP.
+(``JerkBox``: jerk, acceleration, velocity and position limits) and the viable rows of
+the linear limits (``LinearJerkRows``: the FANUC J2/J3 interaction limit) *inside* the QP.
 Infeasible: slack QP (minimal violation within the box). If that fails, or an input is
 not finite: protective stop (``BrakingProfile``: maximum-deceleration jerk within the bounds).
 
@@ -69,8 +70,10 @@ class JSSAParams:
 class JSSA(SafeSetFilter):
     """Jerk safe-set filter for the FANUC; ``step(inp, out) -> SafetyResult``."""
 
-    def __init__(self, params: JSSAParams, limits: JointLimits, dt: float, weights=None) -> None:
-        super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights)
+    def __init__(self, params: JSSAParams, limits: JointLimits, dt: float, weights=None,
+                 fixed_rows: np.ndarray | None = None) -> None:
+        super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights,
+                         fixed_rows)
         self.params = params
         self._brake = BrakingProfile(limits, dt)
         self._rates: DistanceRates | None = None
@@ -93,7 +96,7 @@ class JSSA(SafeSetFilter):
     def _stop(self, inp: SafetyInput, out: SafetyOutput) -> None:
         if np.isfinite(inp.dq).all() and np.isfinite(inp.ddq).all() and np.isfinite(inp.q).all():
             self._brake.step(inp.q, inp.dq, inp.ddq, out.u)
-            if np.isfinite(inp.lo).all() and np.isfinite(inp.hi).all():
-                np.clip(out.u, inp.lo, inp.hi, out=out.u)
+            if math.isfinite(float(inp.lo.sum() + inp.hi.sum() + inp.row_lo.sum() + inp.row_hi.sum())):
+                self.project_onto_limits(out.u.copy(), inp, out.u)
         else:
             out.u[:] = 0.0

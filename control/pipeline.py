@@ -1,6 +1,7 @@
 """One control tick per robot: tracking + distance + safety filter + state update.
 
-- ``FanucTick``: ``RuckigJPC`` (or ``MinNormJPC``) -> d(q, E) -> ``JSSA`` on the jerk ->
+- ``FanucTick``: ``RuckigJPC`` (or ``MinNormJPC``) -> d(q, E) -> ``JSSA`` on the jerk (with
+  the robot's linear limits, the J2/J3 interaction limit, as fixed rows: on or off) ->
   the state the robot is sent. When JSSA (or the limit box) changed the jerk, the state is
   the exact triple-integrator step with the safe jerk, and the planner reads it next tick
   and replans from it; otherwise it is the planner's own next sample.
@@ -25,6 +26,7 @@ from handover.control.integrator import integrate_accel, integrate_jerk
 from handover.control.jpc import FANUC_CYCLE_S, JPCInput, JPCOutput, JPCResult, RuckigJPC
 from handover.control.joint_bounds import JointLimits
 from handover.control.jssa import JSSA, JSSAParams
+from handover.control.linear_limits import LinearJerkRows, LinearLimit, linear_limits_for
 from handover.control.pd import KINOVA_CYCLE_S, PDInput, PDOutput, PDResult, PDTracker
 from handover.control.relative_kinematics import PairKinematics, RelativeKinematics
 from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult
@@ -94,7 +96,7 @@ class TickOutput:
 
 
 class _Tick:
-    def __init__(self, robot, k_pairs: int, with_jerk: bool) -> None:
+    def __init__(self, robot, k_pairs: int, with_jerk: bool, rows: int = 0) -> None:
         self.robot = robot
         self.n = robot.nq
         self.k_pairs = k_pairs
@@ -102,7 +104,7 @@ class _Tick:
         self.kin = RelativeKinematics(robot, with_jerk=with_jerk)
         self.closest = ClosestPairs(k_pairs)
         self.pairs = PairKinematics(k_pairs, self.n)
-        self.s_in = SafetyInput(self.n, self.pairs)
+        self.s_in = SafetyInput(self.n, self.pairs, rows)
         self.s_out = SafetyOutput(self.n, k_pairs)
 
     def _distance(self, inp: TickInput, ddq: np.ndarray) -> float:
@@ -116,23 +118,23 @@ class _Tick:
         return self.closest.min_distance
 
     def _filter(self, safety_filter, inp: TickInput, ddq, u_ref, lo, hi, out: TickOutput) -> None:
-        """Run the safety filter on u_ref inside [lo, hi] (or pass u_ref when disabled)."""
+        """Run the safety filter on u_ref inside [lo, hi] and the fixed rows (``s_in.row_lo``/
+        ``row_hi``, filled by the caller); disabled: only the box and the rows."""
+        si = self.s_in
+        si.u_ref[:] = u_ref
+        si.q[:] = inp.q
+        si.dq[:] = inp.dq
+        si.ddq[:] = ddq
+        si.lo[:] = lo
+        si.hi[:] = hi
         if self.safety:
-            si = self.s_in
-            si.u_ref[:] = u_ref
-            si.q[:] = inp.q
-            si.dq[:] = inp.dq
-            si.ddq[:] = ddq
-            si.lo[:] = lo
-            si.hi[:] = hi
             out.safety = safety_filter.step(si, self.s_out)
-            out.u[:] = self.s_out.u
         else:
-            out.safety = SafetyResult.INACTIVE
+            out.safety = safety_filter.within_limits(si, self.s_out)
             self.s_out.phi[:] = -np.inf
             self.s_out.active = 0
             self.s_out.max_slack = 0.0
-            out.u[:] = u_ref
+        out.u[:] = self.s_out.u
 
     @staticmethod
     def _bad_state(out: TickOutput) -> SafetyResult:
@@ -151,16 +153,23 @@ class _Tick:
 
 
 class FanucTick(_Tick):
-    """JPC + distance + JSSA at 8 ms; ``safety=False`` runs the same tick unfiltered."""
+    """JPC + distance + JSSA at 8 ms; ``safety=False`` runs the same tick unfiltered (the
+    box and the linear limits still hold). ``linear``: limits on joint combinations
+    (default: the robot's own, ``linear_limits_for``); a ``jpc`` built without them is
+    kept inside them by the projection here."""
 
     def __init__(self, robot, *, jpc=None, params: JSSAParams | None = None, safety: bool = True,
-                 dt: float = FANUC_CYCLE_S, limits: JointLimits | None = None) -> None:
+                 dt: float = FANUC_CYCLE_S, limits: JointLimits | None = None,
+                 linear: tuple[LinearLimit, ...] | None = None) -> None:
         params = params or JSSAParams()
-        super().__init__(robot, params.candidates, with_jerk=True)
+        linear = linear_limits_for(robot) if linear is None else tuple(linear)
+        super().__init__(robot, params.candidates, with_jerk=True, rows=len(linear))
         self.dt = dt
         self.limits = limits or JointLimits.from_robot(robot)
-        self.jpc = jpc or RuckigJPC(self.limits, dt)
-        self.jssa = JSSA(params, self.limits, dt)
+        self.linear = linear
+        self.rows = LinearJerkRows(self.limits, linear, dt)
+        self.jpc = jpc or RuckigJPC(self.limits, dt, linear=linear)
+        self.jssa = JSSA(params, self.limits, dt, fixed_rows=self.rows.K)
         self.safety = safety
         self._jin = JPCInput(self.n)
         self._jout = JPCOutput(self.n)
@@ -174,6 +183,8 @@ class FanucTick(_Tick):
         if out.tracking == JPCResult.ERROR_INPUT:
             return self._bad_state(out)
         dist = self._distance(inp, inp.ddq)
+        self.rows.compute(inp.q, inp.dq, inp.ddq, jout.jerk_lower, jout.jerk_upper,
+                          self.s_in.row_lo, self.s_in.row_hi)
         # a refused goal gives a braking jerk: it is filtered like any other nominal jerk
         self._filter(self.jssa, inp, inp.ddq, jout.jerk,
                      jout.jerk_lower, jout.jerk_upper, out)

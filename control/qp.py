@@ -3,7 +3,10 @@ safe-set constraints and the box, as a small dense QP.
 
     u* = argmin (u - u_ref)^T W (u - u_ref)   s.t.  L_i u <= S_i (i < m),  lo <= u <= hi
 
-W = diag(weights). The box is *inside* the problem, never clipped afterwards.
+W = diag(weights). The box is *inside* the problem, never clipped afterwards, and so are
+the fixed rows rlo <= K u <= rhi (``fixed_rows``: limits on joint combinations, e.g. the
+FANUC J2/J3 interaction limit, ``linear_limits.py``), hard in the slack problem too:
+``LinearJerkRows`` keeps them reachable inside the box, so only safe-set rows give way.
 
 Solver: DAQP (dual active-set, dense, C, PyPI ``daqp``). Measured on this problem size
 (6 variables, 3 constraints + box, 2000 random active problems, this 2-core VM):
@@ -59,9 +62,11 @@ class SafetyProjection:
     """Preallocated QP for ``n`` controls and at most ``max_constraints`` constraints."""
 
     def __init__(self, n: int, max_constraints: int, weights=None, slack_weight: float = 1e4,
-                 tolerance: float = 1e-9) -> None:
+                 tolerance: float = 1e-9, fixed_rows: np.ndarray | None = None) -> None:
         self.n = int(n)
         self.max_constraints = int(max_constraints)
+        self.K = np.zeros((0, n)) if fixed_rows is None else np.array(fixed_rows, dtype=float)
+        self.h = h = self.K.shape[0]
         self.weights = np.ones(n) if weights is None else np.array(weights, dtype=float)
         self.slack_weight = float(slack_weight)
         self.tolerance = float(tolerance)
@@ -72,57 +77,89 @@ class SafetyProjection:
         self._hard = {}
         self._soft = {}
         self._models: dict[int, daqp.Model] = {}       # DAQP workspaces of the hard problems
-        for m in range(1, max_constraints + 1):
-            self._hard[m] = (np.zeros(n + m), np.zeros(n + m), np.zeros(n + m, dtype=np.int32))
+        self._A = {}
+        self._no_rows = np.zeros(0)
+        for m in range(0 if h else 1, max_constraints + 1):
+            r = m + h
+            self._hard[m] = (np.zeros(n + r), np.zeros(n + r), np.zeros(n + r, dtype=np.int32))
+            A = np.zeros((r, n))
+            A[m:] = self.K
+            self._A[m] = A
+            # slack problem: variables (u, s (m)); rows: m safe-set rows with their slack,
+            # then the h fixed rows, hard
             hs = np.zeros((n + m, n + m))
             hs[:n, :n] = self._H
             hs[n:, n:] = np.eye(m) * self.slack_weight
-            A = np.zeros((m, n + m))
-            A[:, n:] = -np.eye(m)
-            self._soft[m] = (hs, np.zeros(n + m), A, np.zeros(2 * m + n), np.zeros(2 * m + n),
-                             np.zeros(2 * m + n, dtype=np.int32))
+            As = np.zeros((r, n + m))
+            As[:m, n:] = -np.eye(m)
+            As[m:, :n] = self.K
+            self._soft[m] = (hs, np.zeros(n + m), As, np.zeros(n + m + r), np.zeros(n + m + r),
+                             np.zeros(n + m + r, dtype=np.int32))
 
     def solve(self, u_ref: np.ndarray, L: np.ndarray, S: np.ndarray, m: int,
-              lo: np.ndarray, hi: np.ndarray, u_out: np.ndarray) -> ProjectionResult:
-        """Project ``u_ref`` onto {L[:m] u <= S[:m], lo <= u <= hi} into ``u_out``."""
+              lo: np.ndarray, hi: np.ndarray, u_out: np.ndarray,
+              rlo: np.ndarray | None = None, rhi: np.ndarray | None = None) -> ProjectionResult:
+        """Project ``u_ref`` onto {L[:m] u <= S[:m], lo <= u <= hi, rlo <= K u <= rhi}
+        into ``u_out`` (``rlo``/``rhi``: the fixed rows' bounds, needed when K has rows)."""
         self.last_slack[:] = 0.0
         tol = self.tolerance
         inside_box = bool((u_ref >= lo).all() and (u_ref <= hi).all())
+        if self.h == 0:
+            rlo = rhi = self._no_rows
         if m == 0:
             np.clip(u_ref, lo, hi, out=u_out)          # W diagonal: the box projection
-            return ProjectionResult.UNCHANGED if inside_box else ProjectionResult.PROJECTED
+            if self._rows_hold(u_out, rlo, rhi):       # optimal without the rows: optimal
+                return ProjectionResult.UNCHANGED if inside_box else ProjectionResult.PROJECTED
+        else:
+            Lm = L[:m]
+            Sm = S[:m]
+            if inside_box and self._rows_hold(u_ref, rlo, rhi) \
+                    and bool((Lm @ u_ref <= Sm + tol).all()):
+                u_out[:] = u_ref
+                return ProjectionResult.UNCHANGED
+            if m == 1:
+                u = project_single(u_ref, Lm[0], float(Sm[0]), self.weights)
+                if u is not None and bool((u >= lo).all() and (u <= hi).all()) \
+                        and self._rows_hold(u, rlo, rhi):
+                    u_out[:] = u
+                    return ProjectionResult.PROJECTED
         Lm = L[:m]
         Sm = S[:m]
-        if inside_box and bool((Lm @ u_ref <= Sm + tol).all()):
-            u_out[:] = u_ref
-            return ProjectionResult.UNCHANGED
-        if m == 1:
-            u = project_single(u_ref, Lm[0], float(Sm[0]), self.weights)
-            if u is not None and bool((u >= lo).all() and (u <= hi).all()):
-                u_out[:] = u
-                return ProjectionResult.PROJECTED
-        if self._solve_hard(u_ref, Lm, Sm, m, lo, hi, u_out):
+        if self._solve_hard(u_ref, Lm, Sm, m, lo, hi, u_out, rlo, rhi):
             return ProjectionResult.PROJECTED
-        if self._solve_slack(u_ref, Lm, Sm, m, lo, hi, u_out):
+        if self._solve_slack(u_ref, Lm, Sm, m, lo, hi, u_out, rlo, rhi):
             return ProjectionResult.SLACK
         return ProjectionResult.FAILED
 
-    def _solve_hard(self, u_ref, Lm, Sm, m, lo, hi, u_out) -> bool:
+    def _rows_hold(self, u: np.ndarray, rlo: np.ndarray, rhi: np.ndarray) -> bool:
+        if self.h == 0:
+            return True
+        ku = self.K @ u
+        tol = self.tolerance
+        return bool((ku <= rhi + tol).all() and (ku >= rlo - tol).all())
+
+    def _solve_hard(self, u_ref, Lm, Sm, m, lo, hi, u_out, rlo=None, rhi=None) -> bool:
         n = self.n
+        if self.h == 0:
+            rlo = rhi = self._no_rows
         bu, bl, sense = self._hard[m]
         bu[:n] = hi
         bl[:n] = lo
-        bu[n:] = Sm
-        bl[n:] = -_INF
+        bu[n:n + m] = Sm
+        bl[n:n + m] = -_INF
+        bu[n + m:] = rhi
+        bl[n + m:] = rlo
+        A = self._A[m]
+        A[:m] = Lm
         np.multiply(self.weights, u_ref, out=self._f)
         self._f *= -1.0
         model = self._models.get(m)
         if model is None:                  # set up once per row count, then only updated
             model = self._models[m] = daqp.Model()
-            if model.setup(self._H, self._f, Lm.copy(), bu, bl, sense)[0] < 0:
+            if model.setup(self._H, self._f, A.copy(), bu, bl, sense)[0] < 0:
                 del self._models[m]
                 return False
-        elif model.update(f=self._f, A=Lm, bupper=bu, blower=bl) < 0:
+        elif model.update(f=self._f, A=A, bupper=bu, blower=bl) < 0:
             return False
         x, _, exitflag, _ = model.solve()
         if exitflag != 1 or not np.isfinite(x).all():
@@ -130,19 +167,23 @@ class SafetyProjection:
         np.clip(x, lo, hi, out=u_out)      # only the solver's ~1e-9 tolerance on the box
         return True
 
-    def _solve_slack(self, u_ref, Lm, Sm, m, lo, hi, u_out) -> bool:
+    def _solve_slack(self, u_ref, Lm, Sm, m, lo, hi, u_out, rlo=None, rhi=None) -> bool:
         n = self.n
+        if self.h == 0:
+            rlo = rhi = self._no_rows
         H, f, A, bu, bl, sense = self._soft[m]
         norms = np.linalg.norm(Lm, axis=1)
         norms[norms == 0.0] = 1.0
-        A[:, :n] = Lm / norms[:, None]                 # row i: L_i/|L_i| u - s_i <= S_i/|L_i|
+        A[:m, :n] = Lm / norms[:, None]                # row i: L_i/|L_i| u - s_i <= S_i/|L_i|
         f[:n] = -self.weights * u_ref
         bu[:n] = hi
         bl[:n] = lo
         bu[n:n + m] = _INF                             # s >= 0
         bl[n:n + m] = 0.0
-        bu[n + m:] = Sm / norms
-        bl[n + m:] = -_INF
+        bu[n + m:n + 2 * m] = Sm / norms
+        bl[n + m:n + 2 * m] = -_INF
+        bu[n + 2 * m:] = rhi
+        bl[n + 2 * m:] = rlo
         x, _, exitflag, _ = daqp.solve(H, f, A, bu, bl, sense)
         if exitflag != 1 or not np.isfinite(x).all():
             return False

@@ -1,5 +1,6 @@
 """What SSA and JSSA share: the per-cycle input/output buffers, the result codes, and the
-projection of the nominal control onto the active safe-set constraints and the box.
+projection of the nominal control onto the active safe-set constraints, the box and the
+fixed rows (limits on joint combinations, ``linear_limits.py``: the FANUC J2/J3 limit).
 """
 
 from __future__ import annotations
@@ -27,11 +28,12 @@ class SafetyResult(IntEnum):
 
 
 class SafetyInput:
-    """Nominal control, joint state, the pair kinematics and the viable box (lo, hi)."""
+    """Nominal control, joint state, the pair kinematics, the viable box (lo, hi) and the
+    viable bounds of the fixed rows (row_lo <= K u <= row_hi, ``rows`` of them)."""
 
-    __slots__ = ("u_ref", "q", "dq", "ddq", "pairs", "lo", "hi")
+    __slots__ = ("u_ref", "q", "dq", "ddq", "pairs", "lo", "hi", "row_lo", "row_hi")
 
-    def __init__(self, n: int, pairs: PairKinematics) -> None:
+    def __init__(self, n: int, pairs: PairKinematics, rows: int = 0) -> None:
         self.u_ref = np.zeros(n)
         self.q = np.zeros(n)
         self.dq = np.zeros(n)
@@ -39,6 +41,8 @@ class SafetyInput:
         self.pairs = pairs
         self.lo = np.zeros(n)
         self.hi = np.zeros(n)
+        self.row_lo = np.zeros(rows)
+        self.row_hi = np.zeros(rows)
 
 
 class SafetyOutput:
@@ -60,19 +64,21 @@ class SafeSetFilter:
     A subclass defines ``_index`` (d and phi per pair), ``_rows`` (the constraint rows
     L u <= S, built only when some pair is active; None when a term they need is not
     finite) and ``_stop`` (its protective stop for the control it filters).
+    ``fixed_rows`` (h, n): the rows K of the linear limits, always in the projection.
     """
 
     min_gradient = 0.02   # m/rad: sum |n^T J| below which a pair counts as immovable
 
     def __init__(self, limits: JointLimits, dt: float, max_pairs: int, slack_weight: float,
-                 margin: float, weights=None) -> None:
+                 margin: float, weights=None, fixed_rows: np.ndarray | None = None) -> None:
         n = limits.n
         self.n = n
         self.dt = float(dt)
         self.limits = limits
         self.max_constraints = int(max_pairs)
         self.margin = float(margin)
-        self.qp = SafetyProjection(n, max_pairs, weights=weights, slack_weight=slack_weight)
+        self.qp = SafetyProjection(n, max_pairs, weights=weights, slack_weight=slack_weight,
+                                   fixed_rows=fixed_rows)
         self._L = np.zeros((max_pairs, n))
         self._S = np.zeros(max_pairs)
 
@@ -88,8 +94,7 @@ class SafeSetFilter:
             out.active = 0
             out.max_slack = 0.0
             out.min_distance = np.inf
-            np.clip(inp.u_ref, inp.lo, inp.hi, out=out.u)
-            return SafetyResult.INACTIVE
+            return self.within_limits(inp, out)
         d, phi = self._index(pk, count)
         out.min_distance = float(d.min())
         out.phi[:] = -np.inf
@@ -105,9 +110,8 @@ class SafeSetFilter:
         active = (phi >= 0.0) & movable
         m = int(np.count_nonzero(active))
         out.active = 0
-        if m == 0:                    # nobody near: no rows, no jerk terms, no QP
-            np.clip(inp.u_ref, inp.lo, inp.hi, out=out.u)
-            return SafetyResult.INACTIVE
+        if m == 0:                    # nobody near: no rows, no jerk terms
+            return self.within_limits(inp, out)
         rows = self._rows(pk, count)
         if rows is None:
             self._stop(inp, out)
@@ -121,13 +125,27 @@ class SafeSetFilter:
         out.active = m
         self._L[:m] = L[active]
         self._S[:m] = S[active]
-        res = self.qp.solve(inp.u_ref, self._L, self._S, m, inp.lo, inp.hi, out.u)
+        res = self.qp.solve(inp.u_ref, self._L, self._S, m, inp.lo, inp.hi, out.u,
+                            inp.row_lo, inp.row_hi)
         if res == ProjectionResult.FAILED or not math.isfinite(float(out.u.sum())):
             return self._protective_stop(inp, out)
         if res == ProjectionResult.SLACK:
             out.max_slack = float(self.qp.last_slack[:m].max())
             return SafetyResult.SLACK
         return SafetyResult.PROJECTED
+
+    def within_limits(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
+        """u_ref projected onto the box and the fixed rows only (no pair is active, or the
+        safety filter is off: the limits hold either way)."""
+        self.project_onto_limits(inp.u_ref, inp, out.u)
+        return SafetyResult.INACTIVE
+
+    def project_onto_limits(self, u: np.ndarray, inp: SafetyInput, u_out: np.ndarray) -> None:
+        """The control nearest ``u`` inside the box and the fixed rows (box clip when the
+        projection fails: the rows are then beyond reach this cycle)."""
+        res = self.qp.solve(u, self._L, self._S, 0, inp.lo, inp.hi, u_out, inp.row_lo, inp.row_hi)
+        if res == ProjectionResult.FAILED:
+            np.clip(u, inp.lo, inp.hi, out=u_out)
 
     def _protective_stop(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
         self._stop(inp, out)

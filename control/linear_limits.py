@@ -1,0 +1,173 @@
+"""Limits on a linear combination of joints, enforced as viable rows on the control.
+
+Some robots limit a combination of joint angles that no per-joint box can express: the
+FANUC controller's J3 axis is the forearm angle q3 - q2 (``models/fanuc_coupling.py``),
+and a command with q3 - q2 outside -70..213 deg is refused by the Stream Motion client.
+``LinearLimit(a, lower, upper)`` is such a limit on c = a.q. ``LinearJerkRows`` turns it
+into an interval on a.u for the next jerk u, with the same viability logic as the per-joint
+position side of ``JerkBox``: after one cycle inside the interval, c can still brake to
+rest inside [lower, upper]. The rows go *inside* the safety projection (and into the
+JPC's own projection), never clipped after it.
+
+Braking model of c: jerk -J_c until c'' = -A_c, then -A_c, with J_c = min_i |a_i| j_max_i
+and A_c = min_i |a_i| a_max_i over the joints in the combination: *any one* of them can
+brake c alone. That is what keeps the rows feasible beside the per-joint box in the same
+QP: a joint that its own box holds (acceleration at its bound, braking its own position
+limit) leaves the brake to the others. The summed capability is not enough: a hostile push
+held against the FANUC limit (q3 braking its own -70 deg limit at a_max, u3 <= 0) made
+a J_c of 0.5 (47 + 89) = 68 rad/s^3 unreachable for q2 (47) alone; the QP then had to
+slack the row (tests/test_control_linear_limits.py). Velocity and acceleration of c get
+no bound of their own: the per-joint bounds already imply |c'| <= sum |a_i| v_max_i, and
+the client checks the coupled rates within those (``rt_loop.fanuc_pipeline.command_limits``
+splits J3's budget between q2 and q3).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from handover.control.joint_bounds import JointLimits, peak_displacement
+from handover.errors import ConfigError
+from handover.models.fanuc_coupling import J3_FANUC_RANGE_RAD
+
+__all__ = ["LinearLimit", "LinearJerkRows", "fanuc_j2_j3_limit", "linear_limits_for",
+           "row_matrix"]
+
+_FANUC_ID = "fanuc_lrmate200id7l"
+
+
+@dataclass(frozen=True)
+class LinearLimit:
+    """lower <= a . q <= upper (rad); ``name`` appears in errors and logs."""
+
+    a: np.ndarray
+    lower: float
+    upper: float
+    name: str = "linear limit"
+
+    def __post_init__(self) -> None:
+        a = np.array(self.a, dtype=float).reshape(-1)
+        if not (np.isfinite(a).all() and np.abs(a).sum() > 0):
+            raise ConfigError(f"{self.name}: a = {a.tolist()} must be finite and not all zero",
+                              field="a")
+        if not (math.isfinite(self.lower) and math.isfinite(self.upper) and self.lower < self.upper):
+            raise ConfigError(f"{self.name}: lower = {self.lower} must be below upper = {self.upper}"
+                              " (both finite)", field="lower")
+        a.setflags(write=False)
+        object.__setattr__(self, "a", a)
+        object.__setattr__(self, "lower", float(self.lower))
+        object.__setattr__(self, "upper", float(self.upper))
+
+    def value(self, q: np.ndarray) -> float:
+        return float(self.a @ q)
+
+    def contains(self, q: np.ndarray, tol: float = 1e-9) -> bool:
+        c = self.value(q)
+        return self.lower - tol <= c <= self.upper + tol
+
+
+def fanuc_j2_j3_limit(nq: int = 6) -> LinearLimit:
+    """The FANUC J2/J3 interaction limit: J3_fanuc = q3 - q2 inside the controller's J3 range."""
+    a = np.zeros(nq)
+    a[1], a[2] = -1.0, 1.0
+    lower, upper = J3_FANUC_RANGE_RAD
+    return LinearLimit(a, lower, upper, name="J3_fanuc = q3 - q2")
+
+
+def linear_limits_for(robot) -> tuple[LinearLimit, ...]:
+    """The linear limits a ``RobotModel`` has beyond its per-joint box (FANUC: J2/J3)."""
+    return (fanuc_j2_j3_limit(robot.nq),) if robot.id == _FANUC_ID else ()
+
+
+def row_matrix(linear: Sequence[LinearLimit], n: int) -> np.ndarray:
+    """(len(linear), n) read-only matrix of the rows a . u."""
+    K = np.zeros((len(linear), n))
+    for i, lim in enumerate(linear):
+        if lim.a.shape != (n,):
+            raise ConfigError(f"{lim.name}: a has {lim.a.size} entries, the robot {n} joints",
+                              field="a")
+        K[i] = lim.a
+    K.setflags(write=False)
+    return K
+
+
+class LinearJerkRows:
+    """Viable interval [lo_i, hi_i] of a_i . u (jerk u held one cycle ``dt``) per limit.
+
+    hi is the largest a.u after which c+ + peak_displacement(c'+, c''+, A_c, J_c) <=
+    upper - position_pad (bisection: the peak increases with a.u), the mirror for lo.
+    A state the model cannot save gives hi = -J_c (brake c as the model does). The model
+    is conservative for a large |c''| (it removes c'' at J_c only), so far from a limit its
+    bound can conflict with the other side's; then the nearer limit's bound is kept.
+    """
+
+    def __init__(self, limits: JointLimits, linear: Sequence[LinearLimit], dt: float, *,
+                 position_pad: float = 1e-3) -> None:
+        self.linear = tuple(linear)
+        self.dt = float(dt)
+        self.K = row_matrix(self.linear, limits.n)
+        self.h = len(self.linear)
+        absK = np.abs(self.K)
+        self._Kp = np.maximum(self.K, 0.0)
+        self._Kn = np.minimum(self.K, 0.0)
+        self._range = (absK @ limits.j_max).tolist()                 # largest |a.u| in the box
+        self._J = [float((absK[i] * limits.j_max)[absK[i] > 0].min()) for i in range(self.h)]
+        self._A = [float((absK[i] * limits.a_max)[absK[i] > 0].min()) for i in range(self.h)]
+        self._top = [lim.upper - position_pad for lim in self.linear]
+        self._bottom = [lim.lower + position_pad for lim in self.linear]
+
+    def compute(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, box_lo: np.ndarray,
+                box_hi: np.ndarray, lo_out: np.ndarray, hi_out: np.ndarray) -> bool:
+        """Fill ``lo_out``/``hi_out`` (h,) for the state and the joint box [box_lo, box_hi]
+        of this cycle; True when some row cuts into that box.
+
+        A row is never left disjoint from the box: when the box cannot reach it (a joint
+        held by its own limit), it is moved to the nearest a.u the box reaches (brake c
+        as hard as the joints are free to), so the projection keeps both hard."""
+        binding = False
+        c, v, a = (self.K @ q).tolist(), (self.K @ dq).tolist(), (self.K @ ddq).tolist()
+        Kp, Kn = self._Kp, self._Kn
+        reach_lo = (Kp @ box_lo + Kn @ box_hi).tolist()    # the a.u the box reaches
+        reach_hi = (Kp @ box_hi + Kn @ box_lo).tolist()
+        for i in range(self.h):
+            R, J, A = self._range[i], self._J[i], self._A[i]
+            hi = self._largest_viable(c[i], v[i], a[i], self._top[i], R, J, A)
+            lo = -self._largest_viable(-c[i], -v[i], -a[i], -self._bottom[i], R, J, A)
+            if lo > hi:          # the sides conflict: the nearer limit is the one that counts
+                if self._top[i] - c[i] < c[i] - self._bottom[i]:
+                    lo = -R
+                else:
+                    hi = R
+            hi = max(hi, reach_lo[i])
+            lo = min(lo, reach_hi[i])
+            binding |= hi < reach_hi[i] or lo > reach_lo[i]
+            lo_out[i] = lo
+            hi_out[i] = hi
+        return binding
+
+    def _peak(self, c: float, v: float, a: float, u: float, A: float, J: float) -> float:
+        dt = self.dt
+        a1 = a + u * dt
+        v1 = v + a * dt + u * dt * dt / 2.0
+        c1 = c + v * dt + a * dt * dt / 2.0 + u * dt * dt * dt / 6.0
+        return c1 + peak_displacement(v1, a1, A, J)
+
+    def _largest_viable(self, c: float, v: float, a: float, top: float, R: float, J: float,
+                        A: float) -> float:
+        """Largest a.u in [-J, R] whose peak stays <= top; R when the whole range does."""
+        if self._peak(c, v, a, R, A, J) <= top:
+            return R
+        lo, hi = -J, R
+        if self._peak(c, v, a, lo, A, J) > top:
+            return lo
+        while hi - lo > 1e-6 * R:
+            mid = 0.5 * (lo + hi)
+            if self._peak(c, v, a, mid, A, J) <= top:
+                lo = mid
+            else:
+                hi = mid
+        return lo
