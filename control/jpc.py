@@ -51,7 +51,7 @@ class JPCResult(IntEnum):
     WORKING = 0
     FINISHED = 1
     ERROR_INPUT = -1                 # state or goal not finite / wrong size
-    ERROR_GOAL_OUTSIDE_LIMITS = -2   # goal outside the joint position limits
+    ERROR_GOAL_OUTSIDE_LIMITS = -2   # goal outside the joint position (or linear) limits
     ERROR_PLANNER = -3               # ruckig refused the input
 
 
@@ -111,9 +111,11 @@ class _JPCBase:
             self._row_lo = np.zeros(self.rows.h)
             self._row_hi = np.zeros(self.rows.h)
             self._none = np.zeros((0, self.n))
+            self._none_s = np.zeros(0)
 
     def _goal_inside(self, goal: np.ndarray) -> bool:
-        return bool(((goal >= self.limits.q_lower) & (goal <= self.limits.q_upper)).all())
+        inside = bool(((goal >= self.limits.q_lower) & (goal <= self.limits.q_upper)).all())
+        return inside and (self.rows is None or all(lim.contains(goal) for lim in self.rows.linear))
 
     def _finish(self, inp: JPCInput, out: JPCOutput) -> None:
         """Clip the nominal jerk into the viable box; re-integrate if it changed."""
@@ -134,7 +136,7 @@ class _JPCBase:
         ku = rows.K @ out.jerk
         if bool((ku <= self._row_hi).all() and (ku >= self._row_lo).all()):
             return False
-        res = self._proj.solve(out.jerk.copy(), self._none, self._none, 0, out.jerk_lower,
+        res = self._proj.solve(out.jerk.copy(), self._none, self._none_s, 0, out.jerk_lower,
                                out.jerk_upper, out.jerk, self._row_lo, self._row_hi)
         return res != ProjectionResult.UNCHANGED
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from handover.control.jpc import RuckigJPC
+from handover.control.jpc import JPCInput, JPCOutput, JPCResult, RuckigJPC
 from handover.control.joint_bounds import JerkBox, JointLimits, peak_displacement
 from handover.control.linear_limits import LinearJerkRows, LinearLimit, fanuc_j2_j3_limit
 from handover.control.pipeline import FanucTick
@@ -110,6 +110,36 @@ def test_a_push_held_against_the_limit_never_crosses_it(v2, v3, push):
                       dq + ddq * DT + u * DT ** 2 / 2, ddq + u * DT)
         assert q[2] - q[1] >= LOWER
         assert _LIM.contains(q, dq, ddq, tol=1e-6)
+
+
+def _nominal_motion(linear, q0, goal):
+    jpc, inp, out = RuckigJPC(_LIM, linear=linear), JPCInput(6), JPCOutput(6)
+    inp.q[:] = q0
+    inp.goal[:] = goal
+    coupled, results = [], set()
+    for _ in range(300):
+        results.add(jpc.step(inp, out))
+        inp.set_state(out.q, out.dq, out.ddq)
+        coupled.append(out.q[2] - out.q[1])
+    return np.array(coupled), inp.q, results
+
+
+def test_the_jpc_keeps_a_nominal_motion_between_two_goals_inside_the_limit():
+    """Both goals at q3 - q2 = -1.2 rad; ruckig's time-synchronised profiles differ per
+    joint, so unfiltered q3 - q2 dips to about -1.33 rad on the way. With the row the JPC
+    projects its own jerk and still arrives."""
+    q0 = np.array([0.0, 0.0, -1.2, 0.0, -1.0, 0.0])
+    goal = np.array([0.0, 2.0, 0.8, 0.0, -1.0, 0.0])
+    free, _, _ = _nominal_motion((), q0, goal)
+    assert free.min() < LOWER - 0.05
+    kept, q_end, results = _nominal_motion((fanuc_j2_j3_limit(),), q0, goal)
+    assert kept.min() >= LOWER
+    assert np.abs(q_end - goal).max() < 1e-6 and JPCResult.FINISHED in results
+    outside = goal.copy()
+    outside[2] = outside[1] + LOWER - 0.01
+    _, q_held, results = _nominal_motion((fanuc_j2_j3_limit(),), q0, outside)
+    assert results == {JPCResult.ERROR_GOAL_OUTSIDE_LIMITS}
+    assert q_held[2] - q_held[1] >= LOWER
 
 
 def test_a_linear_limit_refuses_a_bad_definition():
