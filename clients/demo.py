@@ -30,7 +30,6 @@ import contextlib
 import ctypes
 import json
 import math
-import os
 import re
 import selectors
 import signal
