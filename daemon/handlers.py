@@ -205,7 +205,7 @@ class Handlers:
             age = check_human_frame(frame, now=now, received=_or(received, now),
                                     max_age_s=self.profile.rt.human_max_age_s)
             held = self.keypoint_hold.fill(frame.layout, frame.keypoints, frame.confidence,
-                                           frame.t_capture, now - age)
+                                           frame.t_capture, now - age, frame.source)
             try:
                 capsules = self.keypoint_hold.capsules(held)
             except ValidationError as exc:

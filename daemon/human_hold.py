@@ -23,9 +23,10 @@ safety distances (its K = 2000 mm/s; 1600 mm/s is its walking speed), which is a
 Ages are intervals between the capture of this frame and of the keypoint's last detection,
 measured twice: on the sender's clock (``t_capture`` of the same stream) and on ours (the
 restamped capture times, which include the transport's jitter); the larger is used, so
-neither a late delivery nor a slow clock makes a held keypoint look younger. A capture time
-earlier than the previous frame's means a new stream (perception restarted, or another
-host): everything held is forgotten, as it is when the layout changes.
+neither a late delivery nor a slow clock makes a held keypoint look younger. The hold
+belongs to one stream: a frame of another ``source`` or layout, or with a capture time
+earlier than the previous frame's (perception restarted, or another host), starts a new
+one with nothing held.
 """
 
 from __future__ import annotations
@@ -90,9 +91,9 @@ class KeypointHold:
         self._radii = default_radii()
         self.reset()
 
-    def reset(self, layout: str | None = None) -> None:
+    def reset(self, layout: str | None = None, source: str = "") -> None:
         """Forget every detection (a new stream)."""
-        self._layout = layout
+        self._stream = (layout, source)
         self._last_capture = -math.inf
         k = len(LAYOUTS[layout]) if layout is not None else 0
         self._position = np.zeros((k, 3))
@@ -100,13 +101,15 @@ class KeypointHold:
         self._seen_local = np.full(k, -math.inf)
 
     def fill(self, layout: str, keypoints: Sequence[Sequence[float]],
-             confidence: Sequence[float], t_capture: float, t_local: float) -> HeldKeypoints:
+             confidence: Sequence[float], t_capture: float, t_local: float,
+             source: str = "") -> HeldKeypoints:
         """Remember this frame's detections and fill its missing keypoints from the hold.
 
         ``t_capture``: the frame's capture time on the sender's clock; ``t_local``: the
-        same instant on ours. The frame must already be checked (layout known, lengths)."""
-        if layout != self._layout or t_capture < self._last_capture:
-            self.reset(layout)
+        same instant on ours; ``source``: the frame's sender (``HumanFrame.source``). The
+        frame must already be checked (layout known, lengths)."""
+        if (layout, source) != self._stream or t_capture < self._last_capture:
+            self.reset(layout, source)
         self._last_capture = t_capture
         points = np.asarray(keypoints, dtype=float).reshape(-1, 3)
         conf = np.asarray(confidence, dtype=float)

@@ -159,6 +159,9 @@ def test_nothing_is_held_across_streams_or_before_the_first_detection():
     # an earlier capture time: perception restarted (or another host): a new stream
     restarted = hold.fill(layout, blank, none, 5.15, 5.2)
     assert not restarted.anything_known
+    hold.fill(layout, full, conf, 6.0, 6.0, source="camera A")
+    assert hold.fill(layout, blank, none, 6.1, 6.1, source="camera A").filled.all()
+    assert not hold.fill(layout, blank, none, 6.1, 6.1, source="camera B").anything_known
 
 
 def test_a_late_delivery_cannot_make_a_held_keypoint_younger():
