@@ -21,7 +21,7 @@ import numpy as np
 
 from handover.errors import ConfigError
 
-__all__ = ["JointLimits", "JerkBox", "AccelBox", "peak_displacement"]
+__all__ = ["JointLimits", "JerkBox", "AccelBox", "peak_displacement", "peak_after_cycle"]
 
 
 def _ro(values, n: int | None = None) -> np.ndarray:
@@ -109,6 +109,16 @@ def peak_displacement(v: float, a: float, a_max: float, j_max: float) -> float:
         return max(0.0, v * t + a * t * t / 2.0 - j_max * t * t * t / 6.0)
     s1 = v * t1 + a * t1 * t1 / 2.0 - j_max * t1 * t1 * t1 / 6.0
     return max(0.0, s1 + v1 * v1 / (2.0 * a_max))
+
+
+def peak_after_cycle(q: float, v: float, a: float, u: float, dt: float, a_max: float,
+                     j_max: float) -> float:
+    """Highest q reached when jerk u is held one cycle from (q, v, a), then the hardest
+    braking (``peak_displacement``); increasing in u."""
+    a1 = a + u * dt
+    v1 = v + a * dt + u * dt * dt / 2.0
+    q1 = q + v * dt + a * dt * dt / 2.0 + u * dt * dt * dt / 6.0
+    return q1 + peak_displacement(v1, a1, a_max, j_max)
 
 
 class JerkBox:
@@ -203,11 +213,7 @@ class JerkBox:
         return (x - a) / dt
 
     def _peak(self, q: float, v: float, a: float, u: float, A: float, J: float) -> float:
-        dt = self.dt
-        a1 = a + u * dt
-        v1 = v + a * dt + u * dt * dt / 2.0
-        q1 = q + v * dt + a * dt * dt / 2.0 + u * dt * dt * dt / 6.0
-        return q1 + peak_displacement(v1, a1, A, J)
+        return peak_after_cycle(q, v, a, u, self.dt, A, J)
 
     def _largest_viable(self, q, v, a, lo, hi, top, A, J) -> float:
         """Largest u in [lo, hi] with peak(u) <= top (peak is increasing in u); lo if none."""

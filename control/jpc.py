@@ -35,8 +35,7 @@ from ruckig import (ControlInterface, DurationDiscretization, InputParameter, Ou
 
 from handover.control.integrator import integrate_jerk
 from handover.control.joint_bounds import JerkBox, JointLimits
-from handover.control.linear_limits import LinearJerkRows, LinearLimit
-from handover.control.qp import ProjectionResult, SafetyProjection
+from handover.control.linear_limits import LinearLimit, ViableJerkSet
 from handover.errors import ConfigError
 
 __all__ = ["JPCResult", "JPCInput", "JPCOutput", "RuckigJPC", "MinNormJPC", "BrakingProfile",
@@ -105,48 +104,36 @@ class _JPCBase:
         self.n = limits.n
         self.box = JerkBox(limits, dt)
         self._brake = BrakingProfile(limits, dt)
-        self.rows = LinearJerkRows(limits, linear, dt) if linear else None
-        if self.rows is not None:
-            self._proj = SafetyProjection(self.n, 0, fixed_rows=self.rows.K)
-            self._row_lo = np.zeros(self.rows.h)
-            self._row_hi = np.zeros(self.rows.h)
-            self._none = np.zeros((0, self.n))
-            self._none_s = np.zeros(0)
+        self.linear = tuple(linear)
+        self._viable = ViableJerkSet(limits, linear, dt) if linear else None
 
     def _goal_inside(self, goal: np.ndarray) -> bool:
         inside = bool(((goal >= self.limits.q_lower) & (goal <= self.limits.q_upper)).all())
-        return inside and (self.rows is None or all(lim.contains(goal) for lim in self.rows.linear))
+        return inside and all(lim.contains(goal) for lim in self.linear)
 
     def _finish(self, inp: JPCInput, out: JPCOutput) -> None:
         """Clip the nominal jerk into the viable box; re-integrate if it changed."""
         self.box.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper)
-        out.limited = bool((out.jerk < out.jerk_lower).any() or (out.jerk > out.jerk_upper).any())
-        if out.limited:
-            np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
-        out.limited |= self._onto_rows(inp, out)
+        out.limited = self._within(inp, out)
         if out.limited:
             integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
 
-    def _onto_rows(self, inp: JPCInput, out: JPCOutput) -> bool:
-        """Project the (box-clipped) jerk onto box and linear-limit rows; True if it moved."""
-        rows = self.rows
-        if rows is None or not rows.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper,
-                                            self._row_lo, self._row_hi):
-            return False
-        ku = rows.K @ out.jerk
-        if bool((ku <= self._row_hi).all() and (ku >= self._row_lo).all()):
-            return False
-        res = self._proj.solve(out.jerk.copy(), self._none, self._none_s, 0, out.jerk_lower,
-                               out.jerk_upper, out.jerk, self._row_lo, self._row_hi)
-        return res != ProjectionResult.UNCHANGED
+    def _within(self, inp: JPCInput, out: JPCOutput) -> bool:
+        """Move the nominal jerk into the box (and the linear-limit rows); True if it moved."""
+        if self._viable is not None:
+            return self._viable.project_in_box(inp.q, inp.dq, inp.ddq, out.jerk, out.jerk_lower,
+                                               out.jerk_upper)
+        limited = bool((out.jerk < out.jerk_lower).any() or (out.jerk > out.jerk_upper).any())
+        if limited:
+            np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
+        return limited
 
     def _fail(self, inp: JPCInput, out: JPCOutput, result: JPCResult) -> JPCResult:
         """Bad input or goal: brake to rest within the bounds (a controlled stop)."""
         if np.isfinite(inp.q).all() and np.isfinite(inp.dq).all() and np.isfinite(inp.ddq).all():
             self._brake.step(inp.q, inp.dq, inp.ddq, out.jerk)
             self.box.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper)
-            np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
-            self._onto_rows(inp, out)
+            self._within(inp, out)
             integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
         else:
             out.jerk[:] = 0.0
@@ -403,9 +390,12 @@ class BrakingProfile:
     end at v = a = 0 exactly (solved from the zero-order-hold steps); a joint uses them
     as soon as both are inside its jerk and acceleration bounds, otherwise ruckig's jerk.
     Used as the protective stop of the safety filters and for a refused goal.
+    ``linear``: limits on joint combinations (the FANUC J2/J3 limit); each joint's own
+    stop can move such a combination (q2 and q3 stop over different distances), so the
+    jerk is then projected onto the viable box and rows (``ViableJerkSet``).
     """
 
-    def __init__(self, limits: JointLimits, dt: float) -> None:
+    def __init__(self, limits: JointLimits, dt: float, linear: tuple[LinearLimit, ...] = ()) -> None:
         n = limits.n
         self.dt = float(dt)
         self._otg = Ruckig(n, self.dt)
@@ -419,6 +409,7 @@ class BrakingProfile:
         self._inp.target_velocity = np.zeros(n)
         self._inp.target_acceleration = np.zeros(n)
         self._limits = limits
+        self._viable = ViableJerkSet(limits, linear, dt) if linear else None
 
     def step(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, jerk_out: np.ndarray) -> bool:
         """Braking jerk for the next cycle into ``jerk_out``; False if ruckig refused the state."""
@@ -443,6 +434,8 @@ class BrakingProfile:
             np.clip(jerk_out, -lim.j_max, lim.j_max, out=jerk_out)
             ok = True
         self._land(dq, ddq, jerk_out)
+        if self._viable is not None:
+            self._viable.project(q, dq, ddq, jerk_out)
         return ok
 
     def _land(self, dq: np.ndarray, ddq: np.ndarray, jerk_out: np.ndarray) -> None:

@@ -30,12 +30,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from handover.control.joint_bounds import JointLimits, peak_displacement
+from handover.control.joint_bounds import JerkBox, JointLimits, peak_after_cycle
+from handover.control.qp import ProjectionResult, SafetyProjection
 from handover.errors import ConfigError
 from handover.models.fanuc_coupling import J3_FANUC_RANGE_RAD
 
-__all__ = ["LinearLimit", "LinearJerkRows", "fanuc_j2_j3_limit", "linear_limits_for",
-           "row_matrix"]
+__all__ = ["LinearLimit", "LinearJerkRows", "ViableJerkSet", "fanuc_j2_j3_limit",
+           "linear_limits_for", "row_matrix"]
 
 _FANUC_ID = "fanuc_lrmate200id7l"
 
@@ -149,25 +150,52 @@ class LinearJerkRows:
             hi_out[i] = hi
         return binding
 
-    def _peak(self, c: float, v: float, a: float, u: float, A: float, J: float) -> float:
-        dt = self.dt
-        a1 = a + u * dt
-        v1 = v + a * dt + u * dt * dt / 2.0
-        c1 = c + v * dt + a * dt * dt / 2.0 + u * dt * dt * dt / 6.0
-        return c1 + peak_displacement(v1, a1, A, J)
-
     def _largest_viable(self, c: float, v: float, a: float, top: float, R: float, J: float,
                         A: float) -> float:
         """Largest a.u in [-J, R] whose peak stays <= top; R when the whole range does."""
-        if self._peak(c, v, a, R, A, J) <= top:
+        if peak_after_cycle(c, v, a, R, self.dt, A, J) <= top:
             return R
         lo, hi = -J, R
-        if self._peak(c, v, a, lo, A, J) > top:
+        if peak_after_cycle(c, v, a, lo, self.dt, A, J) > top:
             return lo
         while hi - lo > 1e-6 * R:
             mid = 0.5 * (lo + hi)
-            if self._peak(c, v, a, mid, A, J) <= top:
+            if peak_after_cycle(c, v, a, mid, self.dt, A, J) <= top:
                 lo = mid
             else:
                 hi = mid
         return lo
+
+
+class ViableJerkSet:
+    """The viable jerk box and linear-limit rows of a state, and the projection onto both:
+    for a jerk from outside the safety filter (a braking profile, a nominal plan)."""
+
+    def __init__(self, limits: JointLimits, linear: Sequence[LinearLimit], dt: float) -> None:
+        n = limits.n
+        self.box = JerkBox(limits, dt)
+        self.rows = LinearJerkRows(limits, linear, dt)
+        self._qp = SafetyProjection(n, 0, fixed_rows=self.rows.K)
+        self.lo, self.hi = np.zeros(n), np.zeros(n)
+        self.row_lo, self.row_hi = np.zeros(self.rows.h), np.zeros(self.rows.h)
+        self._none_L, self._none_S = np.zeros((0, n)), np.zeros(0)
+
+    def project(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, u: np.ndarray) -> bool:
+        """Move ``u`` (in place) to the nearest jerk inside box and rows; True if it moved."""
+        self.box.compute(q, dq, ddq, self.lo, self.hi)
+        return self.project_in_box(q, dq, ddq, u, self.lo, self.hi)
+
+    def project_in_box(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, u: np.ndarray,
+                       lo: np.ndarray, hi: np.ndarray) -> bool:
+        """The same with the box [lo, hi] of this state already computed."""
+        moved = bool((u < lo).any() or (u > hi).any())
+        if moved:
+            np.clip(u, lo, hi, out=u)
+        if not self.rows.compute(q, dq, ddq, lo, hi, self.row_lo, self.row_hi):
+            return moved
+        ku = self.rows.K @ u
+        if bool((ku <= self.row_hi).all() and (ku >= self.row_lo).all()):
+            return moved
+        res = self._qp.solve(u.copy(), self._none_L, self._none_S, 0, lo, hi, u,
+                             self.row_lo, self.row_hi)
+        return moved or res != ProjectionResult.UNCHANGED

@@ -7,7 +7,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from handover.control.jpc import JPCInput, JPCOutput, JPCResult, RuckigJPC
+from handover.control.integrator import integrate_jerk
+from handover.control.jpc import BrakingProfile, JPCInput, JPCOutput, JPCResult, RuckigJPC
 from handover.control.joint_bounds import JerkBox, JointLimits, peak_displacement
 from handover.control.linear_limits import LinearJerkRows, LinearLimit, fanuc_j2_j3_limit
 from handover.control.pipeline import FanucTick
@@ -140,6 +141,28 @@ def test_the_jpc_keeps_a_nominal_motion_between_two_goals_inside_the_limit():
     _, q_held, results = _nominal_motion((fanuc_j2_j3_limit(),), q0, outside)
     assert results == {JPCResult.ERROR_GOAL_OUTSIDE_LIMITS}
     assert q_held[2] - q_held[1] >= LOWER
+
+
+def _stop(linear):
+    """Both joints up at 4 rad/s with q3 - q2 = -1.0 rad and not changing: each joint's own
+    stop takes q2 (11 rad/s^2) farther than q3 (18 rad/s^2), so q3 - q2 falls."""
+    brake = BrakingProfile(_LIM, DT, linear=linear)
+    q = np.array([0.0, 0.0, -1.0, 0.0, -0.5, 0.0])
+    dq = np.array([0.0, 4.0, 4.0, 0.0, 0.0, 0.0])
+    ddq, u, coupled = np.zeros(6), np.zeros(6), []
+    for _ in range(250):
+        brake.step(q, dq, ddq, u)
+        integrate_jerk(q, dq, ddq, u, DT, q, dq, ddq)
+        coupled.append(q[2] - q[1])
+    return np.array(coupled), dq
+
+
+def test_the_protective_stop_keeps_the_limit_that_each_joint_s_own_stop_crosses():
+    free, _ = _stop(())
+    assert free.min() < LOWER
+    kept, dq = _stop((fanuc_j2_j3_limit(),))
+    assert kept.min() >= LOWER
+    assert np.abs(dq).max() < 1e-6        # and it still comes to rest
 
 
 def test_a_linear_limit_refuses_a_bad_definition():

@@ -12,6 +12,7 @@ from handover.control.pipeline import FanucTick
 from handover.control.safe_set import SafetyResult
 from handover.control.sim import APPROACH_DIRECTIONS, run_sweep
 from handover.models import load_robot
+from handover.models.fanuc_coupling import J3_FANUC_RANGE_RAD
 
 ROBOT = "fanuc_lrmate200id7l"
 SPEEDS = (0.5, 1.0, 1.6)
@@ -32,6 +33,8 @@ def _check_bounds(robot, log):
     lim = JointLimits.from_robot(robot)
     assert (np.abs(log.u) <= lim.j_max + 1e-6).all()
     assert (log.q >= lim.q_lower - 1e-9).all() and (log.q <= lim.q_upper + 1e-9).all()
+    coupled = log.q[:, 2] - log.q[:, 1]          # the controller's J3 (J2/J3 interaction limit)
+    assert (coupled >= J3_FANUC_RANGE_RAD[0]).all() and (coupled <= J3_FANUC_RANGE_RAD[1]).all()
 
 
 @pytest.mark.parametrize("speed", SPEEDS)
