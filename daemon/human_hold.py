@@ -36,12 +36,14 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from handover.models.human import LAYOUTS, HumanCapsules, default_radii, human_from_keypoints
-# Which keypoints each part's ends are built from. models/human.py keeps these tables
-# private; they are read here, not copied, so the hold follows any change of a layout.
-from handover.models.human import _HAND_EXTRAPOLATION, _PARTS, _SOURCES
+# _PARTS, _SOURCES, _HAND_EXTRAPOLATION: which keypoints each part's ends are built from,
+# and how. models/human.py keeps them private; they are read here, not copied, so the
+# hold follows any change of a layout.
+from handover.models.human import (_HAND_EXTRAPOLATION, _PARTS, _SOURCES, LAYOUTS,
+                                   HumanCapsules, default_radii, human_from_keypoints)
 
-__all__ = ["KeypointHold", "HeldKeypoints", "DEFAULT_HOLD_S", "DEFAULT_HUMAN_SPEED_MPS"]
+__all__ = ["DEFAULT_HOLD_S", "DEFAULT_HUMAN_SPEED_MPS", "HeldKeypoints", "KeypointHold",
+           "part_growth"]
 
 DEFAULT_HOLD_S = 0.3            # 9 frames at 30 Hz: a tracker's usual coasting time
 DEFAULT_HUMAN_SPEED_MPS = 2.0   # ISO 13855 hand/arm approach speed (K = 2000 mm/s)

@@ -288,7 +288,7 @@ def test_the_first_frames_of_a_stream_are_refused_as_warm_up_once_a_second_in_ev
 
 
 def test_a_part_missed_for_a_frame_is_held_grown_and_refused_after_hold_s(rig):
-    handlers, bridge, events, _ = rig
+    handlers, bridge, _, _ = rig
     hold_s = handlers.profile.safety.keypoint_hold_s
     speed = handlers.profile.safety.human_speed_mps
     sender = time.monotonic() + HOURS_AHEAD

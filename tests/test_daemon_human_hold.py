@@ -28,6 +28,8 @@ HOLD_S = 0.3
 GATE = 0.3
 DT = 1.0 / 30.0
 RADII = default_radii()
+KINECT = "kinect_v2"
+ELBOW = LAYOUTS[KINECT].index("ElbowLeft")
 
 
 def _body(scenario: Path, t: float = 3.0) -> np.ndarray:
@@ -35,6 +37,12 @@ def _body(scenario: Path, t: float = 3.0) -> np.ndarray:
     points, visible = person.truth(t)
     assert visible
     return points
+
+
+def _kinect_body() -> tuple[np.ndarray, np.ndarray]:
+    """The handover scenario's person seen whole by the Kinect: keypoints, confidences."""
+    full = _body(HANDOVER)
+    return full, np.full(len(full), 0.9)
 
 
 def _hold() -> KeypointHold:
@@ -77,10 +85,8 @@ def _contains(outer, inner) -> bool:
 
 
 def test_a_keypoint_dropped_right_after_a_full_frame_is_held_and_its_parts_grown():
-    layout = "kinect_v2"
-    elbow = LAYOUTS[layout].index("ElbowLeft")
-    full = _body(HANDOVER)
-    conf = np.full(len(full), 0.9)
+    layout, elbow = KINECT, ELBOW
+    full, conf = _kinect_body()
     hold = _hold()
     first = _by_name(_capsules(hold, layout, full, conf, 10.0))
     rng = np.random.default_rng(4)
@@ -106,10 +112,8 @@ def test_a_keypoint_dropped_right_after_a_full_frame_is_held_and_its_parts_grown
 
 
 def test_the_growth_follows_the_age_and_ends_after_hold_s():
-    layout = "kinect_v2"
-    elbow = LAYOUTS[layout].index("ElbowLeft")
-    full = _body(HANDOVER)
-    conf = np.full(len(full), 0.9)
+    layout, elbow = KINECT, ELBOW
+    full, conf = _kinect_body()
     points, c = _dropped(full, conf, elbow)
     hold = _hold()
     _capsules(hold, layout, full, conf, 0.0)
@@ -127,10 +131,8 @@ def test_the_growth_follows_the_age_and_ends_after_hold_s():
 
 
 def test_a_keypoint_below_the_confidence_gate_is_held_like_a_missing_one():
-    layout = "kinect_v2"
-    wrist = LAYOUTS[layout].index("WristRight")
-    full = _body(HANDOVER)
-    conf = np.full(len(full), 0.9)
+    layout, wrist = KINECT, LAYOUTS[KINECT].index("WristRight")
+    full, conf = _kinect_body()
     hold = _hold()
     _capsules(hold, layout, full, conf, 0.0)
     doubtful = full.copy()
@@ -146,9 +148,8 @@ def test_a_keypoint_below_the_confidence_gate_is_held_like_a_missing_one():
 
 
 def test_nothing_is_held_across_streams_or_before_the_first_detection():
-    layout = "kinect_v2"
-    full = _body(HANDOVER)
-    conf = np.full(len(full), 0.9)
+    layout = KINECT
+    full, conf = _kinect_body()
     none = np.zeros(len(full))
     blank = np.full_like(full, np.nan)
     hold = _hold()
@@ -165,10 +166,8 @@ def test_nothing_is_held_across_streams_or_before_the_first_detection():
 
 
 def test_a_late_delivery_cannot_make_a_held_keypoint_younger():
-    layout = "kinect_v2"
-    elbow = LAYOUTS[layout].index("ElbowLeft")
-    full = _body(HANDOVER)
-    conf = np.full(len(full), 0.9)
+    layout, elbow = KINECT, ELBOW
+    full, conf = _kinect_body()
     points, c = _dropped(full, conf, elbow)
     hold = _hold()
     hold.fill(layout, full, conf, 100.0, 7.0)            # sender's clock, ours
