@@ -134,7 +134,8 @@ class HandoverConfig:
     release_s: float = 0.6             # gripper opening time
     take_radius_m: float = 0.08        # the hand this close to the tool = taking it
     take_hold_s: float = 0.3           # ... for this long
-    take_approach_m: float = 0.02      # ... having come this much closer since the robot arrived
+    take_approach_m: float = 0.02      # ... the hand having moved this far toward it ...
+    take_window_s: float = 1.5         # ... within this window
     gesture_gap_s: float = 0.4         # a gesture survives this long without a detection
     take_timeout_s: float = 20.0       # nobody takes it: bring the tool back
     return_timeout_s: float | None = None   # wait for the hand-back for ever by default
@@ -152,7 +153,7 @@ class _Timers:
     palm_seen: float = 0.0             # last time the gesture was positively seen
     palm_down_seen: bool = False       # the gesture was seen *not* held since entering
     near_since: float | None = None
-    take_d0: float | None = None       # hand-to-tool distance when the robot arrived
+    hands: list = field(default_factory=list)   # recent (t, hand) for the take rule
 
 
 @dataclass
@@ -238,6 +239,8 @@ class HandoverStateMachine:
         return self._go(obs.t, Phase.DELIVER, "grasped", [FollowHand("deliver to the hand")])
 
     def _in_deliver(self, obs: Observation) -> list[Action]:
+        if self._took(obs):   # the person may take it before the arm has settled
+            return self._go(obs.t, Phase.RELEASE, "hand at the tool", [Gripper(False, "release to the hand")])
         if obs.robot_settled:
             return self._go(obs.t, Phase.WAIT_TAKE, "at the delivery pose", [])
         return []
@@ -350,11 +353,26 @@ class HandoverStateMachine:
         return None
 
     def _took(self, obs: Observation) -> bool:
-        """The person took the tool: the hand at the tool for ``take_hold_s``, having come
-        to it after the robot arrived (a tool delivered right into an open hand counts once
-        the hand closes in by ``take_approach_m``; the robot's own approach never does)."""
+        """The person took the tool: the hand at the tool for ``take_hold_s``, the hand
+        itself having moved at least ``take_approach_m`` toward the tool within the last
+        ``take_window_s`` (a tool delivered right into an open hand counts once the hand
+        closes on it; the robot's own approach to a still hand never does)."""
         t0 = self._timers.near_since
         return t0 is not None and obs.t - t0 >= self.config.take_hold_s
+
+    def _hand_came_to(self, obs: Observation) -> bool:
+        """Whether the hand moved ``take_approach_m`` closer to the tool within the window."""
+        hands = self._timers.hands
+        if obs.hand is not None:
+            hands.append((obs.t, np.asarray(obs.hand, float)))
+        while hands and obs.t - hands[0][0] > self.config.take_window_s:
+            hands.pop(0)
+        if obs.hand is None or obs.tool_point is None or not hands:
+            return False
+        tool = np.asarray(obs.tool_point, float)
+        now = float(np.linalg.norm(np.asarray(obs.hand, float) - tool))
+        farthest = max(float(np.linalg.norm(h - tool)) for _, h in hands)
+        return farthest - now >= self.config.take_approach_m
 
     def _hand_tool_distance(self, obs: Observation) -> float | None:
         if obs.hand is None or obs.tool_point is None:
@@ -376,10 +394,7 @@ class HandoverStateMachine:
             timers.palm_since = None
             timers.palm_down_seen = True
         d = self._hand_tool_distance(obs)
-        if self.phase is Phase.WAIT_TAKE and timers.take_d0 is None and d is not None:
-            timers.take_d0 = d
-        d0 = timers.take_d0
-        came = d0 is not None and d is not None and (d0 > cfg.take_radius_m or d0 - d >= cfg.take_approach_m)
+        came = self._hand_came_to(obs) or timers.near_since is not None   # (records the hand)
         near = d is not None and d <= cfg.take_radius_m and came
         if near:
             if timers.near_since is None:
@@ -395,6 +410,5 @@ class HandoverStateMachine:
         self.phase = target
         self._timers.entered = t
         self._timers.near_since = None
-        self._timers.take_d0 = None
         self._timers.palm_down_seen = False
         return actions

@@ -14,6 +14,7 @@ HOME = (0.0, 0.0, 0.0, 0.0, -1.0, 0.0)
 DRILL = (0.5, 0.3, -0.2, 0.0, -1.2, 0.0)
 PEN = (-0.5, 0.3, -0.2, 0.0, -1.2, 0.0)
 HAND = np.array([0.6, -0.2, 0.3])
+TOOL = HAND + 0.06          # where the robot presents the tool, 0.1 m from the open hand
 
 
 def machine(**kw) -> HandoverStateMachine:
@@ -59,9 +60,9 @@ def test_full_cycle_grab_deliver_take_hand_back_return_home():
     actions = run_until(m, c, Phase.DELIVER, robot_settled=True)
     assert any(isinstance(a, FollowHand) for a in actions) and m.holding
     run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
-    m.step(c.obs(robot_settled=True, tool_point=HAND + 0.1))   # the tool is presented
+    m.step(c.obs(robot_settled=True, tool_point=TOOL))     # the tool is presented
     # the hand closes on the tool and stays: a take
-    actions = run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=HAND + 0.02)
+    actions = run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=TOOL, hand=TOOL - 0.01)
     assert Gripper(False, "release to the hand") in actions
     actions = run_until(m, c, Phase.RETREAT, robot_settled=True)
     assert not m.holding and MoveToJoints(HOME, "retreat home") in actions
@@ -90,6 +91,14 @@ def test_robot_moving_keeps_each_phase():
     for _ in range(50):
         m.step(c.obs(robot_settled=False))
     assert m.phase is Phase.REACH_OBJECT
+
+
+def test_a_take_while_the_arm_still_follows_the_hand_counts():
+    m, c = machine(), Clock()
+    m.request()
+    run_until(m, c, Phase.DELIVER, robot_settled=True)
+    m.step(c.obs(robot_settled=False, tool_point=TOOL))
+    run_until(m, c, Phase.RELEASE, robot_settled=False, tool_point=TOOL, hand=TOOL)
 
 
 def test_hand_moving_away_during_wait_take_resumes_delivery():
@@ -164,11 +173,11 @@ def test_the_robots_own_approach_is_not_a_take():
     m.request()
     run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
     # the tool arrives right at the open hand, and the hand does not move: no take
-    for _ in range(25):
-        m.step(c.obs(robot_settled=True, tool_point=HAND + 0.02))
+    for k in range(25):    # the tool comes to rest 5 cm from the hand, inside the take radius
+        m.step(c.obs(robot_settled=True, tool_point=HAND + max(0.03, 0.08 - 0.005 * k)))
     assert m.phase is Phase.WAIT_TAKE
-    # the hand closes in on it by a few centimetres: now it is taken
-    run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=HAND - 0.005)
+    # the hand closes in on it: now it is taken
+    run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=HAND + 0.03, hand=HAND + 0.025)
 
 
 def test_a_request_survives_short_dropouts_but_not_a_lowered_hand():
@@ -186,8 +195,8 @@ def test_a_hand_still_out_after_the_take_is_not_a_hand_back():
     m, c = machine(), Clock()
     m.request()
     run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
-    m.step(c.obs(robot_settled=True, tool_point=HAND + 0.1))
-    run_until(m, c, Phase.WAIT_RETURN, robot_settled=True, tool_point=HAND)
+    m.step(c.obs(robot_settled=True, tool_point=TOOL))
+    run_until(m, c, Phase.WAIT_RETURN, robot_settled=True, tool_point=TOOL, hand=TOOL)
     for _ in range(30):                       # the arm stays out with the tool in it
         m.step(c.obs(palm_raised=True, robot_settled=True))
     assert m.phase is Phase.WAIT_RETURN
