@@ -84,8 +84,12 @@ class Observation:
 
 @dataclass(frozen=True)
 class MoveToJoints:
+    """Go to ``q``. ``contact``: the tool is leaving the person's hand (the first move after
+    a handoff), so the tool may still touch the receiving hand on the way out."""
+
     q: tuple[float, ...]
     reason: str
+    contact: bool = False
 
 
 @dataclass(frozen=True)
@@ -259,9 +263,14 @@ class HandoverStateMachine:
         if self._elapsed(obs) < self.config.release_s:
             return []
         self.holding = False
-        return self._go(obs.t, Phase.RETREAT, "released", [MoveToJoints(self.config.home, "retreat home")])
+        return self._go(obs.t, Phase.RETREAT, "released",
+                        [MoveToJoints(self.config.home, "retreat home", contact=True)])
 
     def _in_retreat(self, obs: Observation) -> list[Action]:
+        # the person may offer the tool back before the arm is home: go and take it
+        if self._timers.palm_down_seen and self._take_request(obs, allow_rpc=False) is not None:
+            return self._go(obs.t, Phase.RECEIVE, "hand-back offered",
+                            [Gripper(False, "open to receive"), FollowHand("receive from the hand")])
         if not obs.robot_settled:
             return []
         return self._go(obs.t, Phase.WAIT_RETURN, "waiting for the tool to come back", [])
@@ -287,7 +296,7 @@ class HandoverStateMachine:
         if self._elapsed(obs) < self.config.grasp_s:
             return []
         self.holding = True
-        return self._return_tool(obs.t, "tool received")
+        return self._return_tool(obs.t, "tool received", contact=True)
 
     def _in_return_tool(self, obs: Observation) -> list[Action]:
         if not obs.robot_settled:
@@ -331,10 +340,11 @@ class HandoverStateMachine:
         return self._go(t, Phase.HOME, "cancelled",
                         [Gripper(False, "cancelled"), MoveToJoints(self.config.home, "home")])
 
-    def _return_tool(self, t: float, reason: str) -> list[Action]:
+    def _return_tool(self, t: float, reason: str, contact: bool = False) -> list[Action]:
         name = self.object_name or self.config.default_object
         return self._go(t, Phase.RETURN_TOOL, reason,
-                        [MoveToJoints(self.config.objects[name], f"return '{name}' to its place")])
+                        [MoveToJoints(self.config.objects[name], f"return '{name}' to its place",
+                                      contact=contact)])
 
     def _take_rpc(self) -> bool:
         if self._requested is None:

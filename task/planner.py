@@ -85,13 +85,14 @@ def palm_raised(frame: SkeletonFrame, side: str = "right", above_m: float = 0.05
 
 def _gesture(frame: SkeletonFrame, side: str, phase: Phase) -> bool | None:
     """The request gesture in this frame: True, False, or None when the wrist or shoulder
-    is not detected (a dropout must not restart the hold time). While waiting for the tool
-    to come back, a hand held out counts as the offer."""
+    is not detected (a dropout must not restart the hold time). After the take (retreating
+    or waiting for the tool to come back), a hand held out counts as the offer."""
     wrist = frame.position(wrist_name(frame.layout, side))
     shoulder = frame.position(_name(_SHOULDER, frame.layout, side))
     if wrist is None or shoulder is None:
         return None
-    return palm_raised(frame, side) or (phase is Phase.WAIT_RETURN and hand_offered(frame, side))
+    waiting = phase in (Phase.RETREAT, Phase.WAIT_RETURN)
+    return palm_raised(frame, side) or (waiting and hand_offered(frame, side))
 
 
 def hand_offered(frame: SkeletonFrame, side: str = "right", reach_m: float = 0.35) -> bool:
@@ -329,9 +330,9 @@ class Planner:
     # -- actions -----------------------------------------------------------------------
     def _act(self, action, frame, state) -> None:
         match action:
-            case MoveToJoints(q=q):
+            case MoveToJoints(q=q, contact=contact):
                 self._following = False
-                self._publish_goal(q)
+                self._publish_goal(q, contact_parts=self._contact_parts() if contact else ())
             case FollowHand():
                 self._following = True
                 self._goal_hand = None

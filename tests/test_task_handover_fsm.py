@@ -65,7 +65,7 @@ def test_full_cycle_grab_deliver_take_hand_back_return_home():
     actions = run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=TOOL, hand=TOOL - 0.01)
     assert Gripper(False, "release to the hand") in actions
     actions = run_until(m, c, Phase.RETREAT, robot_settled=True)
-    assert not m.holding and MoveToJoints(HOME, "retreat home") in actions
+    assert not m.holding and MoveToJoints(HOME, "retreat home", contact=True) in actions
     run_until(m, c, Phase.WAIT_RETURN, robot_settled=True)
     # the person brings the tool in, uses it, then offers it back
     m.step(c.obs(palm_raised=False, robot_settled=True))
@@ -73,7 +73,7 @@ def test_full_cycle_grab_deliver_take_hand_back_return_home():
     assert any(isinstance(a, FollowHand) for a in actions)
     run_until(m, c, Phase.GRASP_BACK, robot_settled=True)
     actions = run_until(m, c, Phase.RETURN_TOOL, robot_settled=True)
-    assert MoveToJoints(PEN, "return 'pen' to its place") in actions
+    assert MoveToJoints(PEN, "return 'pen' to its place", contact=True) in actions
     run_until(m, c, Phase.PLACE, robot_settled=True)
     run_until(m, c, Phase.HOME, robot_settled=True)
     run_until(m, c, Phase.IDLE, robot_settled=True)
@@ -202,3 +202,13 @@ def test_a_hand_still_out_after_the_take_is_not_a_hand_back():
     assert m.phase is Phase.WAIT_RETURN
     m.step(c.obs(palm_raised=False, robot_settled=True))
     run_until(m, c, Phase.RECEIVE, palm_raised=True, robot_settled=True)
+
+
+def test_a_hand_back_offered_while_the_arm_retreats_is_received():
+    m, c = machine(), Clock()
+    m.request()
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    m.step(c.obs(robot_settled=True, tool_point=TOOL))
+    run_until(m, c, Phase.RETREAT, robot_settled=True, tool_point=TOOL, hand=TOOL)
+    m.step(c.obs(palm_raised=False))                 # the tool brought in ...
+    run_until(m, c, Phase.RECEIVE, palm_raised=True)  # ... and offered back before the arm is home
