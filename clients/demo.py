@@ -220,6 +220,12 @@ def _derived_profile(robot: str, address: tuple[str, int], out: Path) -> Path:
     text = _set_key(text, section, "port", str(address[1]))
     if robot == "kinova":
         text = _set_key(text, "kortex", "backend", '"fake-remote"')
+    # A simulated robot on a desktop: the rt loop at normal priority, unpinned, memory not
+    # locked. At SCHED_FIFO pinned to one core it would starve the stand-in, the planner
+    # and the person it shares two cores with (the lab PC keeps the shipped [rt]).
+    text = _set_key(text, "rt", "priority", "0")
+    text = _set_key(text, "rt", "lock_memory", "false")
+    text = re.sub(r"^cpu\s*=.*$", "# cpu: not pinned for the demo", text, count=1, flags=re.M)
     config = re.search(r'^config_file\s*=\s*"([^"]*)"', text, flags=re.M)
     if config and config.group(1):
         text = _set_key(text, "zenoh", "config_file",
