@@ -30,7 +30,7 @@ from handover.models import RobotModel, human_from_keypoints, load_robot, solve_
 from handover.proto import codec, task
 from handover.proto.checks import ProtocolError
 from handover.proto.keys import RobotKeys
-from handover.proto.messages import HumanFrame, JointGoal, RobotState
+from handover.proto.messages import SCHEMA_VERSION, HumanFrame, JointGoal, RobotState
 from handover.proto.rpc import ErrorCode, ErrorReply
 from handover.task.handover_fsm import (
     FollowHand, Gripper, HandoverConfig, HandoverStateMachine, MoveToJoints, Observation, Phase,
@@ -125,17 +125,25 @@ class Planner:
 
     def __init__(self, session, robot_name: str, robot_id: str, config: TaskConfig, *,
                  capsule_set: str = "full", tool: str = "default",
-                 home: tuple[float, ...] | None = None, margin_m: float = 0.05) -> None:
+                 home: tuple[float, ...] | None = None, margin_m: float = 0.05,
+                 goal_check=None) -> None:
         self.session = session
         self.keys = RobotKeys(robot_name)
         self.task_keys = task.TaskKeys(robot_name)
         self.config = config
         self.margin_m = margin_m
+        # the daemon's own goal check (handover.daemon.goals.GoalChecker): a delivery goal
+        # it would refuse (software joint limits, the FANUC J2/J3 interaction limit) is
+        # never sent; f() searches inside the same joint limits
+        self.goal_check = goal_check
         self.robot: RobotModel = load_robot(robot_id, capsule_set=capsule_set, tool=tool)
         self._data = self.robot.make_data()
         self.lighting = LightingParams(**{f: getattr(config.lighting, f)
                                           for f in config.lighting.__struct_fields__})
-        self.adapt_params = AdaptParams(lambda_w=config.adaptation.lambda_w)
+        limits = {} if goal_check is None else {
+            "q_lower": tuple(float(x) for x in goal_check.lower),
+            "q_upper": tuple(float(x) for x in goal_check.upper)}
+        self.adapt_params = AdaptParams(lambda_w=config.adaptation.lambda_w, **limits)
         self.fsm = HandoverStateMachine(self._fsm_config(robot_id, home))
         self._inputs = _Inputs()
         self._lock = threading.Lock()
@@ -387,6 +395,8 @@ class Planner:
             except NoSolutionFound as exc:
                 self.errors.append(f"delivery point {position.round(3).tolist()} unreachable: {exc}")
                 continue
+            if not self._acceptable(result.q_adapted):
+                continue
             if best is None or result.d_adapted > best[1].d_adapted:
                 best = (position, result)
             if result.d_adapted >= self.margin_m:
@@ -395,6 +405,18 @@ class Planner:
             self.errors.append(f"no delivery point keeps the margin: best {best[1].d_adapted:.3f} m "
                                f"at {best[0].round(3).tolist()}")
         return best
+
+    def _acceptable(self, q) -> bool:
+        """Whether the daemon would take ``q`` as a goal."""
+        if self.goal_check is None:
+            return True
+        try:
+            self.goal_check.check(tuple(float(x) for x in q), 1.0, v=SCHEMA_VERSION,
+                                  what="delivery goal")
+        except ProtocolError as exc:
+            self.errors.append(f"delivery candidate refused: {exc}")
+            return False
+        return True
 
     def _contact_parts(self) -> tuple[str, str]:
         """The parts the tool must come to at a delivery or a receive: the receiving hand

@@ -65,6 +65,10 @@ class AdaptParams:
     min_step_rad: float = 2e-3
     max_backtracks: int = 5
     min_gain_m: float = 1e-4
+    # Narrower joint limits than the model's (rad), e.g. the FANUC profile's software
+    # limits that the daemon checks goals against; None: the model's own.
+    q_lower: tuple[float, ...] | None = None
+    q_upper: tuple[float, ...] | None = None
     pairs: int = 6
     softmin_m: float = 0.01
     explore_step_rad: float = 0.4
@@ -159,6 +163,10 @@ class AdaptationProblem:
         r = self.robot
         self._lo = np.where(r.continuous, -np.inf, r.q_lower)
         self._hi = np.where(r.continuous, np.inf, r.q_upper)
+        if self.params.q_lower is not None:
+            self._lo = np.maximum(self._lo, np.asarray(self.params.q_lower, float))
+        if self.params.q_upper is not None:
+            self._hi = np.minimum(self._hi, np.asarray(self.params.q_upper, float))
         self._ee = r.ee_frame
         self._mask = np.zeros((len(r.capsules), len(self.human.names)))
         tool = r.tool_capsule_index

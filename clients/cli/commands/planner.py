@@ -24,7 +24,9 @@ def run(args: argparse.Namespace) -> int:
     import msgspec
 
     from handover.clients.connection import Connection, open_client_session
+    from handover.daemon.goals import GoalChecker
     from handover.daemon.profile import load_profile
+    from handover.models import load_robot
     from handover.task.planner import Planner
 
     profile = load_profile(args.profile)
@@ -39,7 +41,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         planner = Planner(session, profile.robot.key_name, profile.robot.id, config,
                           capsule_set=profile.robot.capsule_set, tool=profile.robot.tool,
-                          home=profile.robot.home, margin_m=profile.safety.margin_m)
+                          home=profile.robot.home, margin_m=profile.safety.margin_m,
+                          goal_check=GoalChecker.for_robot(load_robot(
+                              profile.robot.id, capsule_set=profile.robot.capsule_set,
+                              tool=profile.robot.tool), profile))
         planner.start()
         print(f"planner for '{profile.robot.key_name}' ready: objects "
               f"{', '.join(sorted(planner.fsm.config.objects))}", file=sys.stderr, flush=True)
