@@ -1,6 +1,6 @@
 """Stream Motion (J519) packets: byte layouts of both protocol generations.
 
-Layouts follow ``shared/reference/stream_motion.md`` §1 (big-endian throughout). Each
+Layouts follow the J519 packet layouts (docs/stream_motion.md; big-endian throughout). Each
 packet is a frozen msgspec Struct plus one precompiled ``struct.Struct``; ``encode_*``
 returns bytes, ``decode_*`` checks size, type and version and raises ``MalformedPacket``
 (never anything else) so a receive loop can count bad traffic and carry on.

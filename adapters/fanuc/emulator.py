@@ -1,8 +1,8 @@
 """A FANUC R-30iB Plus Stream Motion controller, emulated in its own process over UDP.
 
 ``handover sim-robot fanuc --address 127.0.0.1:60015`` serves the robot side of J519 so
-that the real client can be tested without a robot. It implements the 14 behaviours
-of ``shared/reference/stream_motion.md`` §6 (numbers below match that list):
+that the real client can be tested without a robot. It implements the 14 controller
+behaviours listed in docs/stream_motion.md (numbers below match that list):
 
  1. status every period to the Start's sender, seq from 1, ms time stamp; Stop ends it;
  2. bits: SYSRDY unless alarmed, READY while the scripted TP program waits at IBGN start
