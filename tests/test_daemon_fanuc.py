@@ -16,8 +16,7 @@ import time
 import pytest
 
 from conftest import zenoh_peer
-from daemon_rig import ListeningDaemonRig
-from daemon_support import at_rest, pid_alive, standing_person, wait_for
+from daemon_support import DaemonRig, at_rest, pid_alive, standing_person, wait_for
 from fanuc_support import EmulatorProcess
 from handover.clients import RequestRejected
 from handover.proto import codec
@@ -34,7 +33,7 @@ GOAL_B = (-0.3, 0.1, 0.1, -0.2, -0.4, -0.4)
 FAR = (1.2, 0.5, 0.4, 1.0, -1.2, 1.5)
 
 
-class Rig(ListeningDaemonRig):
+class Rig(DaemonRig):
     def __init__(self, tmp_path) -> None:
         self.emulator = EmulatorProcess(tmp_path)
         super().__init__(tmp_path, "fanuc_lrmate200id7l", ROBOT, *self.emulator.address)

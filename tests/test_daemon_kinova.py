@@ -16,8 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from daemon_rig import ListeningDaemonRig
-from daemon_support import at_rest, pid_alive, wait_for
+from daemon_support import DaemonRig, at_rest, pid_alive, wait_for
 from handover.adapters.kortex.fake_server import RemoteFakeBackend
 from handover.clients import RequestRejected
 from handover.proto.messages import Motion
@@ -58,7 +57,7 @@ class FakeGen3Process:
             self.proc.wait(timeout=10)
 
 
-class Rig(ListeningDaemonRig):
+class Rig(DaemonRig):
     def __init__(self, tmp_path) -> None:
         self.fake = FakeGen3Process()
         super().__init__(tmp_path, "kinova_gen3_7dof", ROBOT, *self.fake.address,

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from conftest import zenoh_peer
-from daemon_rig import client_when_listening
 from daemon_support import DaemonProcess, standing_person
 from fanuc_support import HOME_DEG_ARG, EmulatorProcess
 from handover.bench.reliability import full_run, record
@@ -215,7 +214,7 @@ class FaultRig:
         self.profile, self.endpoint = fanuc_profile(tmp_path, self.emulator)
         self.daemons: list[DaemonProcess] = []
         self.daemon = self.start_daemon()
-        self.client = client_when_listening(self.daemon)
+        self.client = self.daemon.client()
         self.daemon.wait_ready(self.client)
         self.person = PersonFeed(self.endpoint, FANUC, pelvis)
         self.watcher = Watcher().start(self.client)

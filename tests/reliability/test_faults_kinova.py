@@ -15,7 +15,6 @@ import time
 
 import pytest
 
-from daemon_rig import client_when_listening
 from daemon_support import DaemonProcess, write_profile
 from handover.adapters.kortex.fake_server import RemoteFakeBackend
 from handover.proto.messages import Motion
@@ -52,7 +51,7 @@ class KinovaRig:
             r"^deadman_timeout_s = [\d.]+": "deadman_timeout_s = 0.3",
         })
         self.daemon = DaemonProcess(profile, self.endpoint, GEN3, tmp_path / "daemon.log")
-        self.client = client_when_listening(self.daemon)
+        self.client = self.daemon.client()
         self.daemon.wait_ready(self.client)
         self.person = PersonFeed(self.endpoint, GEN3, pelvis=(2.5, 0.0, 0.1))
         self.watcher = Watcher().start(self.client)

@@ -22,7 +22,6 @@ import time
 import numpy as np
 import pytest
 
-from daemon_rig import client_when_listening
 from reliability.faults_support import (FANUC, FANUC_MARGIN_M, GOAL_A, GOAL_B, FaultRig,
                                         PersonFeed, limit_alarms, record_fault, wait_state)
 from reliability.rig import close_to
@@ -122,7 +121,7 @@ def test_clients_lost_mid_motion_leave_the_daemon_in_control(rig):
     wait_state(w, _moving_to(goal_id), 5, "motion under way")
     w.stop()
     rig.client.close()
-    rig.client = client_when_listening(rig.daemon)
+    rig.client = rig.daemon.client()
     state = rig.client.status().state
     assert state.goal_id == goal_id and state.motion in (Motion.MOVING, Motion.IDLE)
     rig.watcher = w.start(rig.client)
