@@ -553,6 +553,9 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
 
     margin = load_profile(ROBOTS[options.robot].profile).safety.margin_m
     watch = run.watch
+    person = _person_events(run)
+    if outcome == "completed":
+        outcome = _person_verdict(person) or outcome
     summary = {"robot": options.robot, "outcome": outcome, "completed": outcome == "completed",
                "elapsed_s": round(elapsed_s, 2), "margin_m": margin, "exit_codes": codes}
     if watch is None:
@@ -588,7 +591,7 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
         loop=_loop_stats(state, watch.states),
         robot_alarms=_robot_alarms(run),
         events=_event_counts(events),
-        person=_person_events(run))
+        person=person)
     return summary
 
 
@@ -605,6 +608,16 @@ def _person_events(run: _Run) -> list[dict]:
                 except ValueError:
                     continue
     return events
+
+
+def _person_verdict(events: list[dict]) -> str | None:
+    """The planner's cycle ran through, but the person did not get the tool (or could not
+    give it back): a release into a hand that never closed is a dropped tool, not a
+    handover. None when the person did everything the scenario asked."""
+    for event in events:
+        if str(event.get("outcome", "")).startswith("gave up"):
+            return f"failed: the person's {event.get('person')} {event['outcome']}"
+    return None
 
 
 def _time_below(distances: list[tuple[float, float]], margin: float) -> float:

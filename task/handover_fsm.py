@@ -139,7 +139,8 @@ class HandoverConfig:
     take_radius_m: float = 0.08        # the hand this close to the tool = taking it
     take_hold_s: float = 0.3           # ... for this long
     take_approach_m: float = 0.02      # ... the hand having moved this far toward it ...
-    take_window_s: float = 1.5         # ... within this window
+    take_window_s: float = 1.5         # ... within this window ...
+    take_still_m: float = 0.01         # ... while the tool rests (moves less than this)
     gesture_gap_s: float = 0.4         # a gesture survives this long without a detection
     take_timeout_s: float = 20.0       # nobody takes it: bring the tool back
     return_timeout_s: float | None = None   # wait for the hand-back for ever by default
@@ -157,7 +158,8 @@ class _Timers:
     palm_seen: float = 0.0             # last time the gesture was positively seen
     palm_down_seen: bool = False       # the gesture was seen *not* held since entering
     near_since: float | None = None
-    hands: list = field(default_factory=list)   # recent (t, hand) for the take rule
+    tool_rest: tuple[float, np.ndarray] | None = None   # since when and where the tool rests
+    hands: list = field(default_factory=list)   # (t, hand-to-tool distance) since then
 
 
 @dataclass
@@ -363,26 +365,44 @@ class HandoverStateMachine:
         return None
 
     def _took(self, obs: Observation) -> bool:
-        """The person took the tool: the hand at the tool for ``take_hold_s``, the hand
-        itself having moved at least ``take_approach_m`` toward the tool within the last
-        ``take_window_s`` (a tool delivered right into an open hand counts once the hand
-        closes on it; the robot's own approach to a still hand never does)."""
+        """The person took the tool: the hand at the tool for ``take_hold_s`` after closing
+        in on it by ``take_approach_m`` while the tool rested (a person grasps a presented
+        tool; neither the robot's own approach to a still hand nor a hand reaching out
+        toward a tool still on its way is a take, and releasing then would drop it)."""
         t0 = self._timers.near_since
         return t0 is not None and obs.t - t0 >= self.config.take_hold_s
 
-    def _hand_came_to(self, obs: Observation) -> bool:
-        """Whether the hand moved ``take_approach_m`` closer to the tool within the window."""
-        hands = self._timers.hands
-        if obs.hand is not None:
-            hands.append((obs.t, np.asarray(obs.hand, float)))
-        while hands and obs.t - hands[0][0] > self.config.take_window_s:
-            hands.pop(0)
-        if obs.hand is None or obs.tool_point is None or not hands:
+    def _tool_resting(self, obs: Observation) -> bool:
+        """Whether the tool has stayed within ``take_still_m`` of where it came to rest
+        (False on the tick it moved, which restarts the rest and the hand's record)."""
+        timers = self._timers
+        if obs.tool_point is None:
+            timers.tool_rest = None
+            timers.hands.clear()
             return False
         tool = np.asarray(obs.tool_point, float)
-        now = float(np.linalg.norm(np.asarray(obs.hand, float) - tool))
-        farthest = max(float(np.linalg.norm(h - tool)) for _, h in hands)
-        return farthest - now >= self.config.take_approach_m
+        rest = timers.tool_rest
+        if rest is not None and np.linalg.norm(tool - rest[1]) <= self.config.take_still_m:
+            return True
+        timers.tool_rest = (obs.t, tool)
+        timers.hands.clear()
+        return False
+
+    def _hand_came_to(self, obs: Observation) -> bool:
+        """Whether the hand came ``take_approach_m`` closer to the resting tool within the
+        window; distances are averaged over three frames so that keypoint noise alone
+        does not make an approach."""
+        hands = self._timers.hands
+        d = self._hand_tool_distance(obs)
+        if d is not None:
+            hands.append((obs.t, d))
+        while hands and obs.t - hands[0][0] > self.config.take_window_s:
+            hands.pop(0)
+        if d is None or not hands:
+            return False
+        k = min(3, len(hands))
+        smooth = np.convolve([h for _, h in hands], np.full(k, 1.0 / k), mode="valid")
+        return float(smooth.max() - smooth[-1]) >= self.config.take_approach_m
 
     def _hand_tool_distance(self, obs: Observation) -> float | None:
         if obs.hand is None or obs.tool_point is None:
@@ -404,8 +424,9 @@ class HandoverStateMachine:
             timers.palm_since = None
             timers.palm_down_seen = True
         d = self._hand_tool_distance(obs)
+        resting = self._tool_resting(obs)
         came = self._hand_came_to(obs) or timers.near_since is not None   # (records the hand)
-        near = d is not None and d <= cfg.take_radius_m and came
+        near = resting and d is not None and d <= cfg.take_radius_m and came
         if near:
             if timers.near_since is None:
                 timers.near_since = obs.t

@@ -152,6 +152,7 @@ class Planner:
         self._following = False
         self._awaiting_goal = False
         self._goal_hand: np.ndarray | None = None
+        self._tool_point: np.ndarray | None = None
         self._seq = {"phase": 0, "adaptation": 0}
         self._history_seen = 0
         self.last_adaptation: task.Adaptation | None = None
@@ -330,6 +331,7 @@ class Planner:
         if state is not None:
             self._data.update(np.asarray(state.q))
             tool = self._data.frame_position(self.robot.ee_frame).copy()
+        self._tool_point = tool
         raised = None if frame is None else _gesture(frame, side, self.fsm.phase)
         return Observation(t=now, hand=hand, palm_raised=raised, robot_settled=settled,
                            tool_point=tool,
@@ -355,8 +357,9 @@ class Planner:
         smoothed = np.mean(self._hands, axis=0) if self._hands else None
         if smoothed is None:
             return
-        if self._goal_hand is not None and \
-                np.linalg.norm(smoothed - self._goal_hand) < self.config.goal_refresh_m:
+        if self._goal_hand is not None and (
+                np.linalg.norm(smoothed - self._goal_hand) < self.config.goal_refresh_m
+                or self._closing_in(smoothed)):
             return
         try:
             goal = adapt_goal(frame, self.lighting)
@@ -373,6 +376,18 @@ class Planner:
         self._publish_goal(tuple(float(x) for x in result.q_adapted),
                            contact_parts=self._contact_parts())
         self._publish_adaptation(goal, position, result)
+
+    def _closing_in(self, hand: np.ndarray) -> bool:
+        """While delivering, the hand is within ``take_reach_m`` of the presented tool and
+        nearer to it than when the goal was set: the person is reaching for the tool, so
+        the goal holds still (a tool that backs off as the hand comes cannot be taken).
+        A hand moving away or aside still gets a new goal."""
+        tool = self._tool_point
+        if self.fsm.phase not in (Phase.DELIVER, Phase.WAIT_TAKE) or tool is None:
+            return False
+        near = float(np.linalg.norm(hand - tool))
+        return near <= self.config.take_reach_m and \
+            near < float(np.linalg.norm(self._goal_hand - tool))
 
     def _clear_delivery(self, goal, human, q0):
         """f() at g()'s point, and farther out along u_safe until the arm keeps the margin.

@@ -90,7 +90,8 @@ class TaskConfig(_Section):
     take_hold_s: NonNegative = 0.3
     take_timeout_s: Positive = 20.0
     return_timeout_s: Positive | None = None
-    goal_refresh_m: Positive = 0.05        # the hand moved this far: new delivery goal
+    goal_refresh_m: Positive = 0.05        # the hand moved this far: new delivery goal ...
+    take_reach_m: Positive = 0.30          # ... unless it closes in on the tool within this
     clearance_step_m: Positive = 0.03      # delivery point moved out by this per try ...
     clearance_max_m: NonNegative = 0.15    # ... up to this, until the arm keeps the margin
     hand_window: Annotated[int, msgspec.Meta(ge=1, le=100)] = 10

@@ -169,7 +169,7 @@ def test_bad_requests_are_refused_with_reasons():
 
 
 def test_the_robots_own_approach_is_not_a_take():
-    m, c = machine(take_timeout_s=3.0), Clock()
+    m, c = machine(take_timeout_s=4.0), Clock()
     m.request()
     run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
     # the tool arrives right at the open hand, and the hand does not move: no take
@@ -178,6 +178,34 @@ def test_the_robots_own_approach_is_not_a_take():
     assert m.phase is Phase.WAIT_TAKE
     # the hand closes in on it: now it is taken
     run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=HAND + 0.03, hand=HAND + 0.025)
+
+
+def test_a_hand_reaching_out_to_a_tool_still_on_its_way_is_not_a_take():
+    """The arm brings the tool while the person holds a hand out toward it: they meet,
+    but the hand did not close in on the tool after it came to rest. Releasing then
+    would drop the tool."""
+    m, c = machine(take_timeout_s=3.0), Clock()
+    m.request()
+    run_until(m, c, Phase.DELIVER, robot_settled=True)
+    rest = HAND + [0.0, 0.03, 0.0]
+    for k in range(20):       # the hand comes 0.2 m toward it by k=10, the tool rests at k=12
+        hand = HAND - [0.0, 0.02 * (10 - min(k, 10)), 0.0]
+        tool = rest + [0.0, 0.02 * (12 - min(k, 12)), 0.0]
+        m.step(c.obs(robot_settled=k >= 14, tool_point=tool, hand=hand))
+    assert m.phase in (Phase.DELIVER, Phase.WAIT_TAKE)
+    # now the hand closes on the resting tool: that is the take
+    run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=rest, hand=rest - 0.003)
+
+
+def test_a_tool_that_moves_during_the_hold_is_not_taken_yet():
+    m, c = machine(), Clock()
+    m.request()
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    m.step(c.obs(robot_settled=True, tool_point=TOOL))
+    m.step(c.obs(robot_settled=True, tool_point=TOOL, hand=TOOL - 0.01))
+    for k in range(10):        # the hand is at the tool, but the tool keeps moving off
+        m.step(c.obs(robot_settled=True, tool_point=TOOL + 0.02 * (k + 1), hand=TOOL - 0.01))
+    assert m.phase is Phase.WAIT_TAKE
 
 
 def test_a_request_survives_short_dropouts_but_not_a_lowered_hand():
