@@ -5,6 +5,9 @@ feeds them to ``HumanMotionEstimator`` (the filtered velocity / acceleration of 
 capsule endpoint) and, each control step, fills the ``HumanState`` the control ticks read
 with the state extrapolated to that step's time. A change in the number of capsules
 (a person partly out of view) starts a new estimate; that allocates, once per change.
+A change of radii alone (a held keypoint's part grown for a frame, then back) keeps the
+estimate: the same parts move as before, and restarting would zero the person's velocity
+exactly when the data is least certain.
 """
 
 from __future__ import annotations
@@ -37,9 +40,11 @@ class HumanFeed:
             self._estimator = None
             return
         est = self._estimator
-        if est is None or est.m != n or any(self.state.radii != inputs.human_radii[:n]):
+        if est is None or est.m != n:
             self.state = HumanState(n, inputs.human_radii[:n])
             est = self._estimator = HumanMotionEstimator(n, max_age=self.max_age_s)
+        else:
+            self.state.radii[:] = inputs.human_radii[:n]
         if t_capture <= est.t_last:        # not newer than what we have: keep the estimate
             self.ignored_frames += 1
             return

@@ -1,0 +1,56 @@
+"""HumanFeed: the person's motion estimate survives a part growing for a frame.
+
+A keypoint held over a one-frame dropout grows its part's radius for that frame (the
+keypoint hold); the parts themselves are the same and keep moving, so the velocity the
+safety filter reads must not drop to zero then. A change in the number of parts is a
+different person model and starts a new estimate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from handover.rt_loop.human_feed import HumanFeed
+from handover.rt_loop.pipeline import TickInputs
+
+SPEED = np.array([-1.0, 0.0, 0.0])      # walking toward the robot, m/s
+DT = 1.0 / 30.0
+
+
+def _frame(inputs: TickInputs, t: float, radii: list[float]) -> None:
+    base = np.array([[[1.0, 0.0, 0.0], [1.0, 0.0, 1.0]], [[1.2, 0.0, 0.0], [1.2, 0.0, 1.0]]])
+    n = len(radii)
+    inputs.human_n = n
+    inputs.human_segments[:n] = base[:n] + SPEED * t
+    inputs.human_radii[:n] = radii
+
+
+def test_a_grown_radius_keeps_the_velocity_estimate():
+    inputs, feed = TickInputs(6, 8), HumanFeed(max_age_s=0.2)
+    for i in range(8):
+        _frame(inputs, i * DT, [0.15, 0.05])
+        feed.take(inputs, i * DT)
+    assert feed.state_at(7 * DT)
+    np.testing.assert_allclose(feed.state.velocity[0, 0], SPEED, atol=1e-6)
+    _frame(inputs, 8 * DT, [0.15 + 2.0 * DT, 0.05])     # a held keypoint grew the first part
+    feed.take(inputs, 8 * DT)
+    assert feed.state_at(8 * DT)
+    assert feed.state.radii.tolist() == [0.15 + 2.0 * DT, 0.05]
+    np.testing.assert_allclose(feed.state.velocity[0, 0], SPEED, atol=1e-6)
+    _frame(inputs, 9 * DT, [0.15, 0.05])                # detected again
+    feed.take(inputs, 9 * DT)
+    assert feed.state_at(9 * DT)
+    assert feed.state.radii.tolist() == [0.15, 0.05]
+    np.testing.assert_allclose(feed.state.velocity[1, 1], SPEED, atol=1e-6)
+
+
+def test_a_change_in_the_number_of_parts_starts_a_new_estimate():
+    inputs, feed = TickInputs(6, 8), HumanFeed(max_age_s=0.2)
+    for i in range(8):
+        _frame(inputs, i * DT, [0.15, 0.05])
+        feed.take(inputs, i * DT)
+    _frame(inputs, 8 * DT, [0.15])
+    feed.take(inputs, 8 * DT)
+    assert feed.state_at(8 * DT)
+    assert len(feed.state) == 1
+    np.testing.assert_array_equal(feed.state.velocity, 0.0)
