@@ -563,7 +563,8 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
                        min_distance_outside_contact_m=None,
                        time_below_margin_outside_contact_s=0.0, min_body_distance_m=None,
                        contact_time_s=0.0, closest_tool_to_hand_m=None,
-                       margin_breached=False,
+                       perceived_margin_breached=False, true_clearance=None,
+                       margin_judged_on=None, margin_breached=False,
                        phases_completed=[], adaptation=None, loop=None,
                        robot_alarms=_robot_alarms(run), events={})
         return summary
@@ -577,6 +578,8 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
     outside = [(t, d) for t, d, _, contact, _ in distances if not contact]
     body = [(t, b) for t, _, b, _, _ in distances]
     tool_to_hand = [c for *_, contact, c in distances if contact and c is not None]
+    perceived_breach = _margin_breached(distances, margin)
+    truth = _true_clearance(run, options, margin)
     summary.update(
         min_distance_m=min((d for _, d in full), default=None),
         time_below_margin_s=round(_time_below(full, margin), 4),
@@ -585,7 +588,10 @@ def _summary(run: _Run, options: DemoOptions, outcome: str, codes: dict[str, int
         min_body_distance_m=min((b for _, b in body), default=None),
         contact_time_s=round(_contact_time(distances), 4),
         closest_tool_to_hand_m=min(tool_to_hand, default=None),
-        margin_breached=_margin_breached(distances, margin),
+        perceived_margin_breached=perceived_breach,
+        true_clearance=truth,
+        margin_judged_on="true person" if truth else "perceived person",
+        margin_breached=truth["breached"] if truth else perceived_breach,
         phases_completed=_completed_phases([phase for _, phase in changes]),
         adaptation=_solve_stats(solves, watch.adaptations),
         loop=_loop_stats(state, watch.states),
@@ -608,6 +614,23 @@ def _person_events(run: _Run) -> list[dict]:
                 except ValueError:
                     continue
     return events
+
+
+def _true_clearance(run: _Run, options: DemoOptions, margin: float) -> dict | None:
+    """The run's clearance to the simulated person's true pose, from the recording (see
+    ``handover.record.clearance``); None without a recording or a true pose in it."""
+    from handover.record.clearance import true_clearance
+    from handover.record.profile import load_run
+
+    path = run.out / "demo.mcap"
+    if not path.exists():
+        return None
+    try:
+        recording = load_run(path)
+    except HandoverError:
+        return None
+    clearance = true_clearance(recording, ROBOTS[options.robot].profile)
+    return None if clearance is None else clearance.summary(margin)
 
 
 def _person_verdict(events: list[dict]) -> str | None:

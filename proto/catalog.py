@@ -22,6 +22,7 @@ STREAM_DECODERS: dict[str, Callable[[bytes], Any]] = {
     "events": codec.EVENT.decode,
     "task/events": task.decode_phase,
     "task/adaptation": task.decode_adaptation,
+    "sim/truth": codec.HUMAN.decode,
 }
 
 

@@ -7,6 +7,8 @@
     handover/<robot>/rpc/<verb>       queryables (daemon): status, move, stop, estop, reset, config,
                                       gripper
     handover/<robot>/alive/<process>  liveliness tokens (daemon, planner, perception, ...)
+    handover/<robot>/sim/truth        the simulated person's true pose (``perception --source
+                                      sim`` only; for judging a run, never read by a controller)
 
 ``<robot>`` is the robot's *name* in the lab (profile ``[robot] name``), one path segment.
 Every key of one robot is under ``handover/<robot>/**``, so one ACL rule or one recorder
@@ -43,7 +45,7 @@ class RobotKeys:
     """All key expressions of one robot, built once (no string formatting per message)."""
 
     __slots__ = ("robot", "prefix", "human", "goal", "state", "events", "rpc_prefix",
-                 "alive_prefix")
+                 "alive_prefix", "truth")
 
     def __init__(self, robot: str) -> None:
         self.robot = check_segment(robot, "robot name")
@@ -54,6 +56,7 @@ class RobotKeys:
         self.events = f"{self.prefix}/events"
         self.rpc_prefix = f"{self.prefix}/rpc"
         self.alive_prefix = f"{self.prefix}/alive"
+        self.truth = f"{self.prefix}/sim/truth"
 
     def rpc(self, verb: str) -> str:
         """Key of the queryable serving ``verb`` (one of ``RPC_VERBS``)."""

@@ -46,6 +46,8 @@ class Profile:
     bands: list[BandSpan] = field(default_factory=list)
     joint_names: Sequence[str] = ()
     title: str = ""
+    true_distance: np.ndarray | None = None    # (T,) to the simulated person's true pose,
+                                               # contact pairs left out; None: not known
 
 
 def _matplotlib():
@@ -72,6 +74,9 @@ def plot_profile(profile: Profile, path: str | Path) -> Path:
     for ax in axes:
         _shade(ax, profile.bands)
     ax_d.plot(profile.t, profile.min_distance, color="k", lw=1.2, label="min distance")
+    if profile.true_distance is not None:
+        ax_d.plot(profile.t, profile.true_distance, color="tab:green", lw=1.0,
+                  label="to the true person (contact pairs left out)")
     ax_d.axhline(profile.margin, color="r", ls="--", lw=1.0, label=f"margin {profile.margin:.2f} m")
     ax_d.set_ylabel("distance (m)")
     ax_d.legend(loc="upper right", fontsize=8)

@@ -8,7 +8,7 @@ model, so the figures show exactly the geometry the controllers used.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +31,7 @@ class RunRecording:
     phases: list[dict]
     adaptations: list[dict]
     events: list[dict]
+    truths: list[dict] = field(default_factory=list)   # the simulated person's true poses
 
 
 def load_run(path: str | Path, robot: str | None = None) -> RunRecording:
@@ -53,7 +54,8 @@ def load_run(path: str | Path, robot: str | None = None) -> RunRecording:
                             f"(it has {', '.join(sorted(streams))})")
     s = streams[robot]
     run = RunRecording(robot, s.get("state", []), s.get("goal", []), s.get("human", []),
-                       s.get("task/events", []), s.get("task/adaptation", []), s.get("events", []))
+                       s.get("task/events", []), s.get("task/adaptation", []), s.get("events", []),
+                       s.get("sim/truth", []))
     if not run.states:
         raise HandoverError(f"{path}: no state messages of robot '{robot}'")
     return run
@@ -102,7 +104,18 @@ def profile_of(run: RunRecording, robot_id: str, margin: float, *,
     t = np.array([s["t"] for s in states]) - t0
     return Profile(t=t, min_distance=distance, margin=margin, q=q, q_ref=q_ref, ee=ee,
                    ee_goal=ee_goal, bands=_bands(run, t0, states[-1]["t"]),
-                   joint_names=robot.joint_names, title=f"{run.robot} ({robot_id})")
+                   joint_names=robot.joint_names, title=f"{run.robot} ({robot_id})",
+                   true_distance=_true_distance(run, robot_id, t + t0))
+
+
+def _true_distance(run: RunRecording, robot_id: str, t: np.ndarray) -> np.ndarray | None:
+    """The guarded distance to the true person at the profile's times (NaN outside)."""
+    from handover.record.clearance import true_clearance
+
+    clearance = true_clearance(run, robot_id) if run.truths else None
+    if clearance is None:
+        return None
+    return np.interp(t, clearance.t, clearance.guarded, left=np.nan, right=np.nan)
 
 
 def _capsules_at(robot, data, q) -> tuple[np.ndarray, np.ndarray]:

@@ -36,7 +36,7 @@ import numpy as np
 from handover.errors import ConfigError
 from handover.task.skeleton import SkeletonFrame, StdTracker
 
-__all__ = ["FrameSink", "JsonlSink", "ZenohSink", "RobotToolPoint", "to_message",
+__all__ = ["FrameSink", "JsonlSink", "ZenohSink", "TruthSink", "RobotToolPoint", "to_message",
            "from_message", "run_perception", "PerceptionStats"]
 
 
@@ -118,6 +118,45 @@ class ZenohSink:
                 entity.undeclare()
             except Exception:  # already gone with the session: nothing left to undo
                 pass
+
+
+class TruthSink:
+    """Publishes the simulated person's *true* keypoints beside each noisy frame, on
+    ``handover/<robot>/sim/truth`` (a ``HumanFrame``: confidence 1 while in view, std 0,
+    source ``sim-truth``, the noisy frame's capture time). A recording then holds what
+    the sensor saw and what was really there, so a run's clearance can be judged against
+    the person rather than against the controller's (noisier, deliberately grown) view."""
+
+    def __init__(self, session, robot: str, person) -> None:
+        import zenoh
+
+        from handover.proto.codec import HUMAN
+        from handover.proto.keys import RobotKeys
+
+        self._person = person
+        self._codec = HUMAN
+        self._publisher = session.declare_publisher(
+            RobotKeys(robot).truth, encoding=zenoh.Encoding("application/msgpack;schema=HumanFrame"),
+            congestion_control=zenoh.CongestionControl.DROP)
+        self._seq = 0
+
+    def write(self, frame: SkeletonFrame, t_capture: float) -> None:
+        from handover.proto.messages import HumanFrame
+
+        keypoints, visible = self._person.truth(frame.capture_time)
+        k = len(keypoints)
+        self._publisher.put(self._codec.encode(HumanFrame(
+            seq=self._seq, t_capture=t_capture, t_sent=time.monotonic(), layout=frame.layout,
+            keypoints=tuple(tuple(map(float, p)) for p in keypoints),
+            confidence=(1.0 if visible else 0.0,) * k, std=((0.0, 0.0, 0.0),) * k,
+            source="sim-truth")))
+        self._seq += 1
+
+    def close(self) -> None:
+        try:
+            self._publisher.undeclare()
+        except Exception:  # already gone with the session: nothing left to undo
+            pass
 
 
 class RobotToolPoint:

@@ -60,14 +60,17 @@ def test_fanuc_demo_completes_a_handover_records_it_and_plots_it(fanuc_demo):
 
 
 def test_fanuc_demo_keeps_the_margin(fanuc_demo):
+    """Judged against the simulated person's true pose: the controller's own distance also
+    drops whenever the keypoint hold grows a part over a dropout, which is not the person
+    moving (summary ``perceived_margin_breached`` reports that view)."""
     _out, _proc, summary = fanuc_demo
+    truth = summary["true_clearance"]
+    assert summary["margin_judged_on"] == "true person" and truth["judged_states"] > 0
     if summary["margin_breached"]:
-        pytest.xfail(f"known: the arm's wrist and forearm dip to "
-                     f"{summary['min_body_distance_m']:.3f} m of the person (margin "
-                     f"{summary['margin_m']} m; below 0 is a touch) while delivering and "
-                     f"receiving; issue 8 stays open")
-    assert summary["time_below_margin_outside_contact_s"] == 0.0
-    assert summary["min_distance_outside_contact_m"] >= summary["margin_m"]
+        pytest.xfail(f"known: the arm came to {truth['min_guarded_m']:.3f} m of the person "
+                     f"(margin {summary['margin_m']} m) for {truth['time_below_margin_s']} s; "
+                     f"issue 8 stays open")
+    assert truth["min_guarded_m"] >= summary["margin_m"] and truth["time_below_margin_s"] == 0.0
 
 
 def test_kinova_demo_completes_a_handover(tmp_path):
@@ -117,7 +120,8 @@ def _check_artifacts(robot: str, out: Path, summary: dict) -> None:
             if channel.topic.endswith("/task/events"):
                 json.loads(message.data)
     name = "fanuc" if robot == "fanuc" else "gen3"
-    streams = ("state", "goal", "human", "task/events") + (("task/adaptation",) if adapted else ())
+    streams = ("state", "goal", "human", "sim/truth", "task/events") + \
+        (("task/adaptation",) if adapted else ())
     for stream in streams:
         assert f"handover/{name}/{stream}" in topics, topics
         assert counts.get(f"handover/{name}/{stream}", 0) > 0, stream

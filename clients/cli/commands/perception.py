@@ -10,7 +10,9 @@ A sim person that publishes also watches the robot: it subscribes to the robot's
 computes the tool point with the robot model (``--robot-id``, default the scenario's
 robot; ``--tool``), closes the hand on the tool in a ``take`` and holds a ``hand_back`` out
 until the robot has taken the object (``--no-react``: the fixed timeline). What the person
-did in reaction is printed to stderr, one JSON line per event.
+did in reaction is printed to stderr, one JSON line per event. Beside each noisy frame it
+publishes the person's true pose on ``handover/<robot>/sim/truth`` (for judging a run;
+no controller reads it).
 """
 
 from __future__ import annotations
@@ -107,7 +109,8 @@ def _reacts(args: argparse.Namespace) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
-    from handover.task.perception import JsonlSink, RobotToolPoint, ZenohSink, run_perception
+    from handover.task.perception import (JsonlSink, RobotToolPoint, TruthSink, ZenohSink,
+                                          run_perception)
 
     scenario = _scenario(args)
     robot = args.robot or (scenario.robot if scenario is not None else None)
@@ -128,6 +131,8 @@ def run(args: argparse.Namespace) -> int:
                 tool = RobotToolPoint(session, robot, args.robot_id or scenario.robot,
                                       tool=args.tool)
         frames, layout, live, person = _frames(args, scenario, tool)
+        if person is not None and session is not None:
+            sinks.append(TruthSink(session, robot, person))
         if args.output:
             sinks.append(JsonlSink(args.output))
         stats = run_perception(_reporting(frames, person), sinks, layout=layout,
