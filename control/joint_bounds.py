@@ -138,96 +138,43 @@ class JerkBox:
     """
 
     def __init__(self, limits: JointLimits, dt: float, position_pad: float = 1e-3) -> None:
+        from handover.control import kernels    # numba: loaded by the first box built
         _check_period(dt)
         self.limits = limits
         self.dt = float(dt)
         self.position_pad = float(position_pad)
-        self._n = limits.n
-        self._J = limits.j_max.tolist()
-        self._A = limits.a_max.tolist()
-        self._V = limits.v_max.tolist()
-        self._vpad = (limits.j_max * dt * dt / 8.0).tolist()   # discrete braking overshoot bound
-        self._top = (limits.q_upper - position_pad).tolist()
-        self._bottom = (limits.q_lower + position_pad).tolist()
-        self._lo_list = [0.0] * self._n
-        self._hi_list = [0.0] * self._n
+        self._kernel = kernels.jerk_box
+        self._reach_kernel = kernels.reach
+        self._peak_kernel = kernels.peak_after_cycle
+        self._J = np.array(limits.j_max, dtype=float)
+        self._A = np.array(limits.a_max, dtype=float)
+        self._V = np.array(limits.v_max, dtype=float)
+        self._vpad = limits.j_max * dt * dt / 8.0          # discrete braking overshoot bound
+        self._top = limits.q_upper - position_pad
+        self._bottom = limits.q_lower + position_pad
+        zero = np.zeros(limits.n)
+        self.compute(zero, zero, zero, zero.copy(), zero.copy())     # compile/load it now
 
     def compute(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
                 lo_out: np.ndarray, hi_out: np.ndarray) -> bool:
         """Fill ``lo_out``/``hi_out``; return True when a limit (not just |u| <= j_max) binds.
 
-        Plain floats per joint: for six or seven joints this is several times faster
-        than numpy's per-call overhead.
+        One compiled loop over the joints (``kernels.jerk_box``): the velocity side in
+        closed form, the position side by bisection only where the cheap ``_reach``
+        bound says the limit may be in reach.
         """
-        dt = self.dt
-        qs, vs, as_ = q.tolist(), dq.tolist(), ddq.tolist()
-        binding = False
-        lo_list = self._lo_list
-        hi_list = self._hi_list
-        for i in range(self._n):
-            J, A, V = self._J[i], self._A[i], self._V[i]
-            qi, vi, ai = qs[i], vs[i], as_[i]
-            hi = min(J, (A - ai) / dt, self._velocity_bound(vi, ai, J, V, i))
-            lo = max(-J, (-A - ai) / dt, -self._velocity_bound(-vi, -ai, J, V, i))
-            if hi < J or lo > -J:
-                binding = True
-            top = self._top[i]
-            if top < math.inf and self._reach(qi, vi, ai, A, J) > top \
-                    and self._peak(qi, vi, ai, hi, A, J) > top:
-                hi = self._largest_viable(qi, vi, ai, lo, hi, top, A, J)
-                binding = True
-            bottom = self._bottom[i]
-            if bottom > -math.inf and self._reach(-qi, -vi, -ai, A, J) > -bottom \
-                    and self._peak(-qi, -vi, -ai, -lo, A, J) > -bottom:
-                lo = -self._largest_viable(-qi, -vi, -ai, -hi, -lo, -bottom, A, J)
-                binding = True
-            if lo > hi:       # outside the viable set: brake as hard as possible
-                lo = hi = -J if vi > 0 else J
-                binding = True
-            lo_list[i] = lo
-            hi_list[i] = hi
-        lo_out[:] = lo_list
-        hi_out[:] = hi_list
-        return binding
+        return self._kernel(q, dq, ddq, self._J, self._A, self._V, self._vpad, self._top,
+                            self._bottom, self.dt, lo_out, hi_out)
 
     def _reach(self, q: float, v: float, a: float, A: float, J: float) -> float:
         """A cheap upper bound of ``_peak`` for any u <= J: when it stays below the limit,
         the exact (costlier) peak is not needed. After the cycle v+ <= vb, a+ <= ab;
         braking then never exceeds the speed vpk = vb + ab^2/(2J) and travels at most
         vpk (ab + A)/J while the acceleration ramps down to -A, then vpk^2/(2A)."""
-        dt = self.dt
-        q1 = q + v * dt + a * dt * dt / 2.0 + J * dt * dt * dt / 6.0
-        vb = max(0.0, v + a * dt + J * dt * dt / 2.0)
-        ab = max(0.0, a + J * dt)
-        vpk = vb + ab * ab / (2.0 * J)
-        return q1 + vpk * (ab + A) / J + vpk * vpk / (2.0 * A)
-
-    def _velocity_bound(self, v: float, a: float, J: float, V: float, i: int) -> float:
-        """Largest u with v+ + max(a+, 0)^2/(2J) + pad <= V (closed form in x = a+)."""
-        dt = self.dt
-        c = v + a * dt / 2.0 - V + self._vpad[i]
-        if c <= 0.0:
-            x = J * (-dt / 2.0 + math.sqrt(dt * dt / 4.0 - 2.0 * c / J))
-        else:
-            x = -2.0 * c / dt
-        return (x - a) / dt
+        return self._reach_kernel(q, v, a, A, J, self.dt)
 
     def _peak(self, q: float, v: float, a: float, u: float, A: float, J: float) -> float:
-        return peak_after_cycle(q, v, a, u, self.dt, A, J)
-
-    def _largest_viable(self, q, v, a, lo, hi, top, A, J) -> float:
-        """Largest u in [lo, hi] with peak(u) <= top (peak is increasing in u); lo if none."""
-        if self._peak(q, v, a, lo, A, J) > top:
-            return lo
-        for _ in range(40):
-            mid = 0.5 * (lo + hi)
-            if self._peak(q, v, a, mid, A, J) <= top:
-                lo = mid
-            else:
-                hi = mid
-            if hi - lo < 1e-6:
-                break
-        return lo
+        return self._peak_kernel(q, v, a, u, self.dt, A, J)
 
 
 class AccelBox:

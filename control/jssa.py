@@ -32,7 +32,6 @@ import numpy as np
 from handover.control.jpc import BrakingProfile
 from handover.control.joint_bounds import JointLimits
 from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult, SafeSetFilter
-from handover.control.safety_index import DistanceRates, jssa_constraint_terms, jssa_index
 from handover.errors import ConfigError
 
 __all__ = ["SafetyResult", "JSSAParams", "JSSA", "SafetyInput", "SafetyOutput"]
@@ -76,22 +75,15 @@ class JSSA(SafeSetFilter):
                          fixed_rows)
         self.params = params
         self._brake = BrakingProfile(limits, dt)
-        self._rates: DistanceRates | None = None
+        # safety_index.jssa_index and jssa_constraint_terms: phi = m^2 - d^2 - k1 d' - k2 d'';
+        # L = -k2 n^T J, S = -eta + 2 d d' + k1 d'' + k2 (d''' with zero jerk)
+        self._phi_d1, self._phi_d2 = params.k1, params.k2
+        self._row_gain, self._row_d2, self._row_d3 = params.k2, params.k1, params.k2
+        self._eta = params.eta
 
-    def _index(self, pk, c: int):
-        P = self.params
-        self._rates = r = DistanceRates(pk.p[:c], pk.v[:c], pk.a[:c], pk.radius_sum[:c])
-        return r.d, jssa_index(r.d, r.d1, r.d2, P.margin, P.k1, P.k2)
-
-    def _rows(self, pk, c: int):
-        """L u <= S of every pair; the jerk drift (a second kinematics pass) only now."""
+    def _prepare_rows(self, pk) -> None:
+        """The rows need the jerk drift: its second kinematics pass runs only now."""
         pk.ensure_jerk()
-        j = pk.j_drift[:c]
-        if not math.isfinite(float(j.sum())):
-            return None
-        P, r = self.params, self._rates
-        d3_drift = r.third(pk.v[:c], pk.a[:c], j)
-        return jssa_constraint_terms(r.d, r.d1, r.d2, d3_drift, pk.nJ[:c], P.k1, P.k2, P.eta)
 
     def _stop(self, inp: SafetyInput, out: SafetyOutput) -> None:
         if np.isfinite(inp.dq).all() and np.isfinite(inp.ddq).all() and np.isfinite(inp.q).all():

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from handover.control.joint_bounds import JerkBox, JointLimits, peak_after_cycle
+from handover.control.joint_bounds import JerkBox, JointLimits
 from handover.control.qp import ProjectionResult, SafetyProjection
 from handover.errors import ConfigError
 from handover.models.fanuc_coupling import J3_FANUC_RANGE_RAD
@@ -108,18 +108,23 @@ class LinearJerkRows:
 
     def __init__(self, limits: JointLimits, linear: Sequence[LinearLimit], dt: float, *,
                  position_pad: float = 1e-3) -> None:
+        from handover.control import kernels    # numba: loaded by the first rows built
         self.linear = tuple(linear)
         self.dt = float(dt)
         self.K = row_matrix(self.linear, limits.n)
         self.h = len(self.linear)
         absK = np.abs(self.K)
+        self._kernel = kernels.linear_rows
+        self._Kc = np.array(self.K)                          # writable: one kernel type
         self._Kp = np.maximum(self.K, 0.0)
         self._Kn = np.minimum(self.K, 0.0)
-        self._range = (absK @ limits.j_max).tolist()                 # largest |a.u| in the box
-        self._J = [float((absK[i] * limits.j_max)[absK[i] > 0].min()) for i in range(self.h)]
-        self._A = [float((absK[i] * limits.a_max)[absK[i] > 0].min()) for i in range(self.h)]
-        self._top = [lim.upper - position_pad for lim in self.linear]
-        self._bottom = [lim.lower + position_pad for lim in self.linear]
+        self._range = absK @ limits.j_max                      # largest |a.u| in the box
+        self._J = np.array([(absK[i] * limits.j_max)[absK[i] > 0].min() for i in range(self.h)])
+        self._A = np.array([(absK[i] * limits.a_max)[absK[i] > 0].min() for i in range(self.h)])
+        self._top = np.array([lim.upper - position_pad for lim in self.linear])
+        self._bottom = np.array([lim.lower + position_pad for lim in self.linear])
+        zero, rows = np.zeros(limits.n), np.zeros(self.h)
+        self.compute(zero, zero, zero, zero, zero, rows, rows.copy())   # compile/load it now
 
     def compute(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, box_lo: np.ndarray,
                 box_hi: np.ndarray, lo_out: np.ndarray, hi_out: np.ndarray) -> bool:
@@ -128,43 +133,11 @@ class LinearJerkRows:
 
         A row is never left disjoint from the box: when the box cannot reach it (a joint
         held by its own limit), it is moved to the nearest a.u the box reaches (brake c
-        as hard as the joints are free to), so the projection keeps both hard."""
-        binding = False
-        c, v, a = (self.K @ q).tolist(), (self.K @ dq).tolist(), (self.K @ ddq).tolist()
-        Kp, Kn = self._Kp, self._Kn
-        reach_lo = (Kp @ box_lo + Kn @ box_hi).tolist()    # the a.u the box reaches
-        reach_hi = (Kp @ box_hi + Kn @ box_lo).tolist()
-        for i in range(self.h):
-            R, J, A = self._range[i], self._J[i], self._A[i]
-            hi = self._largest_viable(c[i], v[i], a[i], self._top[i], R, J, A)
-            lo = -self._largest_viable(-c[i], -v[i], -a[i], -self._bottom[i], R, J, A)
-            if lo > hi:          # the sides conflict: the nearer limit is the one that counts
-                if self._top[i] - c[i] < c[i] - self._bottom[i]:
-                    lo = -R
-                else:
-                    hi = R
-            hi = max(hi, reach_lo[i])
-            lo = min(lo, reach_hi[i])
-            binding |= hi < reach_hi[i] or lo > reach_lo[i]
-            lo_out[i] = lo
-            hi_out[i] = hi
-        return binding
-
-    def _largest_viable(self, c: float, v: float, a: float, top: float, R: float, J: float,
-                        A: float) -> float:
-        """Largest a.u in [-J, R] whose peak stays <= top; R when the whole range does."""
-        if peak_after_cycle(c, v, a, R, self.dt, A, J) <= top:
-            return R
-        lo, hi = -J, R
-        if peak_after_cycle(c, v, a, lo, self.dt, A, J) > top:
-            return lo
-        while hi - lo > 1e-6 * R:
-            mid = 0.5 * (lo + hi)
-            if peak_after_cycle(c, v, a, mid, self.dt, A, J) <= top:
-                lo = mid
-            else:
-                hi = mid
-        return lo
+        as hard as the joints are free to), so the projection keeps both hard. One
+        compiled loop over the rows (``kernels.linear_rows``): hi is the largest a.u whose
+        braking peak stays inside (bisection, the peak increases with a.u)."""
+        return self._kernel(self._Kc, self._Kp, self._Kn, q, dq, ddq, box_lo, box_hi, self._range,
+                            self._J, self._A, self._top, self._bottom, self.dt, lo_out, hi_out)
 
 
 class ViableJerkSet:

@@ -31,7 +31,7 @@ from handover.control.pd import KINOVA_CYCLE_S, PDInput, PDOutput, PDResult, PDT
 from handover.control.relative_kinematics import PairKinematics, RelativeKinematics
 from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult
 from handover.control.ssa import SSA, SSAParams
-from handover.models.distance import ClosestPairs, closest_pairs
+from handover.models.distance import ClosestPairs, PairQuery
 
 __all__ = ["HumanState", "TickInput", "TickOutput", "FanucTick", "KinovaTick"]
 
@@ -51,17 +51,9 @@ class HumanState:
         return len(self.radii)
 
 
-class _HumanView:
-    """Immutable-by-convention (segments, radii) snapshot for ``robot_human_distance``."""
-
-    __slots__ = ("segments", "radii")
-
-    def __init__(self, segments: np.ndarray, radii: np.ndarray) -> None:
-        self.segments = segments
-        self.radii = radii
-
-    def __len__(self) -> int:
-        return len(self.radii)
+def _as_float(x: np.ndarray) -> np.ndarray:
+    """``x`` as a C-ordered float array (itself when it is one): one kernel type per input."""
+    return x if x.dtype == np.float64 and x.flags.c_contiguous else np.ascontiguousarray(x, dtype=float)
 
 
 class TickInput:
@@ -100,21 +92,24 @@ class _Tick:
         self.robot = robot
         self.n = robot.nq
         self.k_pairs = k_pairs
-        self.data = robot.make_data()
         self.kin = RelativeKinematics(robot, with_jerk=with_jerk)
+        # the pair query places the robot capsules from the kinematics' own pass
+        self.query = PairQuery(robot, self.kin.pin_data)
         self.closest = ClosestPairs(k_pairs)
         self.pairs = PairKinematics(k_pairs, self.n)
         self.s_in = SafetyInput(self.n, self.pairs, rows)
         self.s_out = SafetyOutput(self.n, k_pairs)
 
     def _distance(self, inp: TickInput, ddq: np.ndarray) -> float:
-        """d(q, E) and the kinematics of the k closest pairs; the minimum distance."""
-        self.data.update(inp.q)            # placements only: the kinematics has its own pass
+        """d(q, E) and the kinematics of the k closest pairs; the minimum distance.
+
+        One Pinocchio pass (placements, J, J') serves the pair query and the pair
+        kinematics; the caller has checked that the state is finite."""
         h = inp.human
-        # a fresh read-only view each tick: models caches the human scene by identity
-        closest_pairs(self.data, _HumanView(h.segments, h.radii), self.closest)
-        self.kin.fill_pairs(self.closest, h.radii, h.velocity, h.acceleration, inp.q, inp.dq, ddq,
-                            self.pairs)
+        self.kin.update(inp.q, inp.dq)
+        self.query.run(_as_float(h.segments), _as_float(h.radii), self.closest)
+        self.kin.fill_updated(self.closest, _as_float(h.radii), _as_float(h.velocity),
+                              _as_float(h.acceleration), inp.q, inp.dq, ddq, self.pairs)
         return self.closest.min_distance
 
     def _filter(self, safety_filter, inp: TickInput, ddq, u_ref, lo, hi, out: TickOutput) -> None:
@@ -173,6 +168,7 @@ class FanucTick(_Tick):
         self.safety = safety
         self._jin = JPCInput(self.n)
         self._jout = JPCOutput(self.n)
+        self.jssa.warm_up(self.s_in, self.s_out)
 
     def step(self, inp: TickInput, out: TickOutput) -> SafetyResult:
         jin, jout = self._jin, self._jout
@@ -214,6 +210,7 @@ class KinovaTick(_Tick):
         self._pin = PDInput(self.n)
         self._pout = PDOutput(self.n)
         self._zero = np.zeros(self.n)
+        self.ssa.warm_up(self.s_in, self.s_out)
 
     def step(self, inp: TickInput, out: TickOutput) -> SafetyResult:
         pin_, pout = self._pin, self._pout

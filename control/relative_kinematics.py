@@ -36,16 +36,6 @@ from handover.models.distance import ClosestPairs
 
 __all__ = ["PairKinematics", "RelativeKinematics"]
 
-# row-wise cross product a x b of (N, 3) arrays as one gather and one product:
-# [a_y b_z, a_z b_x, a_x b_y] - [a_z b_y, a_x b_z, a_y b_x]; np.cross costs ~4x more here
-_CROSS_A = np.array([1, 2, 0, 2, 0, 1])
-_CROSS_B = np.array([2, 0, 1, 1, 2, 0])
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    prod = a[:, _CROSS_A] * b[:, _CROSS_B]
-    return prod[:, :3] - prod[:, 3:]
-
 
 class PairKinematics:
     """Preallocated per-pair buffers for up to ``k`` pairs; ``count`` are valid.
@@ -63,10 +53,12 @@ class PairKinematics:
         self.j_drift = np.zeros((k, 3))
         self.radius_sum = np.zeros(k)
         self.nJ = np.zeros((k, n))            # distance gradient n^T J per pair
-        self.robot_capsule = np.zeros(k, dtype=int)
-        self.human_capsule = np.zeros(k, dtype=int)
+        self.robot_capsule = np.zeros(k, dtype=np.int64)
+        self.human_capsule = np.zeros(k, dtype=np.int64)
         self.distance = np.zeros(k)
         self._pending = None                  # the RelativeKinematics owing j_drift
+        self._motion = np.zeros((k, 21))      # kernels.pair_motion's terms the jerk reuses
+        self._snap = np.zeros((k, 6))
 
     def ensure_jerk(self) -> None:
         """Fill ``j_drift`` if it is still owed (one extra kinematics pass)."""
@@ -77,9 +69,15 @@ class PairKinematics:
 
 
 class RelativeKinematics:
-    """Fills ``PairKinematics`` from the closest pairs; one instance per control thread."""
+    """Fills ``PairKinematics`` from the closest pairs; one instance per control thread.
+
+    ``update(q, dq)`` is the one Pinocchio pass of a tick (placements, J, J'); the pair
+    query can place the robot capsules from ``pin_data`` after it, and
+    ``fill_updated`` then reads the same pass. ``fill_pairs`` does both.
+    """
 
     def __init__(self, robot, *, with_jerk: bool, eps: float = 1e-4) -> None:
+        from handover.control import kernels    # numba: loaded by the first instance built
         model = robot.pin_model
         if model.nv != robot.nq or model.njoints - 1 != robot.nq:
             raise ValueError("RelativeKinematics expects one 1-DoF joint per robot joint")
@@ -87,8 +85,15 @@ class RelativeKinematics:
         self.model = model
         self.with_jerk = with_jerk
         self.eps = float(eps)
+        self._motion_kernel = kernels.pair_motion
+        self._ahead_kernel = kernels.ahead_state
+        self._jerk_kernel = kernels.jerk_drift
+        self._to_pin_kernel = kernels.joints_to_pin
         self._now = model.createData()
         self._ahead = model.createData()
+        # Pinocchio's own views of J and J': they follow every pass on their Data
+        self._J, self._dJ = self._now.J, self._now.dJ
+        self._J_ahead, self._dJ_ahead = self._ahead.J, self._ahead.dJ
         self._radii = np.array([c.radius for c in robot.capsules])
         # column mask per capsule: the joints that move the capsule's link
         self._mask = np.zeros((len(robot.capsules), model.nv))
@@ -96,26 +101,45 @@ class RelativeKinematics:
             for j in model.supports[int(jid)]:
                 if j > 0:
                     self._mask[c, model.joints[j].idx_v] = 1.0
-        self._pin_idx = np.asarray(robot._pin_idx_q)
-        self._cont = np.asarray(robot.continuous, dtype=bool)
+        self._pin_idx = np.array(robot._pin_idx_q, dtype=np.int64)
+        self._cont = np.array(robot.continuous, dtype=np.bool_)
+        self._has_cont = bool(self._cont.any())
         self._qpin = pin.neutral(model)
+        self._qpin_ahead = pin.neutral(model)
         self._pairs = ClosestPairs(1)
-        self._grad = np.zeros((1, 6))
         # state of the last fill that fill_jerk continues from
-        self._q = np.zeros(robot.nq)
-        self._dq = np.zeros(robot.nq)
         self._ddq = np.zeros(robot.nq)
-        self._last = None
+        self._q_ahead = np.zeros(robot.nq)
+        self._dq_ahead = np.zeros(robot.nq)
+        self.warm_up()
 
-    def _to_pin(self, q: np.ndarray) -> np.ndarray:
-        if not self._cont.any():
+    @property
+    def pin_data(self):
+        """The Pinocchio Data of the last ``update`` (joint placements for the pair query)."""
+        return self._now
+
+    def warm_up(self) -> None:
+        """Run every kernel once on a dummy pair (compile or load them now, not in a tick)."""
+        n = self.robot.nq
+        zero = np.zeros(n)
+        cp = ClosestPairs(1)
+        cp.count = 1
+        cp.normal[0] = (0.0, 0.0, 1.0)
+        human = np.zeros((1, 2, 3))
+        pk = PairKinematics(1, n)
+        self.fill_pairs(cp, np.zeros(1), human, human, zero, zero, zero, pk)
+        self._ahead_kernel(zero, zero, zero, self.eps, self._q_ahead, self._dq_ahead)
+        self.fill_jerk(pk)
+
+    def _to_pin(self, q: np.ndarray, out: np.ndarray) -> np.ndarray:
+        if not self._has_cont:
             return q                              # the same layout: nothing to convert
-        qp = self._qpin
-        rev = ~self._cont
-        qp[self._pin_idx[rev]] = q[rev]
-        qp[self._pin_idx[self._cont]] = np.cos(q[self._cont])
-        qp[self._pin_idx[self._cont] + 1] = np.sin(q[self._cont])
-        return qp
+        self._to_pin_kernel(q, self._pin_idx, self._cont, out)
+        return out
+
+    def update(self, q: np.ndarray, dq: np.ndarray) -> None:
+        """The tick's kinematics pass at (q, dq): placements, J and J' (WORLD)."""
+        pin.computeJointJacobiansTimeVariation(self.model, self._now, self._to_pin(q, self._qpin), dq)
 
     def fill(self, dist, human_segments: np.ndarray,
              human_radii: np.ndarray, human_vel: np.ndarray, human_acc: np.ndarray,
@@ -146,66 +170,33 @@ class RelativeKinematics:
                    out: PairKinematics) -> None:
         """p, v, a and n^T J of ``pairs`` (``models.closest_pairs`` at q) into ``out``;
         with ``with_jerk`` the jerk drift is owed until ``out.ensure_jerk()``."""
+        self.update(q, dq)
+        self.fill_updated(pairs, human_radii, human_vel, human_acc, q, dq, ddq, out)
+
+    def fill_updated(self, pairs: ClosestPairs, human_radii: np.ndarray, human_vel: np.ndarray,
+                     human_acc: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
+                     out: PairKinematics) -> None:
+        """``fill_pairs`` on the pass of the last ``update(q, dq)`` (same q and dq)."""
         c = min(pairs.count, out.k)
         out.count = c
         out._pending = None
         if c == 0:
             return
-        data = self._now
-        pin.computeJointJacobiansTimeVariation(self.model, data, self._to_pin(q), dq)
-        J, dJ = data.J, data.dJ
-        rk = pairs.robot_capsule[:c]
-        hk = pairs.human_capsule[:c]
-        mask = self._mask[rk]
-        dq_m = mask * dq
-        ddq_m = mask * ddq
-        vel = dq_m @ J.T                          # (c, 6): [v_o, w] of each pair's link
-        acc = dq_m @ dJ.T + ddq_m @ J.T           # (c, 6): [a_o, alpha]
-        p = pairs.p_robot[:c]
-        n = pairs.normal[:c]
-        w = vel[:, 3:]
-        # w x p, alpha x p, n x p in one product
-        first = _cross(np.concatenate((w, acc[:, 3:], n)), np.concatenate((p, p, p)))
-        v_p = vel[:, :3] + first[:c]
-        a_p = acc[:, :3] + first[c:2 * c] + _cross(w, v_p)
-        # n^T J of the point: n^T J_v + (p x n)^T J_w on the link's columns
-        if self._grad.shape[0] < c:
-            self._grad = np.zeros((out.k, 6))
-        grad = self._grad[:c]
-        grad[:, :3] = n
-        np.negative(first[2 * c:], out=grad[:, 3:])
-        np.multiply(grad @ J, mask, out=out.nJ[:c])
-        # the human witness moves with its capsule's endpoints
-        t = pairs.t_human[:c, None]
-        hv = human_vel[hk]
-        ha = human_acc[hk]
-        np.subtract(p, pairs.p_human[:c], out=out.p[:c])
-        np.subtract(v_p, hv[:, 0] + t * (hv[:, 1] - hv[:, 0]), out=out.v[:c])
-        np.subtract(a_p, ha[:, 0] + t * (ha[:, 1] - ha[:, 0]), out=out.a[:c])
-        np.add(self._radii[rk], human_radii[hk], out=out.radius_sum[:c])
-        out.robot_capsule[:c] = rk
-        out.human_capsule[:c] = hk
-        out.distance[:c] = pairs.distance[:c]
+        self._motion_kernel(self._J, self._dJ, self._mask, dq, ddq, c, pairs.robot_capsule,
+                            pairs.human_capsule, pairs.p_robot, pairs.p_human, pairs.normal,
+                            pairs.t_human, pairs.distance, human_vel, human_acc, self._radii,
+                            human_radii, out.p, out.v, out.a, out.nJ, out.radius_sum,
+                            out.robot_capsule, out.human_capsule, out.distance, out._motion)
         if self.with_jerk:
-            self._q[:] = q
-            self._dq[:] = dq
+            self._ahead_kernel(q, dq, ddq, self.eps, self._q_ahead, self._dq_ahead)
             self._ddq[:] = ddq
-            self._last = (mask, ddq_m, acc, w, p, v_p, a_p)
             out._pending = self
 
     def fill_jerk(self, out: PairKinematics) -> None:
         """j_drift of the pairs of the last ``fill_pairs`` (A' by a forward difference)."""
-        c = out.count
-        mask, ddq_m, acc, w, p, v_p, a_p = self._last
-        e = self.eps
-        q_a = self._q + e * self._dq + (0.5 * e * e) * self._ddq
-        dq_a = self._dq + e * self._ddq
-        data = self._ahead
-        pin.computeJointJacobiansTimeVariation(self.model, data, self._to_pin(q_a), dq_a)
-        acc_a = (mask * dq_a) @ data.dJ.T + ddq_m @ data.J.T
-        snap = (acc_a - acc) / e                  # (c, 6): [v_o'', alpha']
-        # alpha' x p, alpha x v_p, w x a_p
-        terms = _cross(np.concatenate((snap[:, 3:], acc[:, 3:], w)),
-                       np.concatenate((p, v_p, a_p)))
-        out.j_drift[:c] = snap[:, :3] + terms[:c] + 2.0 * terms[c:2 * c] + terms[2 * c:]
-
+        pin.computeJointJacobiansTimeVariation(self.model, self._ahead,
+                                               self._to_pin(self._q_ahead, self._qpin_ahead),
+                                               self._dq_ahead)
+        self._jerk_kernel(self._J_ahead, self._dJ_ahead, self._mask, self._dq_ahead, self._ddq,
+                          out.count, out.robot_capsule, out._motion, self.eps, out._snap,
+                          out.j_drift)

@@ -16,6 +16,13 @@ from handover.control.relative_kinematics import PairKinematics
 
 __all__ = ["SafetyResult", "SafetyInput", "SafetyOutput", "SafeSetFilter"]
 
+# what ``kernels.screen_pairs`` found
+SCREEN_BAD_INPUT = -1     # an input is not finite
+SCREEN_NO_PAIRS = 0       # no pair at all
+SCREEN_STOP = 1           # an immovable pair inside the margin: protective stop
+SCREEN_INACTIVE = 2       # no pair with phi >= 0 that the joints can move
+SCREEN_ACTIVE = 3         # pairs selected for the projection
+
 
 class SafetyResult(IntEnum):
     """Outcome of one safety-filter cycle."""
@@ -61,16 +68,20 @@ class SafetyOutput:
 class SafeSetFilter:
     """What SSA and JSSA share: active-pair selection, projection and the fallbacks.
 
-    A subclass defines ``_index`` (d and phi per pair), ``_rows`` (the constraint rows
-    L u <= S, built only when some pair is active; None when a term they need is not
-    finite) and ``_stop`` (its protective stop for the control it filters).
+    A subclass sets the coefficients of its index, phi = margin^2 - d^2 - c1 d' - c2 d''
+    (``_phi_d1``, ``_phi_d2``), and of its rows L u <= S, L = -gain n^T J and
+    S = -eta + 2 d d' + k_d2 d'' + k_d3 d''' (``_row_gain``, ``_row_d2``, ``_row_d3``,
+    ``_eta``; ``kernels.constraint_rows``), ``_prepare_rows`` (what the rows need first:
+    JSSA's jerk drift) and ``_stop`` (its protective stop for the control it filters).
     ``fixed_rows`` (h, n): the rows K of the linear limits, always in the projection.
     """
 
     min_gradient = 0.02   # m/rad: sum |n^T J| below which a pair counts as immovable
+    _phi_d1 = _phi_d2 = _row_gain = _row_d2 = _row_d3 = _eta = 0.0
 
     def __init__(self, limits: JointLimits, dt: float, max_pairs: int, slack_weight: float,
                  margin: float, weights=None, fixed_rows: np.ndarray | None = None) -> None:
+        from handover.control import kernels    # numba: loaded by the first filter built
         n = limits.n
         self.n = n
         self.dt = float(dt)
@@ -81,50 +92,64 @@ class SafeSetFilter:
                                    fixed_rows=fixed_rows)
         self._L = np.zeros((max_pairs, n))
         self._S = np.zeros(max_pairs)
+        self._screen = kernels.screen_pairs
+        self._constraint_rows = kernels.constraint_rows
+        self._rates = np.zeros((0, 8))
+        self._selected = np.zeros(0, dtype=np.int64)
+
+    def _scratch(self, k: int) -> None:
+        if self._rates.shape[0] < k:
+            self._rates = np.zeros((k, 8))
+            self._selected = np.zeros(k, dtype=np.int64)
+
+    def warm_up(self, inp: SafetyInput, out: SafetyOutput) -> None:
+        """Run the screening and row kernels once on these buffers' types (compile or load
+        them now, not in a tick); the buffers are left as they were."""
+        pk = inp.pairs
+        self._scratch(pk.k)
+        zero = np.zeros_like(inp.u_ref)
+        self._screen(zero, zero, zero, zero, 0, pk.p, pk.v, pk.a, pk.nJ, pk.radius_sum,
+                     pk.distance, self.margin, self._phi_d1, self._phi_d2, self.min_gradient,
+                     self.max_constraints, out.phi.copy(), self._rates, self._selected)
+        self._constraint_rows(self._selected, 0, 0, pk.p, pk.v, pk.a, pk.j_drift, pk.nJ,
+                              self._rates, pk.radius_sum, self._row_gain, self._row_d2,
+                              self._row_d3, self._eta, self._L, self._S)
 
     def step(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
-        """One cycle: check the input, the index of every pair, project onto the active rows."""
+        """One cycle: check the input, the index of every pair, project onto the active rows.
+
+        The screening is one compiled pass (``kernels.screen_pairs``): every input finite,
+        phi of every pair, the immovable pairs and the pairs for the projection. A pair
+        whose robot capsule the joints cannot move along the normal (the base, the
+        shoulder for a radial approach) gives a row L ~ 0 that no control can satisfy; in
+        the slack QP it would drive u to the box for nothing. Such pairs are left out of
+        the projection and watched: inside the margin they stop the robot. Of the pairs
+        with phi >= 0, the ``max_constraints`` most violated go into the projection.
+        """
         pk = inp.pairs
         count = pk.count
-        if not self._inputs_finite(inp):
+        self._scratch(pk.k)
+        code, m, min_d = self._screen(inp.u_ref, inp.q, inp.dq, inp.ddq, count, pk.p, pk.v, pk.a,
+                                      pk.nJ, pk.radius_sum, pk.distance, self.margin,
+                                      self._phi_d1, self._phi_d2, self.min_gradient,
+                                      self.max_constraints, out.phi, self._rates, self._selected)
+        if code == SCREEN_BAD_INPUT:
             self._stop(inp, out)
             return SafetyResult.ERROR_INPUT
-        if count == 0:
-            out.phi[:] = -np.inf
-            out.active = 0
-            out.max_slack = 0.0
-            out.min_distance = np.inf
-            return self.within_limits(inp, out)
-        d, phi = self._index(pk, count)
-        out.min_distance = float(d.min())
-        out.phi[:] = -np.inf
-        out.phi[:count] = phi
+        out.min_distance = min_d
         out.max_slack = 0.0
-        # A pair whose robot capsule the joints cannot move along the normal (the base,
-        # the shoulder for a radial approach) gives a row L ~ 0 that no control can
-        # satisfy; in the slack QP it would drive u to the box for nothing. Such pairs
-        # are left out of the projection and watched: inside the margin they stop the robot.
-        movable = np.abs(pk.nJ[:count]).sum(axis=1) >= self.min_gradient
-        if bool((~movable & (pk.distance[:count] < self.margin)).any()):
-            return self._protective_stop(inp, out)
-        active = (phi >= 0.0) & movable
-        m = int(np.count_nonzero(active))
         out.active = 0
-        if m == 0:                    # nobody near: no rows, no jerk terms
+        if code == SCREEN_NO_PAIRS or code == SCREEN_INACTIVE:    # nobody near: no rows
             return self.within_limits(inp, out)
-        rows = self._rows(pk, count)
-        if rows is None:
+        if code == SCREEN_STOP:
+            return self._protective_stop(inp, out)
+        self._prepare_rows(pk)
+        if not self._constraint_rows(self._selected, m, count, pk.p, pk.v, pk.a, pk.j_drift,
+                                     pk.nJ, self._rates, pk.radius_sum, self._row_gain,
+                                     self._row_d2, self._row_d3, self._eta, self._L, self._S):
             self._stop(inp, out)
             return SafetyResult.ERROR_INPUT
-        L, S = rows
-        if m > self.max_constraints:          # keep the most violated pairs
-            order = np.argsort(-np.where(active, phi, -np.inf))[:self.max_constraints]
-            active = np.zeros(count, dtype=bool)
-            active[order] = True
-            m = self.max_constraints
         out.active = m
-        self._L[:m] = L[active]
-        self._S[:m] = S[active]
         res = self.qp.solve(inp.u_ref, self._L, self._S, m, inp.lo, inp.hi, out.u,
                             inp.row_lo, inp.row_hi)
         if res == ProjectionResult.FAILED or not math.isfinite(float(out.u.sum())):
@@ -133,6 +158,9 @@ class SafeSetFilter:
             out.max_slack = float(self.qp.last_slack[:m].max())
             return SafetyResult.SLACK
         return SafetyResult.PROJECTED
+
+    def _prepare_rows(self, pk: PairKinematics) -> None:
+        """What the rows need beyond the screening (SSA: nothing)."""
 
     def within_limits(self, inp: SafetyInput, out: SafetyOutput) -> SafetyResult:
         """u_ref projected onto the box and the fixed rows only (no pair is active, or the
@@ -152,13 +180,3 @@ class SafeSetFilter:
         out.active = 0
         out.max_slack = 0.0
         return SafetyResult.PROTECTIVE_STOP
-
-    def _inputs_finite(self, inp: SafetyInput) -> bool:
-        """Every input finite (a sum is non-finite as soon as one term is: one check each).
-
-        The jerk drift is checked where it is used (``_rows``): it is computed lazily."""
-        c = inp.pairs.count
-        pk = inp.pairs
-        total = (inp.u_ref.sum() + inp.q.sum() + inp.dq.sum() + inp.ddq.sum() + pk.p[:c].sum()
-                 + pk.v[:c].sum() + pk.a[:c].sum() + pk.nJ[:c].sum())
-        return math.isfinite(float(total))

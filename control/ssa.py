@@ -21,7 +21,6 @@ import numpy as np
 
 from handover.control.joint_bounds import JointLimits
 from handover.control.safe_set import SafetyInput, SafetyOutput, SafetyResult, SafeSetFilter
-from handover.control.safety_index import DistanceRates, ssa_constraint_terms, ssa_index
 from handover.errors import ConfigError
 
 __all__ = ["SSAParams", "SSA"]
@@ -59,16 +58,11 @@ class SSA(SafeSetFilter):
     def __init__(self, params: SSAParams, limits: JointLimits, dt: float, weights=None) -> None:
         super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights)
         self.params = params
-        self._rates: DistanceRates | None = None
-
-    def _index(self, pk, c: int):
-        P = self.params
-        self._rates = r = DistanceRates(pk.p[:c], pk.v[:c], pk.a[:c], pk.radius_sum[:c])
-        return r.d, ssa_index(r.d, r.d1, P.margin, P.k)
-
-    def _rows(self, pk, c: int):
-        P, r = self.params, self._rates
-        return ssa_constraint_terms(r.d, r.d1, r.d2, pk.nJ[:c], P.k, P.eta)
+        # safety_index.ssa_index and ssa_constraint_terms: phi = m^2 - d^2 - k d';
+        # L = -k n^T J, S = -eta + 2 d d' + k (d'' with zero acceleration)
+        self._phi_d1, self._phi_d2 = params.k, 0.0
+        self._row_gain, self._row_d2, self._row_d3 = params.k, params.k, 0.0
+        self._eta = params.eta
 
     def _stop(self, inp: SafetyInput, out: SafetyOutput) -> None:
         """Velocity to zero as fast as a_max allows, without overshooting zero."""

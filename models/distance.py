@@ -31,11 +31,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-
 from handover.models.human import HumanCapsules
 from handover.models.kinematics import RobotData
 
-__all__ = ["PairWitness", "DistanceResult", "ClosestPairs", "robot_human_distance", "closest_pairs",
+__all__ = ["PairWitness", "DistanceResult", "ClosestPairs", "PairQuery", "robot_human_distance", "closest_pairs",
            "segment_closest_points", "capsule_distances", "capsule_distances_coal"]
 
 _DEGENERATE = 1e-12       # squared length under which an axis is a point (1e-6 m)
@@ -169,7 +168,9 @@ def _closest_parameters_scalar(a: float, b: float, c: float, d: float, e: float)
     """``_closest_parameters`` for one pair in plain floats.
 
     The same rules, written again because numpy's per-call overhead (~15 us for one
-    pair) would dominate the whole query; a test checks the two agree everywhere.
+    pair) would dominate the whole query; a test checks the two agree everywhere. Plain
+    arithmetic and no calls, so ``capsule_kernels`` compiles this very function for the
+    control tick's all-pairs kernel.
     """
     a_point = a <= _DEGENERATE
     c_point = c <= _DEGENERATE
@@ -178,19 +179,18 @@ def _closest_parameters_scalar(a: float, b: float, c: float, d: float, e: float)
     denom = a * c - b * b
     if denom <= _PARALLEL * a * c:
         t_p0, t_p1 = e / c, (e + b) / c
-        t_mid = 0.5 * (_clamp01f(min(t_p0, t_p1)) + _clamp01f(max(t_p0, t_p1)))
-        s = _clamp01f((b * t_mid - d) / a)
+        lo, hi = (t_p0, t_p1) if t_p0 <= t_p1 else (t_p1, t_p0)
+        lo = 0.0 if lo < 0.0 else 1.0 if lo > 1.0 else lo
+        hi = 0.0 if hi < 0.0 else 1.0 if hi > 1.0 else hi
+        s = (b * (0.5 * (lo + hi)) - d) / a
     else:
-        s = _clamp01f((b * e - c * d) / denom)
-    if a_point:
-        s = 0.0
-    t = 0.0 if c_point else _clamp01f((b * s + e) / c)
-    s = 0.0 if a_point else _clamp01f((b * t - d) / a)
+        s = (b * e - c * d) / denom
+    s = 0.0 if a_point or s < 0.0 else 1.0 if s > 1.0 else s
+    t = 0.0 if c_point else (b * s + e) / c
+    t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
+    s = 0.0 if a_point else (b * t - d) / a
+    s = 0.0 if s < 0.0 else 1.0 if s > 1.0 else s
     return s, t
-
-
-def _clamp01f(x: float) -> float:
-    return 0.0 if x < 0.0 else 1.0 if x > 1.0 else x
 
 
 def _witness(data: RobotData, i: int, human: HumanCapsules, j: int) -> PairWitness:
@@ -333,11 +333,11 @@ class _CoalScene:
 
 
 def _scene(data: RobotData, human) -> _CoalScene:
-    scene = data.distance_scratch
+    scratch = _scratch(data)
+    scene = scratch.scene
     m = human.segments.shape[0]
     if scene is None or m > scene.capacity:
-        scene = _CoalScene(data, capacity=max(16, m))
-        data.distance_scratch = scene
+        scene = scratch.scene = _CoalScene(data, capacity=max(16, m))
     scene.sync(human)
     return scene
 
@@ -416,52 +416,78 @@ class ClosestPairs:
         self.t_human = np.zeros(k)
 
 
+class PairQuery:
+    """The per-tick form of the k closest pairs: all robot x human capsule pairs in one
+    compiled kernel (``capsule_kernels``), robot capsules placed from the joint placements
+    of ``pin_data`` (a Pinocchio Data of ``robot``'s model, after any kinematics pass).
+
+    The same pairs (ranked by the same distance) as ``robot_human_distance`` and the
+    witness rules of this module; preallocated, so a query allocates nothing. Building
+    one compiles or loads the kernel (numba's on-disk cache) and runs it once, so no
+    compilation happens on the first real query.
+    """
+
+    def __init__(self, robot, pin_data) -> None:
+        from handover.models import capsule_kernels
+        joints = np.unique(robot._capsule_joint)
+        self._kernel = capsule_kernels.k_closest_pairs
+        # Pinocchio's own views of the placements: they follow every pass on pin_data
+        self._rotations, self._translations = capsule_kernels.placement_views(pin_data, joints)
+        self._slot = np.searchsorted(joints, robot._capsule_joint).astype(np.int64)
+        self._local = np.ascontiguousarray(robot._capsule_local, dtype=float)
+        self._radii = np.ascontiguousarray(robot._capsule_radii, dtype=float)
+        self._placed = np.zeros_like(self._local)
+        self.warm_up()
+
+    def warm_up(self) -> None:
+        """Run the kernel once on a dummy person (compile or load it now, not in a tick)."""
+        self.run(np.zeros((1, 2, 3)), np.full(1, 0.1), ClosestPairs(1))
+
+    def run(self, segments: np.ndarray, radii: np.ndarray, out: ClosestPairs) -> int:
+        """The ``out.k`` closest pairs with the human capsules ``segments`` (M, 2, 3) and
+        ``radii`` (M,) into ``out``; returns ``out.count``."""
+        c = self._kernel(self._rotations, self._translations, self._slot, self._local, self._radii,
+                         segments, radii, self._placed, out.robot_capsule, out.human_capsule,
+                         out.distance, out.p_robot, out.p_human, out.normal, out.s_robot,
+                         out.t_human)
+        out.count = c
+        out.min_distance = float(out.distance[0]) if c else float("inf")
+        return c
+
+
+class _Scratch:
+    """What this module keeps in ``RobotData.distance_scratch``: the Coal scene and the
+    compiled pair query, each made on first use."""
+
+    __slots__ = ("scene", "query")
+
+    def __init__(self) -> None:
+        self.scene: _CoalScene | None = None
+        self.query: PairQuery | None = None
+
+
+def _scratch(data: RobotData) -> _Scratch:
+    if data.distance_scratch is None:
+        data.distance_scratch = _Scratch()
+    return data.distance_scratch
+
+
 def closest_pairs(data: RobotData, human: HumanCapsules, out: ClosestPairs) -> int:
     """The ``out.k`` closest pairs of the last ``data.update`` and ``human`` into ``out``.
 
     The same pairs, witness points, normals and distances as ``robot_human_distance(data,
-    human, k=out.k)`` (a test checks it), computed for all pairs at once in numpy instead
-    of one Python witness object per pair: the per-tick form for the control loop.
-    Returns ``out.count`` (0 when the human has no capsules).
+    human, k=out.k)`` (a test checks it), by the compiled all-pairs kernel (``PairQuery``)
+    instead of Coal and one Python witness object per pair. Returns ``out.count`` (0
+    when the human has no capsules).
     """
-    m = human.segments.shape[0]
-    if m == 0:
-        out.count = 0
-        out.min_distance = float("inf")
-        return 0
-    scene = _scene(data, human)
-    order = np.array(_more_pairs(scene, [_closest_pass(data, scene)], out.k), dtype=np.intp)
-    c = len(order)
-    hk, rk = np.divmod(order, scene.n_robot)
-    # only the robot capsules in these pairs (usually two or three) are placed
-    placed = {i: data.capsule_segment(i) for i in set(rk.tolist())}
-    P = np.array([placed[i] for i in rk.tolist()])
-    Q = human.segments[hk]
-    u = P[:, 1] - P[:, 0]
-    v = Q[:, 1] - Q[:, 0]
-    w = P[:, 0] - Q[:, 0]
-    s, t = _closest_parameters(np.vecdot(u, u), np.vecdot(u, v), np.vecdot(v, v),
-                               np.vecdot(u, w), np.vecdot(v, w))
-    p_r = P[:, 0] + s[:, None] * u
-    p_h = Q[:, 0] + t[:, None] * v
-    diff = p_r - p_h
-    rho = np.sqrt(np.vecdot(diff, diff))
-    touching = rho <= _TOUCHING
-    normal = diff / np.where(touching, 1.0, rho)[:, None]
-    for i in np.flatnonzero(touching):          # rare: axes touch, the rule of _witness
-        normal[i] = _touching_normal(P[i], Q[i])
-    out.count = c
-    out.robot_capsule[:c] = rk
-    out.human_capsule[:c] = hk
-    np.subtract(rho, data.capsule_radii[rk], out=out.distance[:c])
-    out.distance[:c] -= human.radii[hk]
-    out.p_robot[:c] = p_r
-    out.p_human[:c] = p_h
-    out.normal[:c] = normal
-    out.s_robot[:c] = s
-    out.t_human[:c] = t
-    out.min_distance = float(out.distance[0])
-    return c
+    scratch = _scratch(data)
+    if scratch.query is None:
+        scratch.query = PairQuery(data.robot, data.pin_data)
+    return scratch.query.run(_as_float(human.segments), _as_float(human.radii), out)
+
+
+def _as_float(x: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(x, dtype=float)
 
 
 def robot_human_distance_numpy(data: RobotData, human: HumanCapsules, k: int = 1) -> DistanceResult:

@@ -1,0 +1,370 @@
+"""Compiled kernels of the control tick: viable jerk bounds, pair kinematics, safety rows.
+
+Why compiled (``models/jit.py``): each of these was a few dozen numpy calls or a Python
+loop over six joints or six pairs, on arrays of 3 to 40 numbers, so the 8 ms tick spent
+its time in interpreter overhead (cProfile: ~300 us median, most of it outside any
+arithmetic). No library computes these quantities for our layout. Each kernel is the
+loop the Python code did, over preallocated arrays, in the same order of operations;
+tests compare every kernel with the numpy/Python implementation it replaced
+(tests/control_reference.py) and with Pinocchio.
+
+Users bind the kernels at construction and run them once on their own buffers
+(``warm_up``), so compiling or loading numba's cache never happens in a real-time tick.
+
+Layouts shared with the callers:
+- pair ``motion`` scratch (k, 21): the link's spatial acceleration at the world origin
+  [0:6] (a_o, alpha) and velocity [6:12] (v_o, w), the robot witness p [12:15], its
+  velocity v_p [15:18] and acceleration a_p [18:21] (what the jerk drift reuses); ``snap``
+  (k, 6): the jerk drift's A' scratch;
+- pair ``rates`` scratch (k, 8): rho, n (3), d', n.a, |v|^2 - d'^2 (>= 0), d'' (the
+  ``safety_index.DistanceRates`` terms).
+"""
+
+from __future__ import annotations
+
+import math
+
+from handover.control import joint_bounds as _jb
+from handover.control.safe_set import (SCREEN_ACTIVE, SCREEN_BAD_INPUT, SCREEN_INACTIVE,
+                                       SCREEN_NO_PAIRS, SCREEN_STOP)
+from handover.control.safety_index import RHO_MIN
+from handover.models.jit import kernel
+
+__all__ = ["jerk_box", "reach", "linear_rows", "peak_displacement", "peak_after_cycle", "joints_to_pin",
+           "pair_motion", "ahead_state", "jerk_drift", "screen_pairs", "constraint_rows"]
+
+# --------------------------------------------------------------------- viable jerk bounds
+peak_displacement = kernel(_jb.peak_displacement)
+
+
+@kernel
+def peak_after_cycle(q, v, a, u, dt, a_max, j_max):
+    """``joint_bounds.peak_after_cycle`` (same formula, calling the compiled peak)."""
+    a1 = a + u * dt
+    v1 = v + a * dt + u * dt * dt / 2.0
+    q1 = q + v * dt + a * dt * dt / 2.0 + u * dt * dt * dt / 6.0
+    return q1 + peak_displacement(v1, a1, a_max, j_max)
+
+
+@kernel
+def reach(q, v, a, A, J, dt):
+    """``JerkBox._reach``: a cheap upper bound of the peak for any u <= J."""
+    q1 = q + v * dt + a * dt * dt / 2.0 + J * dt * dt * dt / 6.0
+    vb = max(0.0, v + a * dt + J * dt * dt / 2.0)
+    ab = max(0.0, a + J * dt)
+    vpk = vb + ab * ab / (2.0 * J)
+    return q1 + vpk * (ab + A) / J + vpk * vpk / (2.0 * A)
+
+
+@kernel
+def _velocity_bound(v, a, J, V, vpad, dt):
+    """Largest u with v+ + max(a+, 0)^2/(2J) + pad <= V (closed form in x = a+)."""
+    c = v + a * dt / 2.0 - V + vpad
+    if c <= 0.0:
+        x = J * (-dt / 2.0 + math.sqrt(dt * dt / 4.0 - 2.0 * c / J))
+    else:
+        x = -2.0 * c / dt
+    return (x - a) / dt
+
+
+@kernel
+def _largest_viable_joint(q, v, a, lo, hi, top, A, J, dt):
+    """Largest u in [lo, hi] with peak(u) <= top (bisection, peak increasing in u); lo if none."""
+    if peak_after_cycle(q, v, a, lo, dt, A, J) > top:
+        return lo
+    for _ in range(40):
+        mid = 0.5 * (lo + hi)
+        if peak_after_cycle(q, v, a, mid, dt, A, J) <= top:
+            lo = mid
+        else:
+            hi = mid
+        if hi - lo < 1e-6:
+            break
+    return lo
+
+
+@kernel
+def jerk_box(q, dq, ddq, j_max, a_max, v_max, vpad, top, bottom, dt, lo_out, hi_out):
+    """``JerkBox.compute``: the viable jerk interval of every joint; True when a limit binds."""
+    binding = False
+    for i in range(q.shape[0]):
+        J, A, V = j_max[i], a_max[i], v_max[i]
+        qi, vi, ai = q[i], dq[i], ddq[i]
+        hi = min(J, (A - ai) / dt, _velocity_bound(vi, ai, J, V, vpad[i], dt))
+        lo = max(-J, (-A - ai) / dt, -_velocity_bound(-vi, -ai, J, V, vpad[i], dt))
+        if hi < J or lo > -J:
+            binding = True
+        t = top[i]
+        if t < math.inf and reach(qi, vi, ai, A, J, dt) > t \
+                and peak_after_cycle(qi, vi, ai, hi, dt, A, J) > t:
+            hi = _largest_viable_joint(qi, vi, ai, lo, hi, t, A, J, dt)
+            binding = True
+        b = bottom[i]
+        if b > -math.inf and reach(-qi, -vi, -ai, A, J, dt) > -b \
+                and peak_after_cycle(-qi, -vi, -ai, -lo, dt, A, J) > -b:
+            lo = -_largest_viable_joint(-qi, -vi, -ai, -hi, -lo, -b, A, J, dt)
+            binding = True
+        if lo > hi:       # outside the viable set: brake as hard as possible
+            lo = hi = -J if vi > 0 else J
+            binding = True
+        lo_out[i] = lo
+        hi_out[i] = hi
+    return binding
+
+
+@kernel
+def _largest_viable_row(c, v, a, top, R, J, A, dt):
+    """``LinearJerkRows._largest_viable``: largest a.u in [-J, R] whose peak stays <= top."""
+    if peak_after_cycle(c, v, a, R, dt, A, J) <= top:
+        return R
+    lo, hi = -J, R
+    if peak_after_cycle(c, v, a, lo, dt, A, J) > top:
+        return lo
+    while hi - lo > 1e-6 * R:
+        mid = 0.5 * (lo + hi)
+        if peak_after_cycle(c, v, a, mid, dt, A, J) <= top:
+            lo = mid
+        else:
+            hi = mid
+    return lo
+
+
+@kernel
+def _dot(row, x):
+    s = 0.0
+    for j in range(x.shape[0]):
+        s += row[j] * x[j]
+    return s
+
+
+@kernel
+def linear_rows(K, Kp, Kn, q, dq, ddq, box_lo, box_hi, R, Jc, Ac, top, bottom, dt, lo_out, hi_out):
+    """``LinearJerkRows.compute``: the viable interval of every row a.u; True when one cuts
+    into the box."""
+    binding = False
+    for i in range(K.shape[0]):
+        c, v, a = _dot(K[i], q), _dot(K[i], dq), _dot(K[i], ddq)
+        reach_lo = _dot(Kp[i], box_lo) + _dot(Kn[i], box_hi)
+        reach_hi = _dot(Kp[i], box_hi) + _dot(Kn[i], box_lo)
+        hi = _largest_viable_row(c, v, a, top[i], R[i], Jc[i], Ac[i], dt)
+        lo = -_largest_viable_row(-c, -v, -a, -bottom[i], R[i], Jc[i], Ac[i], dt)
+        if lo > hi:          # the sides conflict: the nearer limit is the one that counts
+            if top[i] - c < c - bottom[i]:
+                lo = -R[i]
+            else:
+                hi = R[i]
+        hi = max(hi, reach_lo)
+        lo = min(lo, reach_hi)
+        binding |= hi < reach_hi or lo > reach_lo
+        lo_out[i] = lo
+        hi_out[i] = hi
+    return binding
+
+
+# --------------------------------------------------------------------- pair kinematics
+@kernel
+def joints_to_pin(q, pin_idx, continuous, q_pin):
+    """Pinocchio's configuration of the joint angles q: (cos, sin) for a continuous joint."""
+    for i in range(q.shape[0]):
+        if continuous[i]:
+            q_pin[pin_idx[i]] = math.cos(q[i])
+            q_pin[pin_idx[i] + 1] = math.sin(q[i])
+        else:
+            q_pin[pin_idx[i]] = q[i]
+
+
+@kernel
+def pair_motion(J, dJ, mask, dq, ddq, count, rk, hk, p_robot, p_human, normal, t_human, distance,
+                human_vel, human_acc, robot_radii, human_radii,
+                out_p, out_v, out_a, out_nJ, out_radius_sum, out_rk, out_hk, out_distance, motion):
+    """p, v, a and n^T J of the first ``count`` pairs (``RelativeKinematics.fill_pairs``).
+
+    J, dJ: Pinocchio's whole-chain Jacobian and its rate (WORLD); ``mask`` (K, nv): the
+    joints that move each robot capsule. The link's twist at the world origin is
+    V = J_i q', A = J_i q'' + J_i' q'; the point moves as v_p = v_o + w x p,
+    a_p = a_o + alpha x p + w x v_p; n^T J = n^T J_v + (p x n)^T J_w on the link's columns.
+    """
+    nv = dq.shape[0]
+    for c in range(count):
+        i, h = rk[c], hk[c]
+        for r in range(6):
+            sv = 0.0
+            sa1 = 0.0
+            sa2 = 0.0
+            for j in range(nv):
+                m = mask[i, j]
+                sv += (m * dq[j]) * J[r, j]
+                sa1 += (m * dq[j]) * dJ[r, j]
+                sa2 += (m * ddq[j]) * J[r, j]
+            motion[c, r] = sa1 + sa2
+            motion[c, 6 + r] = sv
+        px, py, pz = p_robot[c, 0], p_robot[c, 1], p_robot[c, 2]
+        wx, wy, wz = motion[c, 9], motion[c, 10], motion[c, 11]
+        bx, by, bz = motion[c, 3], motion[c, 4], motion[c, 5]
+        vpx = motion[c, 6] + (wy * pz - wz * py)
+        vpy = motion[c, 7] + (wz * px - wx * pz)
+        vpz = motion[c, 8] + (wx * py - wy * px)
+        apx = motion[c, 0] + (by * pz - bz * py) + (wy * vpz - wz * vpy)
+        apy = motion[c, 1] + (bz * px - bx * pz) + (wz * vpx - wx * vpz)
+        apz = motion[c, 2] + (bx * py - by * px) + (wx * vpy - wy * vpx)
+        nx, ny, nz = normal[c, 0], normal[c, 1], normal[c, 2]
+        g3, g4, g5 = -(ny * pz - nz * py), -(nz * px - nx * pz), -(nx * py - ny * px)
+        for j in range(nv):
+            out_nJ[c, j] = (nx * J[0, j] + ny * J[1, j] + nz * J[2, j] + g3 * J[3, j]
+                            + g4 * J[4, j] + g5 * J[5, j]) * mask[i, j]
+        motion[c, 12], motion[c, 13], motion[c, 14] = px, py, pz
+        motion[c, 15], motion[c, 16], motion[c, 17] = vpx, vpy, vpz
+        motion[c, 18], motion[c, 19], motion[c, 20] = apx, apy, apz
+        t = t_human[c]
+        for r in range(3):
+            out_p[c, r] = p_robot[c, r] - p_human[c, r]
+            hv = human_vel[h, 0, r] + t * (human_vel[h, 1, r] - human_vel[h, 0, r])
+            ha = human_acc[h, 0, r] + t * (human_acc[h, 1, r] - human_acc[h, 0, r])
+            out_v[c, r] = motion[c, 15 + r] - hv
+            out_a[c, r] = motion[c, 18 + r] - ha
+        out_radius_sum[c] = robot_radii[i] + human_radii[h]
+        out_rk[c] = i
+        out_hk[c] = h
+        out_distance[c] = distance[c]
+
+
+@kernel
+def ahead_state(q, dq, ddq, eps, q_ahead, dq_ahead):
+    """The joint state ``eps`` later along the zero-jerk motion (the forward difference)."""
+    for j in range(q.shape[0]):
+        q_ahead[j] = q[j] + eps * dq[j] + (0.5 * eps * eps) * ddq[j]
+        dq_ahead[j] = dq[j] + eps * ddq[j]
+
+
+@kernel
+def jerk_drift(J_ahead, dJ_ahead, mask, dq_ahead, ddq, count, rk, motion, eps, snap, out_j):
+    """Zero-jerk relative jerk of the robot points (``RelativeKinematics.fill_jerk``):
+    A' = (A(ahead) - A) / eps, j_p = a_o' + alpha' x p + 2 alpha x v_p + w x a_p."""
+    nv = dq_ahead.shape[0]
+    for c in range(count):
+        i = rk[c]
+        for r in range(6):
+            s1 = 0.0
+            s2 = 0.0
+            for j in range(nv):
+                m = mask[i, j]
+                s1 += (m * dq_ahead[j]) * dJ_ahead[r, j]
+                s2 += (m * ddq[j]) * J_ahead[r, j]
+            snap[c, r] = ((s1 + s2) - motion[c, r]) / eps
+        sx, sy, sz = snap[c, 3], snap[c, 4], snap[c, 5]
+        bx, by, bz = motion[c, 3], motion[c, 4], motion[c, 5]
+        wx, wy, wz = motion[c, 9], motion[c, 10], motion[c, 11]
+        px, py, pz = motion[c, 12], motion[c, 13], motion[c, 14]
+        vx, vy, vz = motion[c, 15], motion[c, 16], motion[c, 17]
+        ax, ay, az = motion[c, 18], motion[c, 19], motion[c, 20]
+        out_j[c, 0] = snap[c, 0] + (sy * pz - sz * py) + 2.0 * (by * vz - bz * vy) + (wy * az - wz * ay)
+        out_j[c, 1] = snap[c, 1] + (sz * px - sx * pz) + 2.0 * (bz * vx - bx * vz) + (wz * ax - wx * az)
+        out_j[c, 2] = snap[c, 2] + (sx * py - sy * px) + 2.0 * (bx * vy - by * vx) + (wx * ay - wy * ax)
+
+
+# --------------------------------------------------------------------- safety index rows
+@kernel
+def _sum(x):
+    s = 0.0
+    for v in x.ravel():
+        s += v
+    return s
+
+
+@kernel
+def _sum_rows(x, count):
+    s = 0.0
+    for c in range(count):
+        for j in range(x.shape[1]):
+            s += x[c, j]
+    return s
+
+
+@kernel
+def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, nJ, radius_sum, distance, margin, c1, c2,
+                 min_gradient, max_constraints, phi_out, rates, selected):
+    """The safe-set filter's screening of the pairs (``SafeSetFilter.step`` up to the rows).
+
+    phi = margin^2 - d^2 - c1 d' - c2 d'' per pair (JSSA: c1 = k1, c2 = k2; SSA: c1 = k,
+    c2 = 0), the rate terms into ``rates``, phi into ``phi_out`` (-inf past ``count``;
+    untouched when an input is not finite).
+    Returns (code, m, min distance): ``SCREEN_*``; with ``SCREEN_ACTIVE`` the m pairs
+    for the projection (phi >= 0 and movable, at most ``max_constraints``: the largest
+    phi, ties to the lower index) are ``selected[:m]`` in pair order.
+    """
+    total = (_sum(u_ref) + _sum(q) + _sum(dq) + _sum(ddq) + _sum_rows(p, count)
+             + _sum_rows(v, count) + _sum_rows(a, count) + _sum_rows(nJ, count))
+    if not math.isfinite(total):
+        return SCREEN_BAD_INPUT, 0, math.inf
+    for c in range(phi_out.shape[0]):
+        phi_out[c] = -math.inf
+    if count == 0:
+        return SCREEN_NO_PAIRS, 0, math.inf
+    min_d = math.inf
+    stop = False
+    m = 0
+    for c in range(count):
+        px, py, pz = p[c, 0], p[c, 1], p[c, 2]
+        rho = max(math.sqrt(px * px + py * py + pz * pz), RHO_MIN)
+        nx, ny, nz = px / rho, py / rho, pz / rho
+        d1 = nx * v[c, 0] + ny * v[c, 1] + nz * v[c, 2]
+        na = nx * a[c, 0] + ny * a[c, 1] + nz * a[c, 2]
+        vv = v[c, 0] * v[c, 0] + v[c, 1] * v[c, 1] + v[c, 2] * v[c, 2]
+        tangential = max(vv - d1 * d1, 0.0)
+        d = rho - radius_sum[c]
+        d2 = na + tangential / rho
+        if c2 == 0.0:
+            phi = margin * margin - d * d - c1 * d1
+        else:
+            phi = margin * margin - d * d - c1 * d1 - c2 * d2
+        rates[c, 0], rates[c, 1], rates[c, 2], rates[c, 3] = rho, nx, ny, nz
+        rates[c, 4], rates[c, 5], rates[c, 6], rates[c, 7] = d1, na, tangential, d2
+        phi_out[c] = phi
+        min_d = min(min_d, d)
+        g = 0.0
+        for j in range(nJ.shape[1]):
+            g += abs(nJ[c, j])
+        movable = g >= min_gradient
+        if not movable and distance[c] < margin:
+            stop = True
+        if phi >= 0.0 and movable:
+            selected[m] = c
+            m += 1
+    if stop:
+        return SCREEN_STOP, 0, min_d
+    if m == 0:
+        return SCREEN_INACTIVE, 0, min_d
+    while m > max_constraints:          # drop the least violated (the last of equal phi)
+        worst = 0
+        for s in range(1, m):
+            if phi_out[selected[s]] <= phi_out[selected[worst]]:
+                worst = s
+        for s in range(worst, m - 1):
+            selected[s] = selected[s + 1]
+        m -= 1
+    return SCREEN_ACTIVE, m, min_d
+
+
+@kernel
+def constraint_rows(selected, m, count, p, v, a, j_drift, nJ, rates, radius_sum, gain, k_d2,
+                    k_d3, eta, L_out, S_out):
+    """Rows L u <= S of the ``selected[:m]`` pairs: L = -gain n^T J,
+    S = -eta + 2 d d' + k_d2 d'' + k_d3 d''' (zero-control d''' from ``j_drift``; SSA:
+    k_d3 = 0, no jerk). False when the jerk drift is not finite (then no rows)."""
+    if k_d3 != 0.0 and not math.isfinite(_sum_rows(j_drift, count)):
+        return False
+    for s in range(m):
+        c = selected[s]
+        rho, nx, ny, nz = rates[c, 0], rates[c, 1], rates[c, 2], rates[c, 3]
+        d1, na, tangential, d2 = rates[c, 4], rates[c, 5], rates[c, 6], rates[c, 7]
+        d = rho - radius_sum[c]
+        S = -eta + 2.0 * d * d1 + k_d2 * d2
+        if k_d3 != 0.0:
+            va = v[c, 0] * a[c, 0] + v[c, 1] * a[c, 1] + v[c, 2] * a[c, 2]
+            nj = nx * j_drift[c, 0] + ny * j_drift[c, 1] + nz * j_drift[c, 2]
+            d3 = nj + 3.0 * ((va - d1 * na) / rho - d1 * tangential / (rho * rho))
+            S += k_d3 * d3
+        S_out[s] = S
+        for j in range(nJ.shape[1]):
+            L_out[s, j] = -gain * nJ[c, j]
+    return True
