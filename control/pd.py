@@ -6,8 +6,11 @@ velocity error, integrated to the joint speeds the Kortex interface takes (~30 H
 which is exactly u = kp e - kd q' while unsaturated. The cap on the position term keeps
 a saturated acceleration from overshooting: the velocity setpoint never exceeds what
 the joint can still brake from (``brake`` < 1 leaves headroom). Continuous joints track
-the wrapped error. The viable box (``AccelBox``: acceleration, speed and position
-limits) is computed here and handed to SSA, which puts it inside its projection.
+the wrapped error. ``speed_scale`` in (0, 1] lowers v_max in that cap for the goal being
+tracked (the daemon caps contact goals, a delivery to the hand, this way); the viable box
+keeps the full limits, so the safety filter may still evade at full speed. The viable box
+(``AccelBox``: acceleration, speed and position limits) is computed here and handed to
+SSA, which puts it inside its projection.
 """
 
 from __future__ import annotations
@@ -71,9 +74,23 @@ class PDTracker:
         self.brake = float(brake)
         self.tolerance = float(tolerance)
         self.box = AccelBox(limits, dt)
+        self._v_setpoint_max = np.array(limits.v_max, dtype=float)
+        self._speed_scale = 1.0
         self.continuous = (np.zeros(limits.n, bool) if continuous is None
                            else np.asarray(continuous, bool))
         self._e = np.zeros(limits.n)
+
+    @property
+    def speed_scale(self) -> float:
+        return self._speed_scale
+
+    @speed_scale.setter
+    def speed_scale(self, value: float) -> None:
+        if not (math.isfinite(value) and 0.0 < value <= 1.0):
+            raise ConfigError(f"speed_scale = {value} is outside (0, 1]", field="speed_scale")
+        if value != self._speed_scale:
+            self._speed_scale = float(value)
+            np.multiply(self.limits.v_max, value, out=self._v_setpoint_max)
 
     def step(self, inp: PDInput, out: PDOutput) -> PDResult:
         lim = self.limits
@@ -89,7 +106,7 @@ class PDTracker:
         if bad_goal.any():
             e[:] = 0.0                                  # refused goal: come to rest here
             result = PDResult.ERROR_GOAL_OUTSIDE_LIMITS
-        v_cap = np.minimum(np.sqrt(2.0 * lim.a_max * self.brake * np.abs(e)), lim.v_max)
+        v_cap = np.minimum(np.sqrt(2.0 * lim.a_max * self.brake * np.abs(e)), self._v_setpoint_max)
         v_des = np.clip(self.kp / self.kd * e, -v_cap, v_cap)
         np.multiply(v_des - inp.dq, self.kd, out=out.accel)
         np.clip(out.accel, -lim.a_max, lim.a_max, out=out.accel)

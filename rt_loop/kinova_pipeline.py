@@ -4,8 +4,9 @@ The cycle itself is ``handover.adapters.kortex.control_path.KinovaControlPath`` 
 round trip -> ``KinovaTick``: PD -> d(q, E) -> SSA on the acceleration -> joint speeds
 -> command round trip); this pipeline maps the supervisor's modes onto it:
 
-- TRACK with a goal and fresh human data: PD toward the goal, SSA with the human state
-  extrapolated to the cycle (``HumanFeed``);
+- TRACK with a goal and fresh human data: PD toward the goal at the goal's speed scale
+  (a contact goal comes capped by ``safety.contact_speed_scale``), SSA with the human
+  state extrapolated to the cycle (``HumanFeed``);
 - TRACK without a goal, HOLD (protective stop, STOP) and SHUTDOWN: the PD goal is the
   measured position, so only the damping acts and the arm comes to rest where it is;
 - ESTOP: the arm's own emergency stop (it halts and latches a fault); ``reset`` clears it.
@@ -214,7 +215,10 @@ class KinovaPipeline(Pipeline):
         fresh = self.human.state_at(t)
         self.path.human = self.human.without(self._exempt)
         track = inputs.mode == Mode.TRACK and inputs.goal_active and fresh
-        self.path.update(inputs.goal_q if track else None)
+        if track:     # the goal's speed scale (the daemon caps contact goals with it)
+            self.path.update(inputs.goal_q, inputs.speed_scale)
+        else:
+            self.path.update(None)
         return Result.OK
 
     def write(self, t: float, period: float) -> Result:

@@ -18,6 +18,7 @@ from handover.control.pipeline import HumanState
 from handover.control.safe_set import SafetyResult
 from handover.control.sim import LinearApproach, reaching_human
 from handover.control.ssa import SSAParams
+from handover.errors import ConfigError
 from handover.models import load_robot, robot_human_distance
 
 HOME = np.radians([0, 15, 180, -130, 0, 55, 90])
@@ -203,6 +204,21 @@ def test_deactivate_stops_and_closes(robot):
     path.cycle(HOME + 0.3)
     path.deactivate()
     assert not arm.connected and arm.stops >= 1
+
+
+def test_a_goal_speed_scale_caps_the_nominal_speed(robot):
+    path, arm, clock = make_path(robot)
+    far = HOME + np.radians([60, 0, 0, 0, 0, 0, 0])
+    v_max = path.limits.v_max[0]
+    peak = 0.0
+    for _ in range(200):
+        rep = path.cycle(far, speed_scale=0.25)
+        peak = max(peak, abs(rep.dq_command[0]))
+        clock.advance(PERIOD)
+    assert 0.2 * v_max < peak <= 0.25 * v_max + 1e-12
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ConfigError):
+            path.tick.pd.speed_scale = bad
 
 
 def test_update_without_a_goal_brings_the_arm_to_rest_where_it_is(robot):

@@ -163,11 +163,11 @@ class KinovaControlPath:
 
     # --- the cycle -----------------------------------------------------------------------
 
-    def cycle(self, goal_q=None) -> CycleReport:
-        """One period: ``read()``, ``update(goal_q)``, ``write()``; the human is read from
-        ``self.human`` (fill its segments/velocity/acceleration before calling)."""
+    def cycle(self, goal_q=None, speed_scale: float = 1.0) -> CycleReport:
+        """One period: ``read()``, ``update(goal_q, speed_scale)``, ``write()``; the human
+        is read from ``self.human`` (fill its segments/velocity/acceleration before calling)."""
         if self.read() == CycleResult.OK:
-            self.update(goal_q)
+            self.update(goal_q, speed_scale)
             self.write()
         return self.report
 
@@ -198,12 +198,15 @@ class KinovaControlPath:
         rep.result = CycleResult.OK
         return rep.result
 
-    def update(self, goal_q=None) -> None:
+    def update(self, goal_q=None, speed_scale: float = 1.0) -> None:
         """PD + distance + SSA toward ``goal_q``; None brings the arm to rest where it is
-        (the PD goal is the measured position, so only the damping term acts)."""
+        (the PD goal is the measured position, so only the damping term acts).
+        ``speed_scale`` in (0, 1]: the goal's share of the speed limits for the PD's
+        nominal motion (the SSA keeps the full limits to evade)."""
         if self.report.result != CycleResult.OK:      # read() failed: nothing to compute
             return
         t1 = self._clock()
+        self.tick.pd.speed_scale = speed_scale
         self._compute(self.report.q if goal_q is None else goal_q)
         self._pending = True
         self.report.compute_s = self._clock() - t1
