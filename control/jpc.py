@@ -33,9 +33,8 @@ import numpy as np
 from ruckig import (ControlInterface, DurationDiscretization, InputParameter, OutputParameter,
                     Result, Ruckig, RuckigError, Synchronization)
 
-from handover.control.integrator import integrate_jerk
 from handover.control.joint_bounds import JerkBox, JointLimits
-from handover.control.linear_limits import LinearLimit, ViableJerkSet
+from handover.control.linear_limits import LinearLimit, ViableJerkSet, row_matrix
 from handover.errors import ConfigError
 
 __all__ = ["JPCResult", "JPCInput", "JPCOutput", "RuckigJPC", "MinNormJPC", "BrakingProfile",
@@ -90,15 +89,11 @@ class JPCOutput:
         self.calculation_duration_us = 0.0
 
 
-def _finite_state(inp: JPCInput) -> bool:
-    """All of q, dq, ddq, goal finite (a sum is non-finite as soon as one term is)."""
-    return math.isfinite(float(inp.q.sum() + inp.dq.sum() + inp.ddq.sum() + inp.goal.sum()))
-
-
 class _JPCBase:
     def __init__(self, limits: JointLimits, dt: float, linear: tuple[LinearLimit, ...] = ()) -> None:
         if not (dt > 0 and math.isfinite(dt)):
             raise ConfigError(f"dt = {dt} must be a finite period > 0 s", field="dt")
+        from handover.control import kernels    # numba: loaded by the first planner built
         self.limits = limits
         self.dt = float(dt)
         self.n = limits.n
@@ -106,27 +101,38 @@ class _JPCBase:
         self._brake = BrakingProfile(limits, dt)
         self.linear = tuple(linear)
         self._viable = ViableJerkSet(limits, linear, dt) if linear else None
+        self._finite = kernels.finite_state
+        self._inside = kernels.goal_inside
+        self._clip_into = kernels.clip_into
+        self._integrate = kernels.integrate_jerk
+        self._q_lower, self._q_upper = np.array(limits.q_lower), np.array(limits.q_upper)
+        self._K = row_matrix(self.linear, self.n).copy()
+        self._K_lower = np.array([lim.lower for lim in self.linear], dtype=float)
+        self._K_upper = np.array([lim.upper for lim in self.linear], dtype=float)
+        zero = np.zeros(self.n)
+        self._finite(zero, zero, zero, zero)          # compile/load the kernels now
+        self._goal_inside(zero)
+        self._clip_into(zero.copy(), zero, zero)
+        self._integrate(zero, zero, zero, zero, self.dt, zero.copy(), zero.copy(), zero.copy())
 
     def _goal_inside(self, goal: np.ndarray) -> bool:
-        inside = bool(((goal >= self.limits.q_lower) & (goal <= self.limits.q_upper)).all())
-        return inside and all(lim.contains(goal) for lim in self.linear)
+        """Inside the joint limits and (1e-9 rad tolerance) every linear limit."""
+        return self._inside(goal, self._q_lower, self._q_upper, self._K, self._K_lower,
+                            self._K_upper, 1e-9)
 
     def _finish(self, inp: JPCInput, out: JPCOutput) -> None:
         """Clip the nominal jerk into the viable box; re-integrate if it changed."""
         self.box.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper)
         out.limited = self._within(inp, out)
         if out.limited:
-            integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
+            self._integrate(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
 
     def _within(self, inp: JPCInput, out: JPCOutput) -> bool:
         """Move the nominal jerk into the box (and the linear-limit rows); True if it moved."""
         if self._viable is not None:
             return self._viable.project_in_box(inp.q, inp.dq, inp.ddq, out.jerk, out.jerk_lower,
                                                out.jerk_upper)
-        limited = bool((out.jerk < out.jerk_lower).any() or (out.jerk > out.jerk_upper).any())
-        if limited:
-            np.clip(out.jerk, out.jerk_lower, out.jerk_upper, out=out.jerk)
-        return limited
+        return self._clip_into(out.jerk, out.jerk_lower, out.jerk_upper)
 
     def _fail(self, inp: JPCInput, out: JPCOutput, result: JPCResult) -> JPCResult:
         """Bad input or goal: brake to rest within the bounds (a controlled stop)."""
@@ -134,7 +140,7 @@ class _JPCBase:
             self._brake.step(inp.q, inp.dq, inp.ddq, out.jerk)
             self.box.compute(inp.q, inp.dq, inp.ddq, out.jerk_lower, out.jerk_upper)
             self._within(inp, out)
-            integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
+            self._integrate(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
         else:
             out.jerk[:] = 0.0
         out.new_calculation = False
@@ -212,7 +218,7 @@ class RuckigJPC(_JPCBase):
         return left - 1e-9 if left > 1e-9 else None
 
     def step(self, inp: JPCInput, out: JPCOutput) -> JPCResult:
-        if not _finite_state(inp):
+        if not self._finite(inp.q, inp.dq, inp.ddq, inp.goal):
             return self._fail(inp, out, JPCResult.ERROR_INPUT)
         if not self._goal_inside(inp.goal):
             return self._fail(inp, out, JPCResult.ERROR_GOAL_OUTSIDE_LIMITS)
@@ -356,7 +362,7 @@ class MinNormJPC(_JPCBase):
         return idle and np.max(np.abs(inp.goal - inp.q)) > self.idle_tolerance
 
     def step(self, inp: JPCInput, out: JPCOutput) -> JPCResult:
-        if not _finite_state(inp):
+        if not self._finite(inp.q, inp.dq, inp.ddq, inp.goal):
             return self._fail(inp, out, JPCResult.ERROR_INPUT)
         if not self._goal_inside(inp.goal):
             return self._fail(inp, out, JPCResult.ERROR_GOAL_OUTSIDE_LIMITS)
@@ -368,7 +374,7 @@ class MinNormJPC(_JPCBase):
             self._k += 1
         else:
             out.jerk[:] = 0.0
-        integrate_jerk(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
+        self._integrate(inp.q, inp.dq, inp.ddq, out.jerk, self.dt, out.q, out.dq, out.ddq)
         self._finish(inp, out)
         self._expect[0], self._expect[1], self._expect[2] = out.q, out.dq, out.ddq
         out.duration = (self.steps - self._k) * self.dt

@@ -31,7 +31,9 @@ from handover.control.safety_index import RHO_MIN
 from handover.models.jit import kernel
 
 __all__ = ["jerk_box", "reach", "linear_rows", "peak_displacement", "peak_after_cycle", "joints_to_pin",
-           "pair_motion", "ahead_state", "jerk_drift", "screen_pairs", "constraint_rows"]
+           "pair_motion", "ahead_state", "jerk_drift", "screen_pairs", "constraint_rows",
+           "hard_problem_data", "projection_shortcuts", "clip_solution", "finite_state",
+           "goal_inside", "clip_into", "rows_hold", "integrate_jerk", "next_state"]
 
 # --------------------------------------------------------------------- viable jerk bounds
 peak_displacement = kernel(_jb.peak_displacement)
@@ -368,3 +370,174 @@ def constraint_rows(selected, m, count, p, v, a, j_drift, nJ, rates, radius_sum,
         for j in range(nJ.shape[1]):
             L_out[s, j] = -gain * nJ[c, j]
     return True
+
+
+# --------------------------------------------------------------------- safety projection
+PROJECTION_UNCHANGED = 0      # qp.ProjectionResult.UNCHANGED
+PROJECTION_PROJECTED = 1      # qp.ProjectionResult.PROJECTED
+PROJECTION_NEEDS_QP = 2       # the hard QP's data are filled in: DAQP's turn
+
+
+@kernel
+def _clip(x, lo, hi):
+    """np.clip for one value (NaN stays NaN)."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+@kernel
+def _inside(u, lo, hi, K, rlo, rhi, tol):
+    """u inside the box (exactly) and the fixed rows (within ``tol``)."""
+    for j in range(u.shape[0]):
+        if not (u[j] >= lo[j] and u[j] <= hi[j]):
+            return False
+    return rows_hold(u, K, rlo, rhi, tol)
+
+
+@kernel
+def rows_hold(u, K, rlo, rhi, tol):
+    """rlo - tol <= K u <= rhi + tol for every row."""
+    for r in range(K.shape[0]):
+        ku = _dot(K[r], u)
+        if not (ku <= rhi[r] + tol and ku >= rlo[r] - tol):
+            return False
+    return True
+
+
+@kernel
+def hard_problem_data(u_ref, L, S, m, lo, hi, rlo, rhi, weights, A, bu, bl, f):
+    """DAQP's data of the hard problem: bounds [lo, hi] on u, rows L[:m] u <= S (lower
+    bound -1e30: none) then rlo <= K u <= rhi (K sits in A below the m rows already),
+    f = -W u_ref (cost 0.5 u^T W u + f^T u)."""
+    n = u_ref.shape[0]
+    for j in range(n):
+        bu[j] = hi[j]
+        bl[j] = lo[j]
+        f[j] = -(weights[j] * u_ref[j])
+    for i in range(m):
+        bu[n + i] = S[i]
+        bl[n + i] = -1e30
+        A[i, :] = L[i]
+    for r in range(rlo.shape[0]):
+        bu[n + m + r] = rhi[r]
+        bl[n + m + r] = rlo[r]
+
+
+@kernel
+def projection_shortcuts(u_ref, L, S, m, lo, hi, K, rlo, rhi, tol, weights, u_out, cand,
+                         A, bu, bl, f):
+    """``qp.SafetyProjection.solve`` up to the QP: the exact shortcuts, else the hard QP's
+    data (A, bupper, blower, f of ``0.5 u^T W u + f^T u``, rows: L[:m] then K).
+
+    - m = 0: the box clip, optimal when it satisfies the rows (W is diagonal);
+    - u_ref inside the box and the rows and every L_i u_ref <= S_i + tol: u_ref;
+    - m = 1: the closed form (``qp.project_single``), optimal when it lies inside the box
+      and the rows (optimal without them, feasible with them).
+    Returns ``PROJECTION_*``; with the first two codes u_out holds the result (``cand``:
+    scratch for the closed form).
+    """
+    n = u_ref.shape[0]
+    if m == 0:
+        inside_box = True
+        for j in range(n):
+            if not (u_ref[j] >= lo[j] and u_ref[j] <= hi[j]):
+                inside_box = False
+            u_out[j] = _clip(u_ref[j], lo[j], hi[j])
+        if rows_hold(u_out, K, rlo, rhi, tol):
+            return PROJECTION_UNCHANGED if inside_box else PROJECTION_PROJECTED
+    else:
+        feasible = _inside(u_ref, lo, hi, K, rlo, rhi, tol)
+        for i in range(m):
+            if not feasible:
+                break
+            feasible = _dot(L[i], u_ref) <= S[i] + tol
+        if feasible:
+            u_out[:] = u_ref
+            return PROJECTION_UNCHANGED
+        if m == 1:
+            excess = _dot(L[0], u_ref) - S[0]
+            denom = 0.0
+            for j in range(n):
+                denom += L[0, j] * (L[0, j] / weights[j])
+            if excess <= 0.0 or denom > 1e-15:
+                for j in range(n):
+                    cand[j] = u_ref[j] if excess <= 0.0 else \
+                        u_ref[j] - (L[0, j] / weights[j]) * (excess / denom)
+                if _inside(cand, lo, hi, K, rlo, rhi, tol):
+                    u_out[:] = cand
+                    return PROJECTION_PROJECTED
+    hard_problem_data(u_ref, L, S, m, lo, hi, rlo, rhi, weights, A, bu, bl, f)
+    return PROJECTION_NEEDS_QP
+
+
+@kernel
+def clip_solution(x, lo, hi, u_out):
+    """The QP's solution into the box (only the solver's ~1e-9 tolerance); False when it
+    is not finite (u_out untouched)."""
+    for j in range(x.shape[0]):
+        if not math.isfinite(x[j]):
+            return False
+    for j in range(u_out.shape[0]):
+        u_out[j] = _clip(x[j], lo[j], hi[j])
+    return True
+
+
+# --------------------------------------------------------------------- planner and state
+@kernel
+def finite_state(q, dq, ddq, goal):
+    """Every entry finite (a sum is non-finite as soon as one term is: ``jpc._finite_state``)."""
+    return math.isfinite(_sum(q) + _sum(dq) + _sum(ddq) + _sum(goal))
+
+
+@kernel
+def goal_inside(goal, q_lower, q_upper, K, lower, upper, tol):
+    """Goal inside the joint limits and within ``tol`` of every linear limit."""
+    for j in range(goal.shape[0]):
+        if not (goal[j] >= q_lower[j] and goal[j] <= q_upper[j]):
+            return False
+    for r in range(K.shape[0]):
+        c = _dot(K[r], goal)
+        if not (lower[r] - tol <= c <= upper[r] + tol):
+            return False
+    return True
+
+
+@kernel
+def clip_into(u, lo, hi):
+    """Clip u into [lo, hi] in place; True if any entry was outside."""
+    moved = False
+    for j in range(u.shape[0]):
+        if u[j] < lo[j] or u[j] > hi[j]:
+            moved = True
+    if moved:
+        for j in range(u.shape[0]):
+            u[j] = _clip(u[j], lo[j], hi[j])
+    return moved
+
+
+@kernel
+def integrate_jerk(q, dq, ddq, u, dt, q_out, dq_out, ddq_out):
+    """``integrator.integrate_jerk`` joint by joint (same formula and order; may alias)."""
+    dt2 = dt * dt / 2.0
+    dt3 = dt * dt * dt / 6.0
+    for j in range(q.shape[0]):
+        qj, vj, aj, uj = q[j], dq[j], ddq[j], u[j]
+        q_out[j] = qj + vj * dt + aj * dt2 + uj * dt3
+        dq_out[j] = vj + aj * dt + uj * dt2
+        ddq_out[j] = aj + uj * dt
+
+
+@kernel
+def next_state(u, u_plan, q_plan, dq_plan, ddq_plan, q, dq, ddq, dt, q_out, dq_out, ddq_out):
+    """The state the robot is sent: the planner's own sample when the filter kept its jerk,
+    else the exact triple-integrator step from (q, dq, ddq) with the safe jerk u."""
+    for j in range(u.shape[0]):
+        if u[j] != u_plan[j]:
+            integrate_jerk(q, dq, ddq, u, dt, q_out, dq_out, ddq_out)
+            return
+    q_out[:] = q_plan
+    dq_out[:] = dq_plan
+    ddq_out[:] = ddq_plan

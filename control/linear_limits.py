@@ -152,6 +152,11 @@ class ViableJerkSet:
         self.lo, self.hi = np.zeros(n), np.zeros(n)
         self.row_lo, self.row_hi = np.zeros(self.rows.h), np.zeros(self.rows.h)
         self._none_L, self._none_S = np.zeros((0, n)), np.zeros(0)
+        from handover.control import kernels    # numba: loaded by the first set built
+        self._clip_into = kernels.clip_into
+        self._rows_hold = kernels.rows_hold
+        self._K = np.array(self.rows.K)
+        self._rows_hold(self.lo, self._K, self.row_lo, self.row_hi, 0.0)   # compile/load it now
 
     def project(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, u: np.ndarray) -> bool:
         """Move ``u`` (in place) to the nearest jerk inside box and rows; True if it moved."""
@@ -161,13 +166,10 @@ class ViableJerkSet:
     def project_in_box(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, u: np.ndarray,
                        lo: np.ndarray, hi: np.ndarray) -> bool:
         """The same with the box [lo, hi] of this state already computed."""
-        moved = bool((u < lo).any() or (u > hi).any())
-        if moved:
-            np.clip(u, lo, hi, out=u)
+        moved = self._clip_into(u, lo, hi)
         if not self.rows.compute(q, dq, ddq, lo, hi, self.row_lo, self.row_hi):
             return moved
-        ku = self.rows.K @ u
-        if bool((ku <= self.row_hi).all() and (ku >= self.row_lo).all()):
+        if self._rows_hold(u, self._K, self.row_lo, self.row_hi, 0.0):
             return moved
         res = self._qp.solve(u.copy(), self._none_L, self._none_S, 0, lo, hi, u,
                              self.row_lo, self.row_hi)

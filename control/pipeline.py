@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from handover.control.integrator import integrate_accel, integrate_jerk
+from handover.control.integrator import integrate_accel
 from handover.control.jpc import FANUC_CYCLE_S, JPCInput, JPCOutput, JPCResult, RuckigJPC
 from handover.control.joint_bounds import JointLimits
 from handover.control.jssa import JSSA, JSSAParams
@@ -57,7 +57,12 @@ def _as_float(x: np.ndarray) -> np.ndarray:
 
 
 class TickInput:
-    __slots__ = ("q", "dq", "ddq", "goal", "human")
+    """The robot state, the goal and the person at this tick. ``tool_exempt`` (M,) bool,
+    or None: the human capsules the tool may reach (contact mode, a delivery to the hand);
+    only their pairs with the tool capsule leave d(q, E), so the safety filter still keeps
+    every other link off the receiving hand."""
+
+    __slots__ = ("q", "dq", "ddq", "goal", "human", "tool_exempt")
 
     def __init__(self, n: int, human: HumanState) -> None:
         self.q = np.zeros(n)
@@ -65,6 +70,7 @@ class TickInput:
         self.ddq = np.zeros(n)
         self.goal = np.zeros(n)
         self.human = human
+        self.tool_exempt: np.ndarray | None = None
 
 
 class TickOutput:
@@ -107,7 +113,7 @@ class _Tick:
         kinematics; the caller has checked that the state is finite."""
         h = inp.human
         self.kin.update(inp.q, inp.dq)
-        self.query.run(_as_float(h.segments), _as_float(h.radii), self.closest)
+        self.query.run(_as_float(h.segments), _as_float(h.radii), self.closest, inp.tool_exempt)
         self.kin.fill_updated(self.closest, _as_float(h.radii), _as_float(h.velocity),
                               _as_float(h.acceleration), inp.q, inp.dq, ddq, self.pairs)
         return self.closest.min_distance
@@ -168,7 +174,17 @@ class FanucTick(_Tick):
         self.safety = safety
         self._jin = JPCInput(self.n)
         self._jout = JPCOutput(self.n)
+        from handover.control import kernels    # numba: loaded by the first tick built
+        self._next_state = kernels.next_state
+        self.warm_up()
+
+    def warm_up(self) -> None:
+        """Compile or load every kernel of the tick now (each part ran its own at
+        construction; these are the tick's own), so that none compiles in a real tick."""
         self.jssa.warm_up(self.s_in, self.s_out)
+        z = self._jout
+        self._next_state(z.jerk, z.jerk, z.q, z.dq, z.ddq, z.q, z.dq, z.ddq, self.dt, z.q.copy(),
+                         z.dq.copy(), z.ddq.copy())
 
     def step(self, inp: TickInput, out: TickOutput) -> SafetyResult:
         jin, jout = self._jin, self._jout
@@ -184,12 +200,9 @@ class FanucTick(_Tick):
         # a refused goal gives a braking jerk: it is filtered like any other nominal jerk
         self._filter(self.jssa, inp, inp.ddq, jout.jerk,
                      jout.jerk_lower, jout.jerk_upper, out)
-        if not (out.u != jout.jerk).any():
-            out.q[:] = jout.q
-            out.dq[:] = jout.dq
-            out.ddq[:] = jout.ddq
-        else:          # the filter changed the jerk: the robot goes where the safe jerk takes it
-            integrate_jerk(inp.q, inp.dq, inp.ddq, out.u, self.dt, out.q, out.dq, out.ddq)
+        # the filter changed the jerk: the robot goes where the safe jerk takes it
+        self._next_state(out.u, jout.jerk, jout.q, jout.dq, jout.ddq, inp.q, inp.dq, inp.ddq,
+                         self.dt, out.q, out.dq, out.ddq)
         self._report(out, dist)
         return out.safety
 
@@ -210,6 +223,10 @@ class KinovaTick(_Tick):
         self._pin = PDInput(self.n)
         self._pout = PDOutput(self.n)
         self._zero = np.zeros(self.n)
+        self.warm_up()
+
+    def warm_up(self) -> None:
+        """Compile or load every kernel of the tick now (see ``FanucTick.warm_up``)."""
         self.ssa.warm_up(self.s_in, self.s_out)
 
     def step(self, inp: TickInput, out: TickOutput) -> SafetyResult:

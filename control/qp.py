@@ -63,6 +63,10 @@ class SafetyProjection:
 
     def __init__(self, n: int, max_constraints: int, weights=None, slack_weight: float = 1e4,
                  tolerance: float = 1e-9, fixed_rows: np.ndarray | None = None) -> None:
+        from handover.control import kernels    # numba: loaded by the first projection built
+        self._shortcuts = kernels.projection_shortcuts
+        self._clip_solution = kernels.clip_solution
+        self._fill_hard = kernels.hard_problem_data
         self.n = int(n)
         self.max_constraints = int(max_constraints)
         self.K = np.zeros((0, n)) if fixed_rows is None else np.array(fixed_rows, dtype=float)
@@ -95,6 +99,19 @@ class SafetyProjection:
             As[m:, :n] = self.K
             self._soft[m] = (hs, np.zeros(n + m), As, np.zeros(n + m + r), np.zeros(n + m + r),
                              np.zeros(n + m + r, dtype=np.int32))
+        if not h:                          # m = 0 never reaches the QP without fixed rows
+            self._hard[0] = (np.zeros(n), np.zeros(n), np.zeros(n, dtype=np.int32))
+            self._A[0] = np.zeros((0, n))
+        self._candidate = np.zeros(n)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Run both kernels once (compile or load them now, not in a tick)."""
+        n, h = self.n, self.h
+        lo, hi, u = np.full(n, -1.0), np.ones(n), np.zeros(n)
+        m = min(1, self.max_constraints)
+        self.solve(u, np.zeros((1, n)), np.zeros(1), m, lo, hi, u.copy(), np.zeros(h), np.zeros(h))
+        self._clip_solution(u, lo, hi, u.copy())
 
     def solve(self, u_ref: np.ndarray, L: np.ndarray, S: np.ndarray, m: int,
               lo: np.ndarray, hi: np.ndarray, u_out: np.ndarray,
@@ -102,57 +119,35 @@ class SafetyProjection:
         """Project ``u_ref`` onto {L[:m] u <= S[:m], lo <= u <= hi, rlo <= K u <= rhi}
         into ``u_out`` (``rlo``/``rhi``: the fixed rows' bounds, needed when K has rows)."""
         self.last_slack[:] = 0.0
-        tol = self.tolerance
-        inside_box = bool((u_ref >= lo).all() and (u_ref <= hi).all())
         if self.h == 0:
             rlo = rhi = self._no_rows
-        if m == 0:
-            np.clip(u_ref, lo, hi, out=u_out)          # W diagonal: the box projection
-            if self._rows_hold(u_out, rlo, rhi):       # optimal without the rows: optimal
-                return ProjectionResult.UNCHANGED if inside_box else ProjectionResult.PROJECTED
-        else:
-            Lm = L[:m]
-            Sm = S[:m]
-            if inside_box and self._rows_hold(u_ref, rlo, rhi) \
-                    and bool((Lm @ u_ref <= Sm + tol).all()):
-                u_out[:] = u_ref
-                return ProjectionResult.UNCHANGED
-            if m == 1:
-                u = project_single(u_ref, Lm[0], float(Sm[0]), self.weights)
-                if u is not None and bool((u >= lo).all() and (u <= hi).all()) \
-                        and self._rows_hold(u, rlo, rhi):
-                    u_out[:] = u
-                    return ProjectionResult.PROJECTED
-        Lm = L[:m]
-        Sm = S[:m]
-        if self._solve_hard(u_ref, Lm, Sm, m, lo, hi, u_out, rlo, rhi):
+        bu, bl, _ = self._hard[m]
+        A = self._A[m]
+        code = self._shortcuts(u_ref, L, S, m, lo, hi, self.K, rlo, rhi, self.tolerance,
+                               self.weights, u_out, self._candidate, A, bu, bl, self._f)
+        if code == ProjectionResult.UNCHANGED:
+            return ProjectionResult.UNCHANGED
+        if code == ProjectionResult.PROJECTED:
             return ProjectionResult.PROJECTED
-        if self._solve_slack(u_ref, Lm, Sm, m, lo, hi, u_out, rlo, rhi):
+        if self._run_hard(m, lo, hi, u_out):
+            return ProjectionResult.PROJECTED
+        if self._solve_slack(u_ref, L[:m], S[:m], m, lo, hi, u_out, rlo, rhi):
             return ProjectionResult.SLACK
         return ProjectionResult.FAILED
 
-    def _rows_hold(self, u: np.ndarray, rlo: np.ndarray, rhi: np.ndarray) -> bool:
-        if self.h == 0:
-            return True
-        ku = self.K @ u
-        tol = self.tolerance
-        return bool((ku <= rhi + tol).all() and (ku >= rlo - tol).all())
-
     def _solve_hard(self, u_ref, Lm, Sm, m, lo, hi, u_out, rlo=None, rhi=None) -> bool:
-        n = self.n
+        """The hard QP alone (no shortcut), u_out its solution; False if DAQP fails."""
         if self.h == 0:
             rlo = rhi = self._no_rows
+        bu, bl, _ = self._hard[m]
+        self._fill_hard(u_ref, Lm, Sm, m, lo, hi, rlo, rhi, self.weights, self._A[m], bu, bl,
+                        self._f)
+        return self._run_hard(m, lo, hi, u_out)
+
+    def _run_hard(self, m: int, lo: np.ndarray, hi: np.ndarray, u_out: np.ndarray) -> bool:
+        """DAQP on the hard problem whose data are filled in (``kernels.hard_problem_data``)."""
         bu, bl, sense = self._hard[m]
-        bu[:n] = hi
-        bl[:n] = lo
-        bu[n:n + m] = Sm
-        bl[n:n + m] = -_INF
-        bu[n + m:] = rhi
-        bl[n + m:] = rlo
         A = self._A[m]
-        A[:m] = Lm
-        np.multiply(self.weights, u_ref, out=self._f)
-        self._f *= -1.0
         model = self._models.get(m)
         if model is None:                  # set up once per row count, then only updated
             model = self._models[m] = daqp.Model()
@@ -162,10 +157,7 @@ class SafetyProjection:
         elif model.update(f=self._f, A=A, bupper=bu, blower=bl) < 0:
             return False
         x, _, exitflag, _ = model.solve()
-        if exitflag != 1 or not np.isfinite(x).all():
-            return False
-        np.clip(x, lo, hi, out=u_out)      # only the solver's ~1e-9 tolerance on the box
-        return True
+        return exitflag == 1 and self._clip_solution(x, lo, hi, u_out)
 
     def _solve_slack(self, u_ref, Lm, Sm, m, lo, hi, u_out, rlo=None, rhi=None) -> bool:
         n = self.n
