@@ -11,11 +11,13 @@ Every tick (1 ms):
   the newest human capsules (one FK pass, ``robot_human_distance``);
 - ``write``: the command answering that status leaves in the same tick.
 
-Contact mode (``inputs.contact``, a delivery to the hand): FanucTick's JSSA sees the
-human without the goal's contact capsules (``HumanFeed.without``), and after every
-update ``ContactMonitor`` measures, at the commanded state, every pair: the full
+Contact mode (``inputs.contact``, a delivery to the hand): FanucTick's JSSA sees every
+pair except the tool with the goal's contact capsules (``TickInput.tool_exempt``), so it
+keeps the wrist and forearm off the receiving hand while the tool comes to it; after
+every update ``ContactMonitor`` measures, at the commanded state, every pair: the full
 minimum, the tool-to-contact distance and whether another robot capsule is within the
-margin of a contact capsule (the supervisor's protective stop).
+margin of a contact capsule (the supervisor's protective stop, the backstop behind the
+filter).
 
 The gripper is a digital output (``gripper_io_*``) carried by every command from the one
 after the request on (``StreamMotionClient.set_gripper``). Its state is what the robot
@@ -313,14 +315,16 @@ class FanucPipeline(Pipeline):
 
     def _track(self, inputs: TickInputs, exempt: np.ndarray | None) -> None:
         """One FanucTick: JPC toward the goal, d(q, E), JSSA, the next commanded state;
-        the capsules ``exempt`` marks (contact mode) are left out of d(q, E)."""
+        the pairs of the tool with the capsules ``exempt`` marks (contact mode) are left
+        out of d(q, E)."""
         tick, tin, tout = self._tick, self._tick_in, self._tick_out
         tick.jpc = self._planner(inputs.speed_scale)
         tin.q[:] = self.q
         tin.dq[:] = self.dq
         tin.ddq[:] = self.ddq
         tin.goal[:] = inputs.goal_q
-        tin.human = self.human.without(exempt)
+        tin.human = self.human.state
+        tin.tool_exempt = exempt
         self.safety_result = tick.step(tin, tout)
         self.q[:] = tout.q
         self.dq[:] = tout.dq
