@@ -77,8 +77,11 @@ def test_kinova_demo_completes_a_handover(tmp_path):
     out = tmp_path / "demo-kinova"
     proc, summary = _run_demo("kinova", out)
     if not summary["completed"]:
-        pytest.xfail(f"known: the Gen3 does not settle at the pick pose in the demo "
-                     f"({summary['outcome']}); issue 8 stays open")
+        # the human motion estimate gives a standing person a phantom speed (~0.3 m/s,
+        # 6-frame quadratic fit at the newest frame) that keeps SSA acting near the torso
+        _check_artifacts("kinova", out, summary)
+        pytest.xfail(f"known: the Gen3 cycle does not complete ({summary['outcome']}); "
+                     f"issue 8 stays open")
     _check_completed_run("kinova", out, proc, summary)
 
 
