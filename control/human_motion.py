@@ -1,12 +1,30 @@
 """Velocity and acceleration of the human capsules, estimated from their recent history.
 
 Perception delivers capsule endpoints at ~30 Hz with noise; SSA/JSSA need the human's
-velocity (and, for the jerk index, acceleration). Each new frame is fitted with a
-weighted least-squares quadratic over the last ``window`` frames (irregular time stamps
-are fine), which is the standard low-lag polynomial (Savitzky-Golay-like) differentiator;
-the velocity and acceleration of every endpoint come from the fit's coefficients at the
-newest frame. The position itself is the newest measurement (no smoothing lag on the
-quantity that decides the distance). Between frames ``state_at`` extrapolates with the
+velocity (and, for the jerk index, acceleration). Two least-squares fits per frame
+(irregular time stamps are fine):
+
+- acceleration: the curvature of a quadratic over the last ``accel_window`` frames
+  (default 10, 0.33 s);
+- velocity: the slope of a straight line over the last ``window`` frames (default 6),
+  which is the velocity at the window's mean time, moved to the newest frame with that
+  acceleration (exact for any motion of constant acceleration, so no lag for a person
+  speeding up).
+
+Why not the velocity of one short quadratic (a Savitzky-Golay derivative at the newest
+frame, what this did before): its noise gain is large. Measured on a demo recording of
+the simulated Kinect person against the true pose (6-frame quadratic, forgetting 0.7):
+velocity error median 0.24 m/s, p95 0.47 m/s for a person standing still, acceleration
+median 2.8 m/s^2. With JSSA's k1 = 2 s and k2 = 0.6 s^2 that phantom motion engaged the
+constraints at 15 cm and kept the arm from settling next to a still hand. The two fits,
+same recording: velocity p95 0.12 m/s standing still, median 0.17 m/s while moving
+(0.24 before); acceleration error median 0.68 m/s^2, p95 1.5 m/s^2. Longer windows are
+quieter still but lag: a 15-frame acceleration outlives a person's stop by half a second,
+and its "moving away" reading let the arm into a person who had just stopped in the
+closed-loop suite (tests/test_control_sim_fanuc.py; 10 frames keep every run clear).
+
+The position itself is the newest measurement (no smoothing lag on the quantity that
+decides the distance). Between frames ``state_at`` extrapolates with the
 fitted velocity/acceleration, up to ``max_age``; older data is stale and the caller must
 stop the robot.
 
@@ -29,21 +47,27 @@ __all__ = ["HumanMotionEstimator"]
 class HumanMotionEstimator:
     """Filtered endpoint velocity/acceleration of M human capsules (segments (M, 2, 3))."""
 
-    def __init__(self, n_capsules: int, *, window: int = 6, max_age: float = 0.2,
-                 max_speed: float = 3.0, max_acceleration: float = 30.0,
-                 forgetting: float = 0.7) -> None:
-        if window < 3:
-            raise ConfigError(f"window = {window} must be >= 3 frames (a quadratic fit)", field="window")
+    def __init__(self, n_capsules: int, *, window: int = 6, accel_window: int = 10,
+                 max_age: float = 0.2, max_speed: float = 3.0, max_acceleration: float = 30.0,
+                 forgetting: float = 1.0) -> None:
+        if window < 2:
+            raise ConfigError(f"window = {window} must be >= 2 frames (a straight-line fit)", field="window")
+        if accel_window < 3:
+            raise ConfigError(f"accel_window = {accel_window} must be >= 3 frames (a quadratic fit)",
+                              field="accel_window")
         if not 0.0 < forgetting <= 1.0:
             raise ConfigError(f"forgetting = {forgetting} is outside 0 < forgetting <= 1", field="forgetting")
         self.m = int(n_capsules)
         self.window = int(window)
+        self.accel_window = int(accel_window)
         self.max_age = float(max_age)
         self.max_speed = float(max_speed)
         self.max_acceleration = float(max_acceleration)
-        self._w = forgetting ** np.arange(window)[::-1]     # newest frame weighs 1
-        self._t = np.full(window, np.nan)
-        self._y = np.zeros((window, self.m * 6))
+        depth = max(self.window, self.accel_window)
+        self._depth = depth
+        self._w = forgetting ** np.arange(depth)[::-1]     # newest frame weighs 1
+        self._t = np.full(depth, np.nan)
+        self._y = np.zeros((depth, self.m * 6))
         self._count = 0
         self.t_last = -math.inf
         self.position = np.zeros((self.m, 2, 3))
@@ -69,7 +93,7 @@ class HumanMotionEstimator:
         self._y[:-1] = self._y[1:]
         self._t[-1] = t
         self._y[-1] = seg.reshape(-1)
-        self._count = min(self._count + 1, self.window)
+        self._count = min(self._count + 1, self._depth)
         self.t_last = float(t)
         self.position[:] = seg
         self._fit()
@@ -80,21 +104,29 @@ class HumanMotionEstimator:
             self.velocity[:] = 0.0
             self.acceleration[:] = 0.0
             return
-        tau = self._t[-k:] - self._t[-1]
-        y = self._y[-k:]
-        w = self._w[-k:]
-        if k == 2:
-            vel = (y[1] - y[0]) / (tau[1] - tau[0])
-            acc = np.zeros_like(vel)
-        else:
-            X = np.stack([np.ones(k), tau, 0.5 * tau * tau], axis=1)
-            XtW = X.T * w
-            coef = np.linalg.solve(XtW @ X, XtW @ y)
-            vel, acc = coef[1], coef[2]
+        acc = self._curvature(min(k, self.accel_window))
+        kv = min(k, self.window)
+        tau = self._t[-kv:] - self._t[-1]
+        w = self._w[-kv:]
+        y = self._y[-kv:]
+        t_mean = float(w @ tau) / float(w.sum())
+        dt = tau - t_mean
+        slope = (w * dt) @ (y - (w @ y) / w.sum()) / float(w @ (dt * dt))
+        vel = slope - acc * t_mean          # the slope is the velocity at t_mean (<= 0)
         self.velocity[:] = vel.reshape(self.m, 2, 3)
         self.acceleration[:] = acc.reshape(self.m, 2, 3)
         self._cap(self.velocity, self.max_speed)
         self._cap(self.acceleration, self.max_acceleration)
+
+    def _curvature(self, k: int) -> np.ndarray:
+        """Acceleration of every coordinate: the quadratic fit over the last ``k`` frames
+        (zero with fewer than 3)."""
+        if k < 3:
+            return np.zeros(self.m * 6)
+        tau = self._t[-k:] - self._t[-1]
+        X = np.stack([np.ones(k), tau, 0.5 * tau * tau], axis=1)
+        XtW = X.T * self._w[-k:]
+        return np.linalg.solve(XtW @ X, XtW @ self._y[-k:])[2]
 
     @staticmethod
     def _cap(x: np.ndarray, limit: float) -> None:

@@ -50,3 +50,31 @@ def test_stale_and_bad_frames():
         est.update(0.0, _segments(0.0, np.zeros(3), np.zeros(3)))     # not after the last
     with pytest.raises(ValidationError):
         est.update(0.1, np.full((2, 2, 3), np.nan))
+
+
+def test_a_person_standing_still_does_not_look_like_moving():
+    """Kinect-like noise (7 mm per axis) on a still person, the fastest of four endpoints:
+    a 6-frame quadratic read 0.48 m/s at p95 and 5.2 m/s^2 at the median here; the fits
+    the safety filter uses now read 0.30 m/s and 1.3 m/s^2."""
+    rng = np.random.default_rng(1)
+    est = HumanMotionEstimator(2)
+    speeds, accels = [], []
+    for k in range(300):
+        est.update(k / 30, _segments(0.0, np.zeros(3), np.zeros(3))
+                   + rng.normal(scale=0.007, size=(2, 2, 3)))
+        if k >= 15:
+            speeds.append(np.linalg.norm(est.velocity, axis=2).max())
+            accels.append(np.linalg.norm(est.acceleration, axis=2).max())
+    assert np.percentile(speeds, 95) < 0.35
+    assert np.median(accels) < 2.0
+
+
+def test_a_person_speeding_up_is_tracked_without_lag():
+    """From rest to ISO 13855's 1.6 m/s at 2 m/s^2: the velocity at the newest frame, not
+    at the middle of the fitting window."""
+    a = np.array([-2.0, 0.0, 0.0])
+    est = HumanMotionEstimator(2)
+    for k in range(20):                          # 0.63 s, still accelerating
+        t = k / 30
+        est.update(t, _segments(t, np.zeros(3), a))
+    np.testing.assert_allclose(est.velocity[0, 0], a * 19 / 30, atol=1e-6)
