@@ -5,6 +5,9 @@ The FANUC tick is timed in the state the budget is about: a person close to the 
 arm, so that three robot/human pairs have phi >= 0 and the projection QP has three rows
 (the run asserts it and reports the count). The budget is stated against the 1 kHz rt
 loop (target: p99 < 15 % of 1 ms); the 8 ms JPC cycle is also reported.
+``first_build_s``: building the first tick of the process, which loads every compiled
+kernel from numba's on-disk cache (or compiles them, ~10 s, when the cache is empty), so
+no timed tick includes it.
 """
 
 from __future__ import annotations
@@ -19,6 +22,11 @@ import numpy as np
 from handover.bench.stats import summarize_us
 
 
+# seconds to build the first tick of each robot in this process: loading (or, without
+# numba's on-disk cache, compiling) and running every kernel once
+_BUILD_S: dict[str, float] = {}
+
+
 def _fanuc_states(robot, seconds):
     from handover.control.jpc import RuckigJPC
     from handover.control.joint_bounds import JointLimits
@@ -26,7 +34,9 @@ def _fanuc_states(robot, seconds):
     from handover.control.sim import reaching_human
 
     limits = JointLimits.from_robot(robot)
+    t0 = time.perf_counter()
     tick = FanucTick(robot, jpc=RuckigJPC(limits))
+    _BUILD_S.setdefault("fanuc", time.perf_counter() - t0)
     segs, radii = reaching_human([0.70, 0.0, 0.55], (-1.0, 0.0, 0.0))
     hs = HumanState(len(radii), radii)
     hs.segments[:] = segs
@@ -42,7 +52,9 @@ def _kinova_states(robot):
     from handover.control.pipeline import HumanState, KinovaTick, TickInput, TickOutput
     from handover.control.sim import reaching_human
 
+    t0 = time.perf_counter()
     tick = KinovaTick(robot)
+    _BUILD_S.setdefault("kinova", time.perf_counter() - t0)
     segs, radii = reaching_human([0.50, 0.0, 0.25], (-1.0, 0.0, 0.0))
     hs = HumanState(len(radii), radii)
     hs.segments[:] = segs
@@ -99,8 +111,9 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
         print("timing the FANUC tick ...", file=progress)
     samples, active = _time_ticks(tick, inp, out, args.iterations, time.perf_counter() + args.seconds)
     result["fanuc_tick"] = {
-        "what": "RuckigJPC + robot_human_distance(k=6) + relative kinematics + JSSA projection",
+        "what": "RuckigJPC + 6 closest capsule pairs + relative kinematics + JSSA projection",
         "active_constraints": int(np.median(active)),
+        "first_build_s": round(_BUILD_S["fanuc"], 3),
         "vs_1ms_rt_loop": summarize_us(samples, 1e-3),
         "vs_8ms_jpc_cycle": summarize_us(samples, 8e-3),
         "target": "p99 < 15 % of 1 ms",
@@ -127,8 +140,9 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
         print("timing the Kinova tick ...", file=progress)
     samples, active = _time_ticks(tick, inp, out, args.iterations, time.perf_counter() + args.seconds)
     result["kinova_tick"] = {
-        "what": "PD + robot_human_distance(k=6) + relative kinematics + SSA projection",
+        "what": "PD + 6 closest capsule pairs + relative kinematics + SSA projection",
         "active_constraints": int(np.median(active)),
+        "first_build_s": round(_BUILD_S["kinova"], 3),
         "vs_30hz_cycle": summarize_us(samples, 1.0 / 30.0),
     }
     return result

@@ -192,37 +192,18 @@ class AccelBox:
         self.position_pad = float(position_pad)
         self._top = np.where(np.isfinite(limits.q_upper), limits.q_upper - position_pad, np.inf)
         self._bottom = np.where(np.isfinite(limits.q_lower), limits.q_lower + position_pad, -np.inf)
+        from handover.control import kernels    # numba: loaded by the first box built
+        self._kernel = kernels.accel_box
+        self._A = np.array(limits.a_max, dtype=float)
+        self._V = np.array(limits.v_max, dtype=float)
+        zero = np.zeros(limits.n)
+        self.compute(zero, zero, zero.copy(), zero.copy())            # compile/load it now
 
     def compute(self, q: np.ndarray, dq: np.ndarray, lo_out: np.ndarray, hi_out: np.ndarray) -> bool:
-        lim = self.limits
-        dt = self.dt
-        A, V = lim.a_max, lim.v_max
-        x_hi = np.minimum(V, self._x_max(q, dq, self._top))
-        x_lo = np.maximum(-V, -self._x_max(-q, -dq, -self._bottom))
-        np.subtract(x_hi, dq, out=hi_out)
-        hi_out /= dt
-        np.subtract(x_lo, dq, out=lo_out)
-        lo_out /= dt
-        np.minimum(hi_out, A, out=hi_out)
-        np.maximum(lo_out, -A, out=lo_out)
-        binding = bool((hi_out < A).any() or (lo_out > -A).any())
-        bad = lo_out > hi_out
-        if bad.any():
-            mid = np.where(dq[bad] > 0, -A[bad], A[bad])
-            lo_out[bad] = mid
-            hi_out[bad] = mid
-            binding = True
-        return binding
+        """Fill ``lo_out``/``hi_out``; True when a limit (not just |u| <= a_max) binds.
 
-    def _x_max(self, q: np.ndarray, v: np.ndarray, top: np.ndarray) -> np.ndarray:
-        """Largest v+ with q + (v + v+) dt/2 + max(v+,0)^2/(2A) <= top (inf for no limit)."""
-        dt = self.dt
-        A = self.limits.a_max
-        with np.errstate(invalid="ignore"):
-            room = top - q                                   # +inf for a continuous joint
-            c = v * dt / 2.0 - room                          # x^2/(2A) + x dt/2 + c <= 0
-            disc = np.maximum(dt * dt / 4.0 - 2.0 * c / A, 0.0)
-            x_pos = A * (-dt / 2.0 + np.sqrt(disc))
-            x_neg = 2.0 * room / dt - v
-            x = np.where(c <= 0.0, x_pos, x_neg)
-        return np.where(np.isfinite(room), x, np.inf)
+        One compiled loop over the joints (``kernels.accel_box``): the largest v+ with
+        q + (v + v+) dt/2 + max(v+, 0)^2/(2 a_max) <= q_upper - pad in closed form (none for
+        a continuous joint), the mirror for the lower side, then |v+| <= v_max and
+        |u| <= a_max; a state outside the viable set gets the braking acceleration."""
+        return self._kernel(q, dq, self._A, self._V, self._top, self._bottom, self.dt, lo_out, hi_out)

@@ -30,7 +30,7 @@ from handover.control.safe_set import (SCREEN_ACTIVE, SCREEN_BAD_INPUT, SCREEN_I
 from handover.control.safety_index import RHO_MIN
 from handover.models.jit import kernel
 
-__all__ = ["jerk_box", "reach", "linear_rows", "peak_displacement", "peak_after_cycle", "joints_to_pin",
+__all__ = ["jerk_box", "reach", "accel_box", "linear_rows", "peak_displacement", "peak_after_cycle", "joints_to_pin",
            "pair_motion", "ahead_state", "jerk_drift", "screen_pairs", "constraint_rows",
            "hard_problem_data", "projection_shortcuts", "clip_solution", "finite_state",
            "goal_inside", "clip_into", "rows_hold", "integrate_jerk", "next_state"]
@@ -541,3 +541,34 @@ def next_state(u, u_plan, q_plan, dq_plan, ddq_plan, q, dq, ddq, dt, q_out, dq_o
     q_out[:] = q_plan
     dq_out[:] = dq_plan
     ddq_out[:] = ddq_plan
+
+
+@kernel
+def _speed_max(q, v, top, A, dt):
+    """Largest v+ with q + (v + v+) dt/2 + max(v+, 0)^2/(2A) <= top (inf for no limit)."""
+    room = top - q
+    if not math.isfinite(room):                     # a continuous joint
+        return math.inf
+    c = v * dt / 2.0 - room                         # x^2/(2A) + x dt/2 + c <= 0
+    if c <= 0.0:
+        return A * (-dt / 2.0 + math.sqrt(max(dt * dt / 4.0 - 2.0 * c / A, 0.0)))
+    return 2.0 * room / dt - v
+
+
+@kernel
+def accel_box(q, dq, a_max, v_max, top, bottom, dt, lo_out, hi_out):
+    """``AccelBox.compute``: the viable acceleration interval of every joint; True when a
+    limit binds."""
+    binding = False
+    for j in range(q.shape[0]):
+        A, V, v = a_max[j], v_max[j], dq[j]
+        hi = min((min(V, _speed_max(q[j], v, top[j], A, dt)) - v) / dt, A)
+        lo = max((max(-V, -_speed_max(-q[j], -v, -bottom[j], A, dt)) - v) / dt, -A)
+        if hi < A or lo > -A:
+            binding = True
+        if lo > hi:
+            lo = hi = -A if v > 0 else A
+            binding = True
+        lo_out[j] = lo
+        hi_out[j] = hi
+    return binding

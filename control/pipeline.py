@@ -8,8 +8,11 @@
 - ``KinovaTick``: ``PDTracker`` -> d(q, E) -> ``SSA`` on the acceleration -> integrated
   joint speeds (the Kortex command) and positions.
 
-Both are pure (no I/O, no allocation beyond small numpy temporaries); the real-time loop and
-the closed-loop simulator (``sim.py``) call ``step(inp, out)`` once per cycle. A
+Both are pure (no I/O; the per-cycle work runs in compiled kernels over preallocated
+buffers, ``kernels.py``, plus ruckig, Pinocchio and DAQP); the real-time loop and the
+closed-loop simulator (``sim.py``) call ``step(inp, out)`` once per cycle. Building a tick
+compiles or loads (numba's on-disk cache, ``models/jit.py``) and runs every kernel once
+(``warm_up``), so no cycle ever waits for a compiler. A
 non-finite robot state returns ``SafetyResult.ERROR_INPUT`` with zero control and
 ``min_distance = -inf``: the caller (rt loop) must stop the robot. The human arrays must
 be fresh (``HumanMotionEstimator.state_at`` returned True); stale perception is the

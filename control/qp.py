@@ -17,7 +17,9 @@ fallback. Two exact shortcuts come first: nothing to do when u_ref is already fe
 and the single-constraint closed form when its result lies inside the box (then it is
 the QP optimum, because it is optimal without the box and feasible with it).
 
-The hard problem of each row count keeps one DAQP workspace (``daqp.Model``: set up
+The shortcuts and DAQP's data are one compiled pass (``kernels.projection_shortcuts``);
+only DAQP's own update and solve remain as calls. The hard problem of each row count
+keeps one DAQP workspace (``daqp.Model``: set up
 once, then only its data updated; no allocation per solve).
 
 Infeasible hard problem: a second QP with one slack per constraint, rows normalised so

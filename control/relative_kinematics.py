@@ -11,15 +11,15 @@ All pairs at once, from one Pinocchio pass: ``computeJointJacobiansTimeVariation
 gives the whole-chain Jacobian J and its rate J' (WORLD frame: spatial twists at the
 world origin). The link of pair i is reached by masking the columns outside its
 joint's support, so its spatial velocity and acceleration at the origin are
-V = J_i q', A = J_i q'' + J_i' q' (three small matrix products for every pair), and
-the point moves as
+V = J_i q', A = J_i q'' + J_i' q', and the point moves as
     v_p = v_o + w x p,   a_p = a_o + alpha x p + w x v_p,
     j_p = v_o'' + alpha' x p + 2 alpha x v_p + w x a_p.
 Pinocchio has no third-order kinematics, so only the spatial (v_o'', alpha') = A' is a
 forward difference of A along the zero-jerk motion over ``eps`` = 1e-4 s (truncation
 ~ eps/2 * snap, far below the jerk bounds; checked against a central difference in the
-tests); the point terms are exact. This replaces one Python call per pair and joint
-(the per-call overhead dominated the tick): the cost no longer grows with the pairs.
+tests); the point terms are exact. The per-pair arithmetic is one compiled kernel
+(``kernels.pair_motion``, ``kernels.jerk_drift``: ~1 us for six pairs instead of ~40 us
+of numpy calls on 3-vectors); Pinocchio's J and J' are read through its own numpy views.
 
 The jerk drift needs a second Pinocchio pass; JSSA asks for it (``ensure_jerk``) only
 when some pair has phi >= 0, so ticks with nobody near skip it.

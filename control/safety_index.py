@@ -17,6 +17,9 @@ through n^T J u, so each index gives one linear constraint L u <= S per pair:
          L = -k n^T J,   S = -eta + 2 d d' + k (d'' - n^T J u)
 
 All functions work on K pairs at once: arrays (K, 3) for vectors, (K,) for scalars.
+They are the numpy definition of these terms (analysis, tests); the control tick computes
+the same expressions in one compiled pass (``kernels.screen_pairs``/``constraint_rows``),
+and a test checks the filters give the same result either way.
 """
 
 from __future__ import annotations

@@ -1,6 +1,18 @@
 """Robot-human capsule distance d(q, E), its witness points, normal and gradient.
 
-All robot-capsule x human-capsule pairs are solved by Coal in one C++ call: the robot
+Two paths over all robot-capsule x human-capsule pairs:
+- the control tick's (``PairQuery``, ``closest_pairs``): one compiled kernel
+  (``capsule_kernels``) computes every pair's segment-segment closest points under the
+  rules below and keeps the k closest: 4.2-4.5 us a query for the FANUC's 8 capsules and
+  the 12 of the sample Kinect person, call included (measured with timeit on the 2-core
+  VM; the Coal-ranked path it replaced, k Coal passes plus numpy witnesses, was a
+  quarter of a ~300 us tick in cProfile); capsule-capsule distance is the
+  segment-segment distance minus the radii, and the tests check the kernel against Coal
+  on thousands of random and degenerate pairs;
+- the model-level API (``robot_human_distance``: witness objects, gradients, all pairs
+  on request): Coal, as follows.
+
+Coal solves all pairs in one C++ call: the robot
 and human capsules live in a Pinocchio ``GeometryModel`` and ``pinocchio.computeDistances``
 runs Coal's capsule-capsule distance over every pair and returns the closest. Why Coal:
 measured by ``handover bench distance``, which times both paths, the full query with one

@@ -150,6 +150,57 @@ class OldJerkBox:
         return lo
 
 
+class OldAccelBox:
+    """Admissible acceleration interval per joint for the double integrator at cycle ``dt``.
+
+    For acceleration u held one cycle from (q, v): v+ = v + u dt, q+ = q + (v + v+) dt/2.
+    The box keeps |u| <= a_max, |v+| <= v_max and q+ + max(v+, 0)^2/(2 a_max) <= q_upper
+    (and the mirror); every side has a closed form.
+    """
+
+    def __init__(self, limits: JointLimits, dt: float, position_pad: float = 1e-3) -> None:
+        _check_period(dt)
+        self.limits = limits
+        self.dt = float(dt)
+        self.position_pad = float(position_pad)
+        self._top = np.where(np.isfinite(limits.q_upper), limits.q_upper - position_pad, np.inf)
+        self._bottom = np.where(np.isfinite(limits.q_lower), limits.q_lower + position_pad, -np.inf)
+
+    def compute(self, q: np.ndarray, dq: np.ndarray, lo_out: np.ndarray, hi_out: np.ndarray) -> bool:
+        lim = self.limits
+        dt = self.dt
+        A, V = lim.a_max, lim.v_max
+        x_hi = np.minimum(V, self._x_max(q, dq, self._top))
+        x_lo = np.maximum(-V, -self._x_max(-q, -dq, -self._bottom))
+        np.subtract(x_hi, dq, out=hi_out)
+        hi_out /= dt
+        np.subtract(x_lo, dq, out=lo_out)
+        lo_out /= dt
+        np.minimum(hi_out, A, out=hi_out)
+        np.maximum(lo_out, -A, out=lo_out)
+        binding = bool((hi_out < A).any() or (lo_out > -A).any())
+        bad = lo_out > hi_out
+        if bad.any():
+            mid = np.where(dq[bad] > 0, -A[bad], A[bad])
+            lo_out[bad] = mid
+            hi_out[bad] = mid
+            binding = True
+        return binding
+
+    def _x_max(self, q: np.ndarray, v: np.ndarray, top: np.ndarray) -> np.ndarray:
+        """Largest v+ with q + (v + v+) dt/2 + max(v+,0)^2/(2A) <= top (inf for no limit)."""
+        dt = self.dt
+        A = self.limits.a_max
+        with np.errstate(invalid="ignore"):
+            room = top - q                                   # +inf for a continuous joint
+            c = v * dt / 2.0 - room                          # x^2/(2A) + x dt/2 + c <= 0
+            disc = np.maximum(dt * dt / 4.0 - 2.0 * c / A, 0.0)
+            x_pos = A * (-dt / 2.0 + np.sqrt(disc))
+            x_neg = 2.0 * room / dt - v
+            x = np.where(c <= 0.0, x_pos, x_neg)
+        return np.where(np.isfinite(room), x, np.inf)
+
+
 class OldLinearJerkRows:
     """Viable interval [lo_i, hi_i] of a_i . u (jerk u held one cycle ``dt``) per limit.
 

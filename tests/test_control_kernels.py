@@ -4,14 +4,14 @@ from and at the limits, and the tick never compiles inside a cycle."""
 
 import numpy as np
 import pytest
-from control_reference import (OldJerkBox, OldJSSA, OldLinearJerkRows, OldRelativeKinematics,
+from control_reference import (OldAccelBox, OldJerkBox, OldJSSA, OldLinearJerkRows, OldRelativeKinematics,
                                OldSafetyProjection, OldSSA)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handover.control import kernels
 from handover.control.jssa import JSSA, JSSAParams
-from handover.control.joint_bounds import JerkBox, JointLimits
+from handover.control.joint_bounds import AccelBox, JerkBox, JointLimits
 from handover.control.linear_limits import LinearJerkRows, fanuc_j2_j3_limit
 from handover.control.pipeline import FanucTick, HumanState, KinovaTick, TickInput, TickOutput
 from handover.control.qp import SafetyProjection
@@ -53,6 +53,29 @@ def test_jerk_box_equals_the_python_box(seed, near):
         lo, hi, lo0, hi0 = (np.zeros(6) for _ in range(4))
         assert new.compute(q, dq, ddq, lo, hi) == old.compute(q, dq, ddq, lo0, hi0)
         assert np.array_equal(lo, lo0) and np.array_equal(hi, hi0), (q, dq, ddq, lo - lo0, hi - hi0)
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), near=st.booleans())
+def test_accel_box_equals_the_numpy_box(seed, near):
+    """The Kinova's box: continuous joints (no position side) and limited ones."""
+    robot = load_robot(KINOVA)
+    lim = JointLimits.from_robot(robot)
+    new, old = AccelBox(lim, 1 / 30), OldAccelBox(lim, 1 / 30)
+    rng = np.random.default_rng(seed)
+    finite_lo = np.where(np.isfinite(lim.q_lower), lim.q_lower, -np.pi)
+    finite_hi = np.where(np.isfinite(lim.q_upper), lim.q_upper, np.pi)
+    for _ in range(20):
+        if near:
+            side = rng.choice([-1.0, 1.0], size=robot.nq)
+            q = np.where(side > 0, finite_hi, finite_lo) - side * rng.uniform(0.0, 0.05, robot.nq)
+            dq = side * rng.uniform(0.0, 1.2, robot.nq) * lim.v_max
+        else:
+            q = rng.uniform(finite_lo, finite_hi)
+            dq = rng.uniform(-1.0, 1.0, robot.nq) * lim.v_max
+        lo, hi, lo0, hi0 = (np.zeros(robot.nq) for _ in range(4))
+        assert new.compute(q, dq, lo, hi) == old.compute(q, dq, lo0, hi0)
+        assert np.array_equal(lo, lo0) and np.array_equal(hi, hi0), (q, dq, lo - lo0, hi - hi0)
 
 
 @SETTINGS
