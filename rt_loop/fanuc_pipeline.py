@@ -15,9 +15,7 @@ Contact mode (``inputs.contact``, a delivery to the hand): FanucTick's JSSA sees
 pair except the tool with the goal's contact capsules (``TickInput.tool_exempt``), so it
 keeps the wrist and forearm off the receiving hand while the tool comes to it; after
 every update ``ContactMonitor`` measures, at the commanded state, every pair: the full
-minimum, the tool-to-contact distance and whether another robot capsule is within the
-margin of a contact capsule (the supervisor's protective stop, the backstop behind the
-filter).
+minimum, the tool-to-contact distance and the distance over every other pair.
 
 The gripper is a digital output (``gripper_io_*``) carried by every command from the one
 after the request on (``StreamMotionClient.set_gripper``). Its state is what the robot
@@ -167,7 +165,6 @@ class FanucPipeline(Pipeline):
         self.limits = command_limits(client, self.model)
         self._brake = BrakingProfile(self.limits, self.dt)
         self._box = JerkBox(self.limits, self.dt)
-        self.contact.braking(self.limits)
         self._tick = FanucTick(self.model, jpc=self._planner(1.0), params=self.jssa_params,
                                dt=self.dt, limits=self.limits)
         self._tick_in = TickInput(self.nq, self.human.state)
@@ -239,7 +236,7 @@ class FanucPipeline(Pipeline):
             # the commanded state moves only on control steps and the person only with
             # new frames: between them the last verdict stands (a fifth of a ms saved)
             if n or inputs.human_new or not self.outputs.contact:
-                self.contact.measure(self.q, self.dq, self.ddq, self._monitored.segments,
+                self.contact.measure(self.q, self._monitored.segments,
                                      self._monitored.radii, exempt, self.outputs)
         else:
             if not tracked:           # FanucTick measured the distance when it ran

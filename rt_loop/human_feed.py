@@ -22,14 +22,12 @@ __all__ = ["HumanFeed"]
 
 
 class HumanFeed:
-    """``take(inputs, t_capture)`` on new frames, ``state_at(t)`` once per control step,
-    ``without(exempt)`` for the safety filter in contact mode."""
+    """``take(inputs, t_capture)`` on new frames, ``state_at(t)`` once per control step."""
 
     def __init__(self, max_age_s: float) -> None:
         self.max_age_s = max_age_s
         self.state = HumanState(0, [])
         self._estimator: HumanMotionEstimator | None = None
-        self._without: HumanState | None = None
         self.ignored_frames = 0
 
     def take(self, inputs: TickInputs, t_capture: float) -> None:
@@ -49,22 +47,6 @@ class HumanFeed:
             self.ignored_frames += 1
             return
         est.update(t_capture, inputs.human_segments[:n])
-
-    def without(self, exempt: np.ndarray | None) -> HumanState:
-        """``state`` without the capsules ``exempt`` marks (contact mode: what the safety
-        filter must keep clear); ``state`` itself when nothing is exempt. Call after
-        ``state_at``; the rows are copied into a state allocated once per change of set."""
-        s = self.state
-        if exempt is None or not exempt.any():
-            return s
-        keep = ~exempt
-        view = self._without
-        if view is None or len(view) != int(keep.sum()) or any(view.radii != s.radii[keep]):
-            view = self._without = HumanState(int(keep.sum()), s.radii[keep])
-        view.segments[:] = s.segments[keep]
-        view.velocity[:] = s.velocity[keep]
-        view.acceleration[:] = s.acceleration[keep]
-        return view
 
     def state_at(self, t: float) -> bool:
         """Fill ``state`` for time ``t``; False (and an empty state) when there is no fresh

@@ -87,9 +87,8 @@ class TickOutputs:
 
     Contact mode (``contact``): ``contact_distance`` is the tool-to-contact-capsules
     distance (never a reason to stop), ``body_distance`` the distance over every pair but
-    those, and ``contact_breach`` True when a robot capsule other than the tool is within
-    the margin of a contact capsule (``contact_breach_text`` says which): the supervisor
-    then stops the robot. Outside contact mode ``body_distance`` equals ``min_distance``.
+    those (the one the margin applies to; the safety filter guards them). Outside contact
+    mode ``body_distance`` equals ``min_distance``.
     """
 
     def __init__(self, nq: int) -> None:
@@ -109,8 +108,6 @@ class TickOutputs:
         self.contact = False
         self.contact_distance = float("inf")
         self.body_distance = float("inf")
-        self.contact_breach = False
-        self.contact_breach_text = ""
 
 
 class Pipeline(ABC):

@@ -8,9 +8,9 @@ more than a socket), and decides the tick's ``Mode``:
   stop (HOLD, motion PROTECTIVE_STOP); fresh data again -> RESUMED, tracking goes on;
 - contact mode (``inputs.contact``): the tracked goal carries the contact flag and the
   newest capsules mark contact parts (the daemon marks those of its latest goal: a
-  capsule is exempt only while both say so, so a lag of either side exempts nothing); a robot capsule other than the tool
-  within the margin of a contact part (the pipeline's ``contact_breach``) -> protective
-  stop, until it is clear again;
+  capsule is exempt only while both say so, so a lag of either side exempts nothing);
+  the pipelines then leave the tool's pairs with those capsules out of the safety
+  filter, every other pair stays guarded;
 - ESTOP latches until RESET; STOP drops the goal (the robot comes to rest and holds);
 - GRIPPER (``arg`` 1.0 close, 0.0 open) is handed to the pipeline for this tick, unless
   the robot is ESTOPPED or in FAULT (refused: nothing moves until RESET);
@@ -64,8 +64,6 @@ class Supervisor:
         self._goal_version = bridge.goal.version
         self._human_version = bridge.human.version
         self._last_counter = 0
-        self._contact_breach = False
-        self._breach_text = ""
         self._stopped_for = ""
 
     # -- events ----------------------------------------------------------------------
@@ -256,14 +254,10 @@ class Supervisor:
             self._protective_stop(now, "stale", f"{what} (limit "
                                   f"{self.config.human_max_age_s * 1e3:.0f} ms)")
             return Mode.HOLD
-        if self._contact_breach and self.inputs.contact:
-            self._protective_stop(now, "contact", self._breach_text)
-            return Mode.HOLD
         if self.motion == Motion.PROTECTIVE_STOP:
             self.motion = Motion.MOVING if self._moving_goal() else Motion.IDLE
             self.emit(now, EventKind.RESUMED,
-                      "robot clear of the contact parts" if self._stopped_for == "contact"
-                      else f"human data fresh ({self.human_age_s * 1e3:.0f} ms old)")
+                      f"human data fresh ({self.human_age_s * 1e3:.0f} ms old)")
         return Mode.TRACK
 
     def _protective_stop(self, now: float, cause: str, text: str) -> None:
@@ -277,11 +271,7 @@ class Supervisor:
         return self.inputs.goal_active and not self.goal_reached
 
     def observe(self, now: float, result: Result, out: TickOutputs) -> None:
-        """Take the pipeline's verdict on the tick: faults, goal reached, a robot link
-        other than the tool too close to a contact part (acted on at the next poll)."""
-        self._contact_breach = out.contact_breach
-        if out.contact_breach:
-            self._breach_text = out.contact_breach_text
+        """Take the pipeline's verdict on the tick: faults, goal reached."""
         if result == Result.ERROR and self.motion not in (Motion.FAULT, Motion.ESTOPPED):
             self.motion = Motion.FAULT
             self.inputs.goal_active = False

@@ -5,10 +5,13 @@ capsule, sent once as a contact goal (the hand and forearm marked as its contact
 and once as an ordinary goal. The contact goal is reached and the arm settles there
 (no fight between JSSA and the planner: velocity zero, no protective stop); the ordinary
 goal is refused by the safety filter, which keeps the margin. A contact part placed where
-a robot link other than the tool would reach it is a protective stop.
+a robot link other than the tool would reach it is the safety filter's, as outside contact
+mode (no protective stop).
 """
 
 from __future__ import annotations
+
+import gc
 
 import os
 import time
@@ -126,11 +129,16 @@ def rig(emulator):  # noqa: F811 - the fixture imported above
     model = load_robot(profile.robot.id)
     pipeline = FanucPipeline.from_profile(profile, model)
     bridge, loop = make_loop(profile, pipeline, model, model.nq)
+    # as in the rt process (rt_loop.realtime): no garbage-collector pause inside the loop;
+    # a full collection of what earlier tests left took 46 ms here, six robot cycles
+    gc.collect()
+    gc.disable()
     pipeline.activate()
     loop.start()
     try:
         yield model, profile, pipeline, bridge, loop
     finally:
+        gc.enable()
         pipeline.finish()
         bridge.close()
         bridge.unlink()
@@ -175,29 +183,26 @@ def test_the_same_goal_without_contact_parts_is_held_off_by_the_filter(rig):
     assert final["body_distance"] == final["min_distance"]
 
 
-def test_a_link_other_than_the_tool_near_the_contact_hand_is_a_protective_stop(rig):
+def test_a_link_other_than_the_tool_near_the_contact_hand_is_filtered_not_stopped(rig):
+    """The receiving hand beside the forearm's place at the goal: JSSA acts on that pair
+    (only the tool's pairs with the hand are left out), without a protective stop; once
+    the hand goes, the goal is reached.
+
+    Known limit (docs/control.md): with this static hand right at the goal the arm still
+    ends 3 mm from it: the index's velocity terms (k1 = 2 s) read a creeping outward motion
+    as safe, so the projection chatters at the boundary instead of holding the margin."""
     model, profile, pipeline, bridge, loop = rig
     margin = profile.safety.margin_m
     daemon = Daemon(bridge, *hand_beside_wrist(model))
     daemon.goal(GOAL, contact=True)
-    states = run(loop, daemon, 12000,
-                 lambda s: s["motion"] == Motion.PROTECTIVE_STOP and np.abs(s["dq"]).max() < 1e-5)
-    stopped = states[-1]
-    # the planner refreshes its goal meanwhile: the stop holds (no resume per new goal)
-    daemon.goal(GOAL, contact=True)
-    still = run(loop, daemon, 300)[-1]
-    stop_events = bridge.events.drain()
-    # the person takes the hand away: the arm resumes and reaches the goal
-    daemon.segments[1:3] += [0.0, 0.0, 1.0]
+    held = run(loop, daemon, 6000)
+    events = bridge.events.drain()
+    daemon.segments[1:3] += [0.0, 0.0, 1.0]          # the person takes the hand away
     states = run(loop, daemon, 12000, lambda s: s["goal_reached"] == 1)
     stop(loop, daemon)
-    assert stopped["motion"] == Motion.PROTECTIVE_STOP and stopped["goal_reached"] == 0
-    assert stopped["contact"] == 1
-    # stopped in time: braking was judged at the rest position (measured 0.047 m)
-    assert 0.8 * margin < stopped["body_distance"] < margin and stopped["min_distance"] > 0.0
-    stops = [e for e in stop_events if e.kind == EventKind.PROTECTIVE_STOP]
-    assert len(stops) == 1 and "'link_" in stops[0].text and "only the tool" in stops[0].text
-    assert still["motion"] == Motion.PROTECTIVE_STOP
-    assert EventKind.RESUMED not in [e.kind for e in stop_events]
+    assert all(s["contact"] == 1 for s in held[100:])
+    assert any(s["active_constraints"] > 0 for s in held)      # the filter saw the pair
+    assert min(s["body_distance"] for s in held) < margin      # the known limit above
+    assert min(s["body_distance"] for s in held) > 0.0         # never a touch
+    assert EventKind.PROTECTIVE_STOP not in [e.kind for e in events]
     assert states[-1]["goal_reached"] == 1
-    assert EventKind.RESUMED in [e.kind for e in bridge.events.drain()]

@@ -1,9 +1,8 @@
-"""ContactMonitor and HumanFeed.without on both robot models, without a robot process.
+"""ContactMonitor on both robot models, without a robot process.
 
-The monitor splits the pairs: the tool may be at a contact capsule, any other robot
-capsule within the margin of one is a breach, also when it is still outside but the
-arm would brake to rest inside. The feed hands the safety filter the person without the
-contact capsules.
+The monitor splits the pairs: the tool's distance to the contact capsules is reported on
+its own; every other pair, a link beside the receiving hand included, is in the body
+distance the margin applies to.
 """
 
 from __future__ import annotations
@@ -11,11 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handover.control.joint_bounds import JointLimits
 from handover.models import load_robot
 from handover.rt_loop.contact import ContactMonitor
-from handover.rt_loop.human_feed import HumanFeed
-from handover.rt_loop.pipeline import TickInputs, TickOutputs
+from handover.rt_loop.pipeline import TickOutputs
 
 MARGIN = 0.05
 Q = {"fanuc_lrmate200id7l": np.array([0.3, 0.2, -0.2, 0.0, -0.4, 0.3]),
@@ -54,70 +51,28 @@ def _scene(hand: np.ndarray):
     return segments, np.array([0.15, 0.04]), np.array([False, True])
 
 
-def _names_a_link_other_than_the_tool(model, text: str) -> bool:
-    tool = model.tool_capsule_index
-    return any(f"'{c.name}'" in text for i, c in enumerate(model.capsules) if i != tool)
-
-
 @pytest.mark.parametrize("robot_id", list(Q))
-def test_the_tool_at_a_contact_part_is_reported_not_a_breach(robot_id):
+def test_the_tool_at_a_contact_part_is_reported_and_left_out_of_the_body_distance(robot_id):
     model = load_robot(robot_id)
-    q, zero = Q[robot_id], np.zeros(model.nq)
+    q = Q[robot_id]
     monitor, out = ContactMonitor(model, MARGIN), TickOutputs(model.nq)
     segments, radii, contact = _scene(_beyond_tool(model, q, 0.005))
-    monitor.measure(q, zero, zero, segments, radii, contact, out)
-    assert out.contact and not out.contact_breach
+    monitor.measure(q, segments, radii, contact, out)
+    assert out.contact
     assert out.contact_distance == pytest.approx(0.005, abs=1e-6)
     assert out.min_distance == out.contact_distance < MARGIN <= out.body_distance
 
 
 @pytest.mark.parametrize("robot_id", list(Q))
-def test_another_link_at_a_contact_part_is_a_breach_naming_it(robot_id):
+def test_another_link_at_a_contact_part_counts_in_the_body_distance(robot_id):
     model = load_robot(robot_id)
-    q, zero = Q[robot_id], np.zeros(model.nq)
+    q = Q[robot_id]
     monitor, out = ContactMonitor(model, MARGIN), TickOutputs(model.nq)
     link = model.tool_capsule_index - 2
     segments, radii, contact = _scene(_beside(model, q, link, 0.02))
-    monitor.measure(q, zero, zero, segments, radii, contact, out)
-    assert out.contact_breach and out.body_distance <= 0.02 + 1e-6
-    assert _names_a_link_other_than_the_tool(model, out.contact_breach_text)
-    assert "now" in out.contact_breach_text
-    # the same part not marked as contact: no exemption, no breach verdict of the monitor
+    monitor.measure(q, segments, radii, contact, out)
+    assert out.body_distance <= 0.02 + 1e-6                   # that link (or its neighbour)
+    assert out.body_distance == out.min_distance < min(out.contact_distance, MARGIN)
+    # the same scene outside contact mode: the body distance is the full distance
     ContactMonitor.outside(out)
-    assert not out.contact and not out.contact_breach and out.body_distance == out.min_distance
-
-
-def test_a_link_still_outside_the_margin_but_braking_into_it_is_a_breach_already():
-    model = load_robot("fanuc_lrmate200id7l")
-    q = Q["fanuc_lrmate200id7l"]
-    limits = JointLimits.from_robot(model)
-    monitor, out = ContactMonitor(model, MARGIN, limits), TickOutputs(model.nq)
-    link = model.tool_capsule_index - 3                       # the forearm (link_4)
-    zero = np.zeros(model.nq)
-    dq = 0.8 * limits.v_max * np.array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
-    rest = monitor.rest_position(q, dq, zero)
-    assert np.abs(rest - q).max() > 0.05                      # a brake from there is long
-    # the hand where the forearm would come to rest: 20 mm from it there, far from it now
-    segments, radii, contact = _scene(_beside(model, rest, link, 0.02))
-    monitor.measure(q, zero, zero, segments, radii, contact, out)
-    assert not out.contact_breach and out.body_distance > MARGIN
-    monitor.measure(q, dq, zero, segments, radii, contact, out)
-    assert out.contact_breach and "at rest" in out.contact_breach_text
-    assert out.body_distance > MARGIN                          # not inside yet
-
-
-def test_the_filter_gets_the_person_without_the_contact_capsules():
-    inputs = TickInputs(6, 8)
-    inputs.human_n = 3
-    inputs.human_segments[:3] = [[[0, 0, 0], [0, 0, 1]], [[1, 0, 0], [1, 0, 1]],
-                                 [[2, 0, 0], [2, 0, 1]]]
-    inputs.human_radii[:3] = [0.15, 0.05, 0.06]
-    feed = HumanFeed(max_age_s=0.2)
-    feed.take(inputs, 1.0)
-    assert feed.state_at(1.0)
-    assert feed.without(None) is feed.state
-    assert feed.without(np.array([False, False, False])) is feed.state
-    view = feed.without(np.array([False, True, False]))
-    assert len(view) == 2 and view.radii.tolist() == [0.15, 0.06]
-    np.testing.assert_allclose(view.segments[1], inputs.human_segments[2])
-    assert feed.without(np.array([False, True, False])) is view   # allocated once
+    assert not out.contact and out.body_distance == out.min_distance

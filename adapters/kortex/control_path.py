@@ -138,6 +138,16 @@ class KinovaControlPath:
     def human(self, value: HumanState) -> None:
         self._in.human = value
 
+    @property
+    def tool_exempt(self) -> np.ndarray | None:
+        """The human capsules the tool may reach (contact mode, ``TickInput.tool_exempt``):
+        only their pairs with the tool leave SSA's distance; None: every pair counts."""
+        return self._in.tool_exempt
+
+    @tool_exempt.setter
+    def tool_exempt(self, value: np.ndarray | None) -> None:
+        self._in.tool_exempt = value
+
     # --- lifecycle -----------------------------------------------------------------------
 
     def activate(self) -> Feedback:
