@@ -176,6 +176,18 @@ def joints_to_pin(q, pin_idx, continuous, q_pin):
 
 
 @kernel
+def _link_acceleration(J, dJ, mask, dq, ddq, r):
+    """Row r of a link's spatial acceleration at the world origin, J_i q'' + J_i' q'
+    (``mask``: the joints that move the link)."""
+    s1 = 0.0
+    s2 = 0.0
+    for j in range(dq.shape[0]):
+        s1 += (mask[j] * dq[j]) * dJ[r, j]
+        s2 += (mask[j] * ddq[j]) * J[r, j]
+    return s1 + s2
+
+
+@kernel
 def pair_motion(J, dJ, mask, dq, ddq, count, rk, hk, p_robot, p_human, normal, t_human, distance,
                 human_vel, human_acc, robot_radii, human_radii,
                 out_p, out_v, out_a, out_nJ, out_radius_sum, out_rk, out_hk, out_distance, motion):
@@ -191,14 +203,9 @@ def pair_motion(J, dJ, mask, dq, ddq, count, rk, hk, p_robot, p_human, normal, t
         i, h = rk[c], hk[c]
         for r in range(6):
             sv = 0.0
-            sa1 = 0.0
-            sa2 = 0.0
             for j in range(nv):
-                m = mask[i, j]
-                sv += (m * dq[j]) * J[r, j]
-                sa1 += (m * dq[j]) * dJ[r, j]
-                sa2 += (m * ddq[j]) * J[r, j]
-            motion[c, r] = sa1 + sa2
+                sv += (mask[i, j] * dq[j]) * J[r, j]
+            motion[c, r] = _link_acceleration(J, dJ, mask[i], dq, ddq, r)
             motion[c, 6 + r] = sv
         px, py, pz = p_robot[c, 0], p_robot[c, 1], p_robot[c, 2]
         wx, wy, wz = motion[c, 9], motion[c, 10], motion[c, 11]
@@ -242,17 +249,11 @@ def ahead_state(q, dq, ddq, eps, q_ahead, dq_ahead):
 def jerk_drift(J_ahead, dJ_ahead, mask, dq_ahead, ddq, count, rk, motion, eps, snap, out_j):
     """Zero-jerk relative jerk of the robot points (``RelativeKinematics.fill_jerk``):
     A' = (A(ahead) - A) / eps, j_p = a_o' + alpha' x p + 2 alpha x v_p + w x a_p."""
-    nv = dq_ahead.shape[0]
     for c in range(count):
         i = rk[c]
         for r in range(6):
-            s1 = 0.0
-            s2 = 0.0
-            for j in range(nv):
-                m = mask[i, j]
-                s1 += (m * dq_ahead[j]) * dJ_ahead[r, j]
-                s2 += (m * ddq[j]) * J_ahead[r, j]
-            snap[c, r] = ((s1 + s2) - motion[c, r]) / eps
+            accel = _link_acceleration(J_ahead, dJ_ahead, mask[i], dq_ahead, ddq, r)
+            snap[c, r] = (accel - motion[c, r]) / eps
         sx, sy, sz = snap[c, 3], snap[c, 4], snap[c, 5]
         bx, by, bz = motion[c, 3], motion[c, 4], motion[c, 5]
         wx, wy, wz = motion[c, 9], motion[c, 10], motion[c, 11]
