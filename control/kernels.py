@@ -292,8 +292,9 @@ def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, nJ, radius_sum, distance, ma
     c2 = 0), the rate terms into ``rates``, phi into ``phi_out`` (-inf past ``count``;
     untouched when an input is not finite).
     Returns (code, m, min distance): ``SCREEN_*``; with ``SCREEN_ACTIVE`` the m pairs
-    for the projection (phi >= 0 and movable, at most ``max_constraints``: the largest
-    phi, ties to the lower index) are ``selected[:m]`` in pair order.
+    for the projection (phi >= 0 or inside the margin, and movable; at most
+    ``max_constraints``: the largest phi, ties to the lower index) are ``selected[:m]`` in
+    pair order.
     """
     total = (_sum(u_ref) + _sum(q) + _sum(dq) + _sum(ddq) + _sum_rows(p, count)
              + _sum_rows(v, count) + _sum_rows(a, count) + _sum_rows(nJ, count))
@@ -330,7 +331,10 @@ def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, nJ, radius_sum, distance, ma
         movable = g >= min_gradient
         if not movable and distance[c] < margin:
             stop = True
-        if phi >= 0.0 and movable:
+        # inside the margin a pair is constrained whatever its rates say: phi's velocity
+        # terms read a slow outward creep as safe, and the projection then chattered
+        # there (a forearm ended 3 mm from a hand placed at its goal)
+        if (phi >= 0.0 or d < margin) and movable:
             selected[m] = c
             m += 1
     if stop:

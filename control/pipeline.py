@@ -61,9 +61,10 @@ def _as_float(x: np.ndarray) -> np.ndarray:
 
 class TickInput:
     """The robot state, the goal and the person at this tick. ``tool_exempt`` (M,) bool,
-    or None: the human capsules the tool may reach (contact mode, a delivery to the hand);
-    only their pairs with the tool capsule leave d(q, E), so the safety filter still keeps
-    every other link off the receiving hand."""
+    or None: the human capsules the robot's end may reach (contact mode, a delivery to the
+    hand); only their pairs with ``RobotModel.end_capsules`` (the tool, and the wrist and
+    flange a taking hand closes around) leave d(q, E), so the safety filter still keeps
+    the forearm and the rest of the arm off the receiving hand."""
 
     __slots__ = ("q", "dq", "ddq", "goal", "human", "tool_exempt")
 

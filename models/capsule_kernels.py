@@ -60,9 +60,9 @@ def k_closest_pairs(rotations, translations, slot, local, robot_radii, segments,
     """The ``len(rk)`` closest pairs, closest first, into the output arrays; returns their
     count (0 without human capsules).
 
-    ``skip_robot`` / ``skip_human``: the pairs of robot capsule ``skip_robot`` with the
-    human capsules ``skip_human[j]`` marks are left out (contact mode: the tool and the
-    receiving hand); ``skip_robot = -1`` leaves out none (``skip_human`` is then not read).
+    ``skip_robot`` (K,) / ``skip_human`` (M,) bool: the pairs of a robot capsule and a
+    human capsule both marked are left out (contact mode: the robot's end and the
+    receiving hand); ``skip_human`` is read only for marked robot capsules.
 
     ``slot`` (K,): each robot capsule's index into the placement tuples; ``local``
     (K, 2, 3): its endpoints in that joint's frame; ``placed`` (K, 2, 3): scratch for the
@@ -88,7 +88,7 @@ def k_closest_pairs(rotations, translations, slot, local, robot_radii, segments,
         q0x, q0y, q0z = segments[j, 0, 0], segments[j, 0, 1], segments[j, 0, 2]
         vx, vy, vz = segments[j, 1, 0] - q0x, segments[j, 1, 1] - q0y, segments[j, 1, 2] - q0z
         for i in range(n_robot):
-            if i == skip_robot and skip_human[j]:
+            if skip_robot[i] and skip_human[j]:
                 continue
             p0x, p0y, p0z = placed[i, 0, 0], placed[i, 0, 1], placed[i, 0, 2]
             ux, uy, uz = placed[i, 1, 0] - p0x, placed[i, 1, 1] - p0y, placed[i, 1, 2] - p0z

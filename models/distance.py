@@ -449,7 +449,8 @@ class PairQuery:
         self._local = np.ascontiguousarray(robot._capsule_local, dtype=float)
         self._radii = np.ascontiguousarray(robot._capsule_radii, dtype=float)
         self._placed = np.zeros_like(self._local)
-        self._tool = -1 if robot.tool_capsule_index is None else int(robot.tool_capsule_index)
+        self._end = np.ascontiguousarray(robot.end_capsules, dtype=np.bool_)
+        self._skip_no_robot = np.zeros(len(self._radii), dtype=np.bool_)
         self._skip_none = np.zeros(1, dtype=np.bool_)
         self.warm_up()
 
@@ -461,12 +462,13 @@ class PairQuery:
             tool_exempt: np.ndarray | None = None) -> int:
         """The ``out.k`` closest pairs with the human capsules ``segments`` (M, 2, 3) and
         ``radii`` (M,) into ``out``; returns ``out.count``. ``tool_exempt`` (M,) bool: the
-        human capsules the robot's tool capsule may touch (contact mode); their pairs with
-        the tool are left out, every other pair counts."""
-        if tool_exempt is None or self._tool < 0:
-            skip_robot, skip_human = -1, self._skip_none
+        human capsules the robot's end (``RobotModel.end_capsules``: the tool and the
+        wrist carrying it) may touch (contact mode); those pairs are left out, every other
+        pair counts."""
+        if tool_exempt is None:
+            skip_robot, skip_human = self._skip_no_robot, self._skip_none
         else:
-            skip_robot, skip_human = self._tool, tool_exempt
+            skip_robot, skip_human = self._end, tool_exempt
         c = self._kernel(self._rotations, self._translations, self._slot, self._local, self._radii,
                          segments, radii, self._placed, out.robot_capsule, out.human_capsule,
                          out.distance, out.p_robot, out.p_human, out.normal, out.s_robot,

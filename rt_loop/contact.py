@@ -1,13 +1,19 @@
-"""Contact mode's distances: the tool may reach the receiving hand, every other pair counts.
+"""Contact mode's distances: the robot's end may reach the receiving hand, every other pair counts.
 
 A delivery goal names the human parts the tool is to come to (``contact_parts``). While
-it is tracked, the safety filter leaves out only the tool's pairs with those capsules
-(``TickInput.tool_exempt``): JSSA / SSA keep every other robot link off the hand and the
-rest of the body, as outside contact mode, and do not push the tool away from the hand it
-must reach. This monitor reports what the state shows of it: the full minimum over every
-pair, the tool's distance to the contact parts (``contact_distance``, allowed to be
-negative) and the distance over every other pair (``body_distance``, the one the margin
-applies to).
+it is tracked, the safety filter leaves out the pairs of those capsules with the robot's
+end (``RobotModel.end_capsules``: the tool, and the wrist and flange carrying it, which a
+hand taking the object closes around; ``TickInput.tool_exempt``): JSSA / SSA keep the
+forearm and the rest of the arm off the hand and the whole robot off the rest of the
+body, as outside contact mode. This monitor reports what the state shows of it: the full
+minimum over every pair, the tool's distance to the contact parts (``contact_distance``,
+allowed to be negative) and the distance over every other pair (``body_distance``, the
+one the margin applies to).
+
+Why the wrist too: JSSA anticipates (k1 = 2 s): a hand closing on the tool at 0.6 m/s
+also approaches the flange a few centimetres behind it, and guarding that pair made the
+arm back away from every person reaching for the tool (a demo run: 0.34 rad off the
+delivery pose while the hand took hold).
 
 Why no protective stop here: the filter guards those pairs itself. A stop on a link
 within the margin of the hand held the arm still while the person's hand kept coming
@@ -36,7 +42,8 @@ class ContactMonitor:
     def __init__(self, model, margin_m: float) -> None:
         self.data = model.make_data()
         self.margin_m = float(margin_m)
-        self.tool = model.tool_capsule_index     # None: no capsule is exempt
+        self.tool = model.tool_capsule_index     # None: no tool, nothing is exempt
+        self.end = np.asarray(model.end_capsules, dtype=bool)
 
     @staticmethod
     def outside(out: TickOutputs) -> None:
@@ -62,5 +69,5 @@ class ContactMonitor:
         tool_row = d[self.tool]
         out.contact_distance = float(tool_row[contact].min()) if contact.any() else float("inf")
         guarded = d.copy()
-        guarded[self.tool, contact] = np.inf
+        guarded[np.ix_(self.end, contact)] = np.inf
         out.body_distance = float(guarded.min())

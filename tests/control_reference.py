@@ -442,7 +442,7 @@ class _OldStep:
         movable = np.abs(pk.nJ[:count]).sum(axis=1) >= self.min_gradient
         if bool((~movable & (pk.distance[:count] < self.margin)).any()):
             return self._protective_stop(inp, out)
-        active = (phi >= 0.0) & movable
+        active = ((phi >= 0.0) | (d < self.margin)) & movable   # inside the margin: always
         m = int(np.count_nonzero(active))
         out.active = 0
         if m == 0:                    # nobody near: no rows, no jerk terms

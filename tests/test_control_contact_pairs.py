@@ -1,8 +1,9 @@
-"""Contact mode in the control tick: only the tool's pairs with the receiving hand leave d.
+"""Contact mode in the control tick: only the robot's end's pairs with the hand leave d.
 
-A delivery lets the tool reach the hand; the wrist must still be kept off it. With the
-hand marked in ``TickInput.tool_exempt`` the pair query drops exactly the tool/hand
-pairs, and JSSA acts on the wrist approaching the hand.
+A delivery lets the tool, and the wrist and flange carrying it, reach the hand; the
+forearm must still be kept off it. With the hand marked in ``TickInput.tool_exempt`` the
+pair query drops exactly the (end capsule, hand) pairs, and JSSA acts on the forearm
+approaching the hand.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ def _hand_touching_tool_and_near(robot, link: str, gap: float) -> np.ndarray:
                      [beside - 0.03 * axis, beside + 0.03 * axis]])
 
 
-def test_the_exempt_pairs_are_only_the_tools():
+def test_the_exempt_pairs_are_only_the_robot_ends():
     robot = load_robot("fanuc_lrmate200id7l")
     data = robot.make_data()
     data.update(Q)
@@ -51,23 +52,28 @@ def test_the_exempt_pairs_are_only_the_tools():
     everything, contact = ClosestPairs(40), ClosestPairs(40)
     n_all = query.run(segments, radii, everything)
     n_contact = query.run(segments, radii, contact, np.array([True, False]))
-    tool = robot.tool_capsule_index
+    end = set(np.flatnonzero(robot.end_capsules))
+    assert end == {names_index(robot, n) for n in ("link_5", "link_6", "tool")}
     pairs_all = set(zip(everything.robot_capsule[:n_all], everything.human_capsule[:n_all]))
     pairs_contact = set(zip(contact.robot_capsule[:n_contact], contact.human_capsule[:n_contact]))
-    assert pairs_all - pairs_contact == {(tool, 0)}
+    assert pairs_all - pairs_contact == {(i, 0) for i in end}
     assert everything.min_distance < 0.0 < contact.min_distance      # the touch is exempt
-    assert any(r != tool and h == 0 for r, h in pairs_contact)      # other links still see it
+    assert any(r not in end and h == 0 for r, h in pairs_contact)   # the forearm still sees it
 
 
-def test_jssa_keeps_the_wrist_off_the_receiving_hand_in_contact_mode():
-    """The receiving hand (a contact part) beside the wrist, the wrist moving toward it:
-    JSSA acts on that pair. Leaving the hand out of d altogether, as for the tool, would
-    let the wrist run into it."""
+def names_index(robot, name: str) -> int:
+    return [c.name for c in robot.capsules].index(name)
+
+
+def test_jssa_keeps_the_forearm_off_the_receiving_hand_in_contact_mode():
+    """The receiving hand (a contact part) beside the robot's forearm, the forearm moving
+    toward it: JSSA acts on that pair. Leaving the hand out of d altogether, as for the
+    robot's end, would let the forearm run into it."""
     robot = load_robot("fanuc_lrmate200id7l")
     names = [c.name for c in robot.capsules]
-    hand = _hand_touching_tool_and_near(robot, "link_5", 0.055)[1:]
+    hand = _hand_touching_tool_and_near(robot, "link_4", 0.055)[1:]
     joint = 0
-    sign = 1.0 if _toward(robot, Q, names.index("link_5"), hand[0], joint) else -1.0
+    sign = 1.0 if _toward(robot, Q, names.index("link_4"), hand[0], joint) else -1.0
 
     def tick_with(human_segments, exempt):
         human = HumanState(len(human_segments), [HAND_RADIUS] * len(human_segments))

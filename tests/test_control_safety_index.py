@@ -93,7 +93,10 @@ def test_jssa_leaves_u_ref_alone_when_every_phi_is_negative(seed, k):
     so = SafetyOutput(N, k)
     res = f.step(si, so)
     d, d1, d2, _, _, _ = distance_derivatives(pk.p[:k], pk.v[:k], pk.a[:k], None, pk.radius_sum[:k])
-    if (jssa_index(d, d1, d2, params.margin, params.k1, params.k2) < 0).all():
+    # every phi < 0 and nobody inside the margin (a pair inside is constrained whatever
+    # its phi: docs/control.md, "Inside the margin")
+    if (jssa_index(d, d1, d2, params.margin, params.k1, params.k2) < 0).all() and \
+            (d >= params.margin).all():
         assert res == SafetyResult.INACTIVE
         assert np.array_equal(so.u, si.u_ref)
 
@@ -133,7 +136,7 @@ def test_ssa_projection_satisfies_active_constraints_and_bounds(seed, k, closing
     d, d1, d2, _, _, _ = distance_derivatives(pk.p[:k], pk.v[:k], pk.a[:k], None, pk.radius_sum[:k])
     phi = ssa_index(d, d1, params.margin, params.k)
     L, S = ssa_constraint_terms(d, d1, d2, pk.nJ[:k], params.k, params.eta)
-    if (phi < 0).all():
+    if (phi < 0).all() and (d >= params.margin).all():
         assert res == SafetyResult.INACTIVE and np.array_equal(so.u, si.u_ref)
     active = np.argsort(-np.where(phi >= 0, phi, -np.inf))[:min(params.max_pairs, int((phi >= 0).sum()))]
     if res == SafetyResult.PROJECTED:

@@ -68,11 +68,11 @@ def test_another_link_at_a_contact_part_counts_in_the_body_distance(robot_id):
     model = load_robot(robot_id)
     q = Q[robot_id]
     monitor, out = ContactMonitor(model, MARGIN), TickOutputs(model.nq)
-    link = model.tool_capsule_index - 2
+    link = int(np.flatnonzero(model.end_capsules)[0]) - 1     # the last capsule before the end
     segments, radii, contact = _scene(_beside(model, q, link, 0.02))
     monitor.measure(q, segments, radii, contact, out)
     assert out.body_distance <= 0.02 + 1e-6                   # that link (or its neighbour)
-    assert out.body_distance == out.min_distance < min(out.contact_distance, MARGIN)
+    assert out.min_distance <= out.body_distance < MARGIN
     # the same scene outside contact mode: the body distance is the full distance
     ContactMonitor.outside(out)
     assert not out.contact and out.body_distance == out.min_distance
