@@ -449,14 +449,20 @@ class PairQuery:
         self._local = np.ascontiguousarray(robot._capsule_local, dtype=float)
         self._radii = np.ascontiguousarray(robot._capsule_radii, dtype=float)
         self._placed = np.zeros_like(self._local)
-        self._end = np.ascontiguousarray(robot.end_capsules, dtype=np.bool_)
+        # writable copies, always: numba compiles a kernel per array type, and a read-only
+        # mask (the model's) would be a second type compiled on the first contact tick,
+        # a 1.2 s stall inside the real-time loop
+        self._end = np.array(robot.end_capsules, dtype=np.bool_)
         self._skip_no_robot = np.zeros(len(self._radii), dtype=np.bool_)
         self._skip_none = np.zeros(1, dtype=np.bool_)
+        self._skip_human = np.zeros(16, dtype=np.bool_)
         self.warm_up()
 
     def warm_up(self) -> None:
-        """Run the kernel once on a dummy person (compile or load it now, not in a tick)."""
+        """Run the kernel once on a dummy person, with and without an exemption (compile
+        or load it now, not in a tick)."""
         self.run(np.zeros((1, 2, 3)), np.full(1, 0.1), ClosestPairs(1))
+        self.run(np.zeros((1, 2, 3)), np.full(1, 0.1), ClosestPairs(1), np.ones(1, dtype=bool))
 
     def run(self, segments: np.ndarray, radii: np.ndarray, out: ClosestPairs,
             tool_exempt: np.ndarray | None = None) -> int:
@@ -468,7 +474,11 @@ class PairQuery:
         if tool_exempt is None:
             skip_robot, skip_human = self._skip_no_robot, self._skip_none
         else:
-            skip_robot, skip_human = self._end, tool_exempt
+            m = len(tool_exempt)
+            if m > len(self._skip_human):
+                self._skip_human = np.zeros(m, dtype=np.bool_)
+            skip_robot, skip_human = self._end, self._skip_human
+            skip_human[:m] = tool_exempt
         c = self._kernel(self._rotations, self._translations, self._slot, self._local, self._radii,
                          segments, radii, self._placed, out.robot_capsule, out.human_capsule,
                          out.distance, out.p_robot, out.p_human, out.normal, out.s_robot,

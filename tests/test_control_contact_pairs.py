@@ -105,3 +105,19 @@ def _toward(robot, q, capsule: int, target: np.ndarray, joint: int) -> bool:
     data.update(q2)
     after = np.linalg.norm(data.capsule_segments[capsule].mean(axis=0) - target.mean(axis=0))
     return after < before
+
+
+def test_an_exemption_does_not_compile_a_second_kernel():
+    """One machine-code version serves both kinds of tick: a second one would be compiled
+    on the first contact tick, inside the real-time loop (a 1.2 s stall was measured)."""
+    robot = load_robot("fanuc_lrmate200id7l")
+    data = robot.make_data()
+    data.update(Q)
+    query = PairQuery(robot, data.pin_data)
+    before = len(query._kernel.signatures)
+    segments = _hand_touching_tool_and_near(robot, "link_4", 0.05)
+    contact = np.zeros(32, dtype=bool)
+    contact.setflags(write=False)                 # e.g. a view of shared memory
+    query.run(segments, np.full(2, HAND_RADIUS), ClosestPairs(6), contact[:2])
+    query.run(segments, np.full(2, HAND_RADIUS), ClosestPairs(6))
+    assert len(query._kernel.signatures) == before
