@@ -220,10 +220,12 @@ def _derived_profile(robot: str, address: tuple[str, int], out: Path) -> Path:
     text = _set_key(text, section, "port", str(address[1]))
     if robot == "kinova":
         text = _set_key(text, "kortex", "backend", '"fake-remote"')
-    # A simulated robot on a desktop: the rt loop at normal priority, unpinned, memory not
-    # locked. At SCHED_FIFO pinned to one core it would starve the stand-in, the planner
-    # and the person it shares two cores with (the lab PC keeps the shipped [rt]).
-    text = _set_key(text, "rt", "priority", "0")
+    # A simulated robot on a desktop: the rt loop keeps the shipped SCHED_FIFO priority
+    # where the user may have it (the daemon runs with --allow-non-rt: refused, it runs at
+    # normal priority and says so), unpinned and with memory not locked: pinned to one of
+    # two cores it would crowd out the stand-in, the planner and the person. At normal
+    # priority the planner's f() solves and the perception process pre-empted the 1 kHz
+    # loop for up to 29 ms, and the emulated controller stopped on a buffer underflow.
     text = _set_key(text, "rt", "lock_memory", "false")
     text = re.sub(r"^cpu\s*=.*$", "# cpu: not pinned for the demo", text, count=1, flags=re.M)
     config = re.search(r'^config_file\s*=\s*"([^"]*)"', text, flags=re.M)
