@@ -23,6 +23,13 @@ quieter still but lag: a 15-frame acceleration outlives a person's stop by half 
 and its "moving away" reading let the arm into a person who had just stopped in the
 closed-loop suite (tests/test_control_sim_fanuc.py; 10 frames keep every run clear).
 
+Below ``still_speed`` (default 0.12 m/s, the p95 of that noise for a person standing
+still) an endpoint counts as still: velocity and acceleration zero. JSSA's index
+anticipates (k1 = 2 s): with the noise alone it read a person standing 14 cm from the
+tool as approaching, and jerked the tool away from the hand closing on it. A person who
+sets off is past the threshold within 0.06 s at 2 m/s^2; one creeping slower than it is
+still kept out of the margin by the filter's distance term.
+
 The position itself is the newest measurement (no smoothing lag on the quantity that
 decides the distance). Between frames ``state_at`` extrapolates with the
 fitted velocity/acceleration, up to ``max_age``; older data is stale and the caller must
@@ -49,7 +56,7 @@ class HumanMotionEstimator:
 
     def __init__(self, n_capsules: int, *, window: int = 6, accel_window: int = 10,
                  max_age: float = 0.2, max_speed: float = 3.0, max_acceleration: float = 30.0,
-                 forgetting: float = 1.0) -> None:
+                 forgetting: float = 1.0, still_speed: float = 0.12) -> None:
         if window < 2:
             raise ConfigError(f"window = {window} must be >= 2 frames (a straight-line fit)", field="window")
         if accel_window < 3:
@@ -63,6 +70,9 @@ class HumanMotionEstimator:
         self.max_age = float(max_age)
         self.max_speed = float(max_speed)
         self.max_acceleration = float(max_acceleration)
+        if not (math.isfinite(still_speed) and still_speed >= 0.0):
+            raise ConfigError(f"still_speed = {still_speed} must be finite and >= 0", field="still_speed")
+        self.still_speed = float(still_speed)
         depth = max(self.window, self.accel_window)
         self._depth = depth
         self._w = forgetting ** np.arange(depth)[::-1]     # newest frame weighs 1
@@ -117,6 +127,9 @@ class HumanMotionEstimator:
         self.acceleration[:] = acc.reshape(self.m, 2, 3)
         self._cap(self.velocity, self.max_speed)
         self._cap(self.acceleration, self.max_acceleration)
+        still = np.linalg.norm(self.velocity, axis=2) < self.still_speed
+        self.velocity[still] = 0.0
+        self.acceleration[still] = 0.0
 
     def _curvature(self, k: int) -> np.ndarray:
         """Acceleration of every coordinate: the quadratic fit over the last ``k`` frames

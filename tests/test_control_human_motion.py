@@ -78,3 +78,21 @@ def test_a_person_speeding_up_is_tracked_without_lag():
         t = k / 30
         est.update(t, _segments(t, np.zeros(3), a))
     np.testing.assert_allclose(est.velocity[0, 0], a * 19 / 30, atol=1e-6)
+
+
+def test_below_the_noise_floor_an_endpoint_is_still_and_a_walk_is_not():
+    rng = np.random.default_rng(2)
+    still, walking = HumanMotionEstimator(2), HumanMotionEstimator(2)
+    v = np.array([-0.5, 0.0, 0.0])
+    zero_frames, errors = 0, []
+    for k in range(120):
+        noise = rng.normal(scale=0.004, size=(2, 2, 3))
+        still.update(k / 30, _segments(0.0, np.zeros(3), np.zeros(3)) + noise)
+        walking.update(k / 30, _segments(k / 30, v, np.zeros(3)) + noise)
+        if k >= 15:
+            zero_frames += int(not still.velocity.any() and not still.acceleration.any())
+            errors.append(np.abs(walking.velocity[0, 0] - v).max())
+    assert zero_frames >= 0.8 * 105
+    assert np.median(errors) < 0.06 and max(errors) < 0.25     # the walk is untouched
+    with pytest.raises(Exception, match="still_speed"):
+        HumanMotionEstimator(2, still_speed=-1.0)
