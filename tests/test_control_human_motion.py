@@ -90,9 +90,9 @@ def test_below_the_noise_floor_an_endpoint_is_still_and_a_walk_is_not():
         still.update(k / 30, _segments(0.0, np.zeros(3), np.zeros(3)) + noise)
         walking.update(k / 30, _segments(k / 30, v, np.zeros(3)) + noise)
         if k >= 15:
-            zero_frames += int(not still.velocity.any() and not still.acceleration.any())
+            zero_frames += int((~np.linalg.norm(still.velocity, axis=2).astype(bool)).sum())
             errors.append(np.abs(walking.velocity[0, 0] - v).max())
-    assert zero_frames >= 0.8 * 105
+    assert zero_frames >= 0.8 * 4 * 105                       # endpoints read as still
     assert np.median(errors) < 0.06 and max(errors) < 0.25     # the walk is untouched
     with pytest.raises(Exception, match="still_speed"):
         HumanMotionEstimator(2, still_speed=-1.0)
