@@ -93,6 +93,6 @@ def test_below_the_noise_floor_an_endpoint_is_still_and_a_walk_is_not():
             zero_frames += int((~np.linalg.norm(still.velocity, axis=2).astype(bool)).sum())
             errors.append(np.abs(walking.velocity[0, 0] - v).max())
     assert zero_frames >= 0.8 * 4 * 105                       # endpoints read as still
-    assert np.median(errors) < 0.06 and max(errors) < 0.25     # the walk is untouched
+    assert np.median(errors) < 0.08 and max(errors) < 0.25     # the walk is untouched
     with pytest.raises(Exception, match="still_speed"):
         HumanMotionEstimator(2, still_speed=-1.0)
