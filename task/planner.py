@@ -153,6 +153,7 @@ class Planner:
         self._awaiting_goal = False
         self._goal_hand: np.ndarray | None = None
         self._tool_point: np.ndarray | None = None
+        self._settled = False
         self._seq = {"phase": 0, "adaptation": 0}
         self._history_seen = 0
         self.last_adaptation: task.Adaptation | None = None
@@ -332,6 +333,7 @@ class Planner:
             self._data.update(np.asarray(state.q))
             tool = self._data.frame_position(self.robot.ee_frame).copy()
         self._tool_point = tool
+        self._settled = settled
         raised = None if frame is None else _gesture(frame, side, self.fsm.phase)
         return Observation(t=now, hand=hand, palm_raised=raised, robot_settled=settled,
                            tool_point=tool,
@@ -378,12 +380,14 @@ class Planner:
         self._publish_adaptation(goal, position, result)
 
     def _closing_in(self, hand: np.ndarray) -> bool:
-        """While delivering, the hand is within ``take_reach_m`` of the presented tool and
-        nearer to it than when the goal was set: the person is reaching for the tool, so
-        the goal holds still (a tool that backs off as the hand comes cannot be taken).
-        A hand moving away or aside still gets a new goal."""
+        """The tool is presented (the arm at rest at the delivery goal) and the hand, within
+        ``take_reach_m`` of it, is nearer to it than when the goal was set: the person is
+        reaching for the tool, so the goal holds still (a tool that backs off as the hand
+        comes cannot be taken). While the arm is still on its way the goal follows the
+        hand; a hand moving away or aside gets a new goal."""
         tool = self._tool_point
-        if self.fsm.phase not in (Phase.DELIVER, Phase.WAIT_TAKE) or tool is None:
+        if self.fsm.phase not in (Phase.DELIVER, Phase.WAIT_TAKE) or tool is None \
+                or not self._settled:
             return False
         near = float(np.linalg.norm(hand - tool))
         return near <= self.config.take_reach_m and \
