@@ -60,13 +60,12 @@ def _as_float(x: np.ndarray) -> np.ndarray:
 
 
 class TickInput:
-    """The robot state, the goal and the person at this tick. ``tool_exempt`` (M,) bool,
-    or None: the human capsules the robot's end may reach (contact mode, a delivery to the
-    hand); only their pairs with ``RobotModel.end_capsules`` (the tool, and the wrist and
-    flange a taking hand closes around) leave d(q, E), so the safety filter still keeps
-    the forearm and the rest of the arm off the receiving hand."""
+    """The robot state, the goal and the person at this tick. ``contact`` (M,) bool, or
+    None: the human capsules the robot may touch (contact mode, a delivery to the hand:
+    the receiving hand and forearm); their pairs leave d(q, E), every other part of the
+    body stays guarded (see ``rt_loop.contact`` for why the whole robot)."""
 
-    __slots__ = ("q", "dq", "ddq", "goal", "human", "tool_exempt")
+    __slots__ = ("q", "dq", "ddq", "goal", "human", "contact")
 
     def __init__(self, n: int, human: HumanState) -> None:
         self.q = np.zeros(n)
@@ -74,7 +73,7 @@ class TickInput:
         self.ddq = np.zeros(n)
         self.goal = np.zeros(n)
         self.human = human
-        self.tool_exempt: np.ndarray | None = None
+        self.contact: np.ndarray | None = None
 
 
 class TickOutput:
@@ -117,7 +116,7 @@ class _Tick:
         kinematics; the caller has checked that the state is finite."""
         h = inp.human
         self.kin.update(inp.q, inp.dq)
-        self.query.run(_as_float(h.segments), _as_float(h.radii), self.closest, inp.tool_exempt)
+        self.query.run(_as_float(h.segments), _as_float(h.radii), self.closest, inp.contact)
         self.kin.fill_updated(self.closest, _as_float(h.radii), _as_float(h.velocity),
                               _as_float(h.acceleration), inp.q, inp.dq, ddq, self.pairs)
         return self.closest.min_distance

@@ -61,8 +61,8 @@ def k_closest_pairs(rotations, translations, slot, local, robot_radii, segments,
     count (0 without human capsules).
 
     ``skip_robot`` (K,) / ``skip_human`` (M,) bool: the pairs of a robot capsule and a
-    human capsule both marked are left out (contact mode: the robot's end and the
-    receiving hand); ``skip_human`` is read only for marked robot capsules.
+    human capsule both marked are left out (contact mode: the receiving hand and
+    forearm); ``skip_human`` is read only for marked robot capsules.
 
     ``slot`` (K,): each robot capsule's index into the placement tuples; ``local``
     (K, 2, 3): its endpoints in that joint's frame; ``placed`` (K, 2, 3): scratch for the

@@ -452,7 +452,7 @@ class PairQuery:
         # writable copies, always: numba compiles a kernel per array type, and a read-only
         # mask (the model's) would be a second type compiled on the first contact tick,
         # a 1.2 s stall inside the real-time loop
-        self._end = np.array(robot.end_capsules, dtype=np.bool_)
+        self._skip_all_robot = np.ones(len(self._radii), dtype=np.bool_)
         self._skip_no_robot = np.zeros(len(self._radii), dtype=np.bool_)
         self._skip_none = np.zeros(1, dtype=np.bool_)
         self._skip_human = np.zeros(16, dtype=np.bool_)
@@ -465,20 +465,19 @@ class PairQuery:
         self.run(np.zeros((1, 2, 3)), np.full(1, 0.1), ClosestPairs(1), np.ones(1, dtype=bool))
 
     def run(self, segments: np.ndarray, radii: np.ndarray, out: ClosestPairs,
-            tool_exempt: np.ndarray | None = None) -> int:
+            contact: np.ndarray | None = None) -> int:
         """The ``out.k`` closest pairs with the human capsules ``segments`` (M, 2, 3) and
-        ``radii`` (M,) into ``out``; returns ``out.count``. ``tool_exempt`` (M,) bool: the
-        human capsules the robot's end (``RobotModel.end_capsules``: the tool and the
-        wrist carrying it) may touch (contact mode); those pairs are left out, every other
-        pair counts."""
-        if tool_exempt is None:
+        ``radii`` (M,) into ``out``; returns ``out.count``. ``contact`` (M,) bool: the
+        human capsules the robot may touch (contact mode: the receiving hand and forearm);
+        their pairs are left out, every other pair counts."""
+        if contact is None:
             skip_robot, skip_human = self._skip_no_robot, self._skip_none
         else:
-            m = len(tool_exempt)
+            m = len(contact)
             if m > len(self._skip_human):
                 self._skip_human = np.zeros(m, dtype=np.bool_)
-            skip_robot, skip_human = self._end, self._skip_human
-            skip_human[:m] = tool_exempt
+            skip_robot, skip_human = self._skip_all_robot, self._skip_human
+            skip_human[:m] = contact
         c = self._kernel(self._rotations, self._translations, self._slot, self._local, self._radii,
                          segments, radii, self._placed, out.robot_capsule, out.human_capsule,
                          out.distance, out.p_robot, out.p_human, out.normal, out.s_robot,

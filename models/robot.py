@@ -81,13 +81,6 @@ class RobotModel:
         """Index of the tool's capsule in ``capsules`` (None without a tool capsule)."""
         return len(self.capsules) - 1 if self.tool is not None and self.tool.capsule else None
 
-    @property
-    def end_capsules(self) -> np.ndarray:
-        """(K,) bool: the capsules the last two joints carry (wrist, flange, tool). A person
-        taking an object from the gripper has the hand there; contact mode lets the
-        receiving hand reach these and no other robot capsule."""
-        return _readonly(self._capsule_joint >= self.nq - 1, bool)
-
     def make_data(self) -> RobotData:
         """Per-thread scratch for kinematics and capsule placement."""
         from handover.models.kinematics import RobotData

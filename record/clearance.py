@@ -9,9 +9,9 @@ That is the right quantity for the controller to keep. Whether the robot came to
 the person is answered against the person, which a simulated run knows exactly.
 
 The pairs are judged as the controller judges them: nominal capsule radii, every robot
-capsule against every part, except the robot's end (tool, wrist and flange:
-``RobotModel.end_capsules``) against the goal's contact parts while contact mode is on
-(the receiving hand is meant to take the object there). Each state is
+capsule against every part, except the goal's contact parts (the receiving hand and
+forearm) while contact mode is on, where the controller allows transient contact at a
+capped speed (``handover.rt_loop.contact``). Each state is
 compared with the true pose interpolated to the state's time (both stamped on the host's
 monotonic clock).
 """
@@ -71,7 +71,6 @@ def true_clearance(run: RunRecording, robot_id: str) -> Clearance | None:
         return None
     robot = load_robot(robot_id)
     data = robot.make_data()
-    end = np.asarray(robot.end_capsules, dtype=bool)
     layout = poses[0]["layout"]
     times = np.array([p["t_capture"] for p in poses])
     keypoints = np.array([p["keypoints"] for p in poses], float)
@@ -90,7 +89,7 @@ def true_clearance(run: RunRecording, robot_id: str) -> Clearance | None:
         if parts:
             exempt = np.array([set(name.split("+")) <= set(parts) for name in human.names])
             guarded = d.copy()
-            guarded[np.ix_(end, exempt)] = np.inf
+            guarded[:, exempt] = np.inf
         rows.append((state["t"], float(d.min()), float(guarded.min()), bool(parts)))
     if not rows:
         return None

@@ -1,28 +1,26 @@
-"""Contact mode's distances: the robot's end may reach the receiving hand, every other pair counts.
+"""Contact mode's distances: the receiving hand and forearm may touch the robot, nothing else may.
 
-A delivery goal names the human parts the tool is to come to (``contact_parts``). While
-it is tracked, the safety filter leaves out the pairs of those capsules with the robot's
-end (``RobotModel.end_capsules``: the tool, and the wrist and flange carrying it, which a
-hand taking the object closes around; ``TickInput.tool_exempt``): JSSA / SSA keep the
-forearm and the rest of the arm off the hand and the whole robot off the rest of the
-body, as outside contact mode. This monitor reports what the state shows of it: the full
-minimum over every pair, the tool's distance to the contact parts (``contact_distance``,
-allowed to be negative) and the distance over every other pair (``body_distance``, the
-one the margin applies to).
+A delivery goal names the human parts the tool is to come to (``contact_parts``: the
+receiving hand and forearm). While it is tracked, the safety filter leaves out every
+robot pair with those capsules (``TickInput.contact``) and keeps the whole robot off the
+rest of the body, with the full margin, as outside contact mode; the daemon caps the
+goal's speed at ``[safety] contact_speed_scale``. This monitor reports what the state
+shows of it: the full minimum over every pair, the tool's distance to the contact parts
+(``contact_distance``, allowed to be negative) and the distance over every other pair
+(``body_distance``, the one the margin applies to).
 
-Why the wrist too: JSSA anticipates (k1 = 2 s): a hand closing on the tool at 0.6 m/s
-also approaches the flange a few centimetres behind it, and guarding that pair made the
-arm back away from every person reaching for the tool (a demo run: 0.34 rad off the
-delivery pose while the hand took hold).
+Why every robot capsule, not only the tool: a hand taking an object from the gripper
+closes around the tool, next to the flange and wrist, and approaches the robot's
+forearm on the way. JSSA anticipates (k1 = 2 s), so any guarded pair with the receiving
+hand made the arm back away from every take: with only the tool exempt, 0.34 rad off the
+delivery pose; with the wrist and flange exempt too, the forearm still pushed the tool
+5 cm away from the closing hand (demo runs). Transient contact of hand and forearm at a
+capped speed is the collaborative mode the standards allow for exactly these body
+regions (power and force limiting, ISO/TS 15066).
 
-Why no protective stop here: the filter guards those pairs itself. A stop on a link
-within the margin of the hand held the arm still while the person's hand kept coming
-(a demo run spent 20 s stopped with the wrist inside the reaching hand); evading, as
-outside contact mode, is what keeps the distance.
-
-All pairs come from one call of ``capsule_distances`` (the K x M matrix, a few dozen
-pairs): the monitor needs every pair's distance split by robot row and human column,
-which the closest-pair query does not give without reading all pairs back.
+Why no protective stop here: a stop on a link near the hand held the arm still while
+the person's hand kept coming (a demo run spent 20 s stopped with the wrist inside the
+reaching hand).
 """
 
 from __future__ import annotations
@@ -42,8 +40,7 @@ class ContactMonitor:
     def __init__(self, model, margin_m: float) -> None:
         self.data = model.make_data()
         self.margin_m = float(margin_m)
-        self.tool = model.tool_capsule_index     # None: no tool, nothing is exempt
-        self.end = np.asarray(model.end_capsules, dtype=bool)
+        self.tool = model.tool_capsule_index     # None: no tool, no contact distance
 
     @staticmethod
     def outside(out: TickOutputs) -> None:
@@ -62,12 +59,8 @@ class ContactMonitor:
                                     segments, radii)
         out.contact = True
         out.min_distance = float(d.min())
-        if self.tool is None:
-            out.contact_distance = float("inf")
-            out.body_distance = out.min_distance
-            return
-        tool_row = d[self.tool]
-        out.contact_distance = float(tool_row[contact].min()) if contact.any() else float("inf")
-        guarded = d.copy()
-        guarded[np.ix_(self.end, contact)] = np.inf
-        out.body_distance = float(guarded.min())
+        touching = contact.any()
+        out.contact_distance = (float(d[self.tool, contact].min())
+                                if self.tool is not None and touching else float("inf"))
+        others = d[:, ~contact]
+        out.body_distance = float(others.min()) if others.size else float("inf")

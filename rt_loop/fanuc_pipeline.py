@@ -11,9 +11,9 @@ Every tick (1 ms):
   the newest human capsules (one FK pass, ``robot_human_distance``);
 - ``write``: the command answering that status leaves in the same tick.
 
-Contact mode (``inputs.contact``, a delivery to the hand): FanucTick's JSSA sees every
-pair except the tool with the goal's contact capsules (``TickInput.tool_exempt``), so it
-keeps the wrist and forearm off the receiving hand while the tool comes to it; after
+Contact mode (``inputs.contact``, a delivery to the hand): FanucTick's JSSA leaves out
+the pairs with the goal's contact capsules (``TickInput.contact``) and keeps the whole
+robot off the rest of the body; after
 every update ``ContactMonitor`` measures, at the commanded state, every pair: the full
 minimum, the tool-to-contact distance and the distance over every other pair.
 
@@ -312,8 +312,7 @@ class FanucPipeline(Pipeline):
 
     def _track(self, inputs: TickInputs, exempt: np.ndarray | None) -> None:
         """One FanucTick: JPC toward the goal, d(q, E), JSSA, the next commanded state;
-        the pairs of the tool with the capsules ``exempt`` marks (contact mode) are left
-        out of d(q, E)."""
+        the pairs with the capsules ``exempt`` marks (contact mode) are left out of d(q, E)."""
         tick, tin, tout = self._tick, self._tick_in, self._tick_out
         tick.jpc = self._planner(inputs.speed_scale)
         tin.q[:] = self.q
@@ -321,7 +320,7 @@ class FanucPipeline(Pipeline):
         tin.ddq[:] = self.ddq
         tin.goal[:] = inputs.goal_q
         tin.human = self.human.state
-        tin.tool_exempt = exempt
+        tin.contact = exempt
         self.safety_result = tick.step(tin, tout)
         self.q[:] = tout.q
         self.dq[:] = tout.dq

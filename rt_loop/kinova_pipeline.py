@@ -11,11 +11,11 @@ round trip -> ``KinovaTick``: PD -> d(q, E) -> SSA on the acceleration -> joint 
   measured position, so only the damping acts and the arm comes to rest where it is;
 - ESTOP: the arm's own emergency stop (it halts and latches a fault); ``reset`` clears it.
 
-Contact mode (``inputs.contact``, a delivery to the hand): SSA leaves out only the
-tool's pairs with the goal's contact capsules (``TickInput.tool_exempt``), so it keeps
-every other link off the receiving hand; ``ContactMonitor`` measures every pair at the
-measured position after each cycle (the full minimum, the tool-to-contact distance, the
-distance over every other pair).
+Contact mode (``inputs.contact``, a delivery to the hand): SSA leaves out the pairs with
+the goal's contact capsules (``TickInput.contact``) and keeps the whole robot off the
+rest of the body; ``ContactMonitor`` measures every pair at the measured position after
+each cycle (the full minimum, the tool-to-contact distance, the distance over every
+other pair).
 
 Joint speeds persist on the arm until replaced, so the backend's deadman (and ``finish``,
 which always ends with Stop) cover a loop that stops calling.
@@ -215,7 +215,7 @@ class KinovaPipeline(Pipeline):
             return Result.OK
         fresh = self.human.state_at(t)
         self.path.human = self.human.state
-        self.path.tool_exempt = self._exempt
+        self.path.contact = self._exempt
         track = inputs.mode == Mode.TRACK and inputs.goal_active and fresh
         if track:     # the goal's speed scale (the daemon caps contact goals with it)
             self.path.update(inputs.goal_q, inputs.speed_scale)

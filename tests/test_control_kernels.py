@@ -248,10 +248,10 @@ def test_ticks_compile_nothing_after_construction():
         results.add(ktick.step(kin, kout))
         kin.q[:], kin.dq[:] = kout.q, kout.dq
     assert {SafetyResult.PROJECTED, SafetyResult.INACTIVE} & results
-    inp.tool_exempt = np.zeros(len(inp.human), dtype=bool)   # contact mode: hand exempt
-    inp.tool_exempt[-1] = True
+    inp.contact = np.zeros(len(inp.human), dtype=bool)   # contact mode: hand exempt
+    inp.contact[-1] = True
     tick.step(inp, out)
-    inp.tool_exempt = None
+    inp.contact = None
     inp.human.segments[:, :, 0] += 3.0                     # nobody near
     tick.step(inp, out)
     tick.safety = False                                     # the unfiltered tick

@@ -5,8 +5,8 @@ capsule, sent once as a contact goal (the hand and forearm marked as its contact
 and once as an ordinary goal. The contact goal is reached and the arm settles there
 (no fight between JSSA and the planner: velocity zero, no protective stop); the ordinary
 goal is refused by the safety filter, which keeps the margin. A contact part placed where
-a robot link other than the tool would reach it is the safety filter's, as outside contact
-mode (no protective stop).
+the robot's forearm goes does not hold the arm (contact mode allows the receiving hand and
+forearm to touch it, at a capped speed).
 """
 
 from __future__ import annotations
@@ -184,25 +184,17 @@ def test_the_same_goal_without_contact_parts_is_held_off_by_the_filter(rig):
     assert final["body_distance"] == final["min_distance"]
 
 
-def test_a_link_other_than_the_tool_near_the_contact_hand_is_filtered_not_stopped(rig):
-    """The receiving hand beside the forearm's place at the goal: JSSA holds the forearm
-    near the margin (only the robot's end may reach the hand), without a protective stop;
-    once the hand goes, the goal is reached."""
+def test_a_contact_hand_beside_the_forearm_does_not_hold_the_arm(rig):
+    """The receiving hand beside the forearm's place at the goal: contact mode lets the
+    hand and forearm touch the robot (at the contact speed cap), so the goal is reached,
+    without a protective stop."""
     model, profile, pipeline, bridge, loop = rig
-    margin = profile.safety.margin_m
     daemon = Daemon(bridge, *hand_beside_forearm(model))
     daemon.goal(GOAL, contact=True)
-    held = run(loop, daemon, 6000)
-    events = bridge.events.drain()
-    daemon.segments[1:3] += [0.0, 0.0, 1.0]          # the person takes the hand away
     states = run(loop, daemon, 12000, lambda s: s["goal_reached"] == 1)
+    events = bridge.events.drain()
     stop(loop, daemon)
-    assert all(s["contact"] == 1 for s in held[100:])
-    assert any(s["active_constraints"] > 0 for s in held)      # the filter saw the pair
-    # the start pose is inside the person's forearm capsule; once out, the arm stays off
-    # the hand, next to the margin: 0.040 m at the closest, 1 cm inside it, because the
-    # contact goal's speed cap also narrows the jerk box the projection may push out with
-    settled = [s["body_distance"] for s in held[-1000:]]
-    assert min(settled) >= margin - 0.015
+    final = states[-1]
+    assert final["goal_reached"] == 1 and final["contact"] == 1
+    assert final["min_distance"] < profile.safety.margin_m <= final["body_distance"]
     assert EventKind.PROTECTIVE_STOP not in [e.kind for e in events]
-    assert states[-1]["goal_reached"] == 1

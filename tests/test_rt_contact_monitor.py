@@ -1,8 +1,8 @@
 """ContactMonitor on both robot models, without a robot process.
 
 The monitor splits the pairs: the tool's distance to the contact capsules is reported on
-its own; every other pair, a link beside the receiving hand included, is in the body
-distance the margin applies to.
+its own; the contact capsules' pairs are out of the body distance the margin applies to,
+every other part's pairs are in it.
 """
 
 from __future__ import annotations
@@ -64,15 +64,16 @@ def test_the_tool_at_a_contact_part_is_reported_and_left_out_of_the_body_distanc
 
 
 @pytest.mark.parametrize("robot_id", list(Q))
-def test_another_link_at_a_contact_part_counts_in_the_body_distance(robot_id):
+def test_a_contact_part_beside_a_link_is_left_out_and_another_part_is_not(robot_id):
     model = load_robot(robot_id)
     q = Q[robot_id]
     monitor, out = ContactMonitor(model, MARGIN), TickOutputs(model.nq)
-    link = int(np.flatnonzero(model.end_capsules)[0]) - 1     # the last capsule before the end
+    link = model.tool_capsule_index - 3
     segments, radii, contact = _scene(_beside(model, q, link, 0.02))
     monitor.measure(q, segments, radii, contact, out)
-    assert out.body_distance <= 0.02 + 1e-6                   # that link (or its neighbour)
-    assert out.min_distance <= out.body_distance < MARGIN
-    # the same scene outside contact mode: the body distance is the full distance
+    assert out.min_distance <= 0.02 + 1e-6 and out.body_distance > 0.5   # only the far torso
+    # the same capsule not a contact part: it is in the body distance
+    monitor.measure(q, segments, radii, np.array([False, False]), out)
+    assert out.body_distance == out.min_distance <= 0.02 + 1e-6
     ContactMonitor.outside(out)
     assert not out.contact and out.body_distance == out.min_distance

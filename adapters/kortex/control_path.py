@@ -139,14 +139,14 @@ class KinovaControlPath:
         self._in.human = value
 
     @property
-    def tool_exempt(self) -> np.ndarray | None:
-        """The human capsules the tool may reach (contact mode, ``TickInput.tool_exempt``):
-        only their pairs with the tool leave SSA's distance; None: every pair counts."""
-        return self._in.tool_exempt
+    def contact(self) -> np.ndarray | None:
+        """The human capsules the robot may touch (contact mode, ``TickInput.contact``):
+        their pairs leave SSA's distance; None: every pair counts."""
+        return self._in.contact
 
-    @tool_exempt.setter
-    def tool_exempt(self, value: np.ndarray | None) -> None:
-        self._in.tool_exempt = value
+    @contact.setter
+    def contact(self, value: np.ndarray | None) -> None:
+        self._in.contact = value
 
     # --- lifecycle -----------------------------------------------------------------------
 
