@@ -44,12 +44,13 @@ class _Scene:
 
     def __init__(self, path) -> None:
         from handover.control.human_motion import HumanMotionEstimator
+        from handover.control.pipeline import KinovaTick
         from handover.control.sim import LinearApproach, reaching_human
 
         segments, radii = reaching_human(hand_tip=[0.62, 0.0, 0.45], facing=[-1, 0, 0])
         self.person = LinearApproach(segments, radii, direction=[-1, 0, 0], speed=0.4,
                                      distance=0.7, start_time=0.5)
-        self.estimator = HumanMotionEstimator(len(radii))
+        self.estimator = HumanMotionEstimator(len(radii), **KinovaTick.HUMAN_ESTIMATE)
         self.human = path.human
 
     def update(self, t: float) -> None:

@@ -23,6 +23,12 @@ quieter still but lag: a 15-frame acceleration outlives a person's stop by half 
 and its "moving away" reading let the arm into a person who had just stopped in the
 closed-loop suite (tests/test_control_sim_fanuc.py; 10 frames keep every run clear).
 
+``with_acceleration=False``: acceleration zero, velocity the plain slope (the window's
+mean velocity). For an acceleration-level filter (SSA: phi = d_min^2 - d^2 - k d') the
+human's acceleration only enters the constraint row, where its noise (a 10-frame
+quadratic: 0.7 m/s^2 median) kept the Gen3 from settling; a 10-frame slope is the
+quiet estimate there.
+
 Below ``still_speed`` (default 0.12 m/s, the p95 of that noise for a person standing
 still) an endpoint counts as still: velocity and acceleration zero. JSSA's index
 anticipates (k1 = 2 s): with the noise alone it read a person standing 14 cm from the
@@ -56,7 +62,8 @@ class HumanMotionEstimator:
 
     def __init__(self, n_capsules: int, *, window: int = 6, accel_window: int = 10,
                  max_age: float = 0.2, max_speed: float = 3.0, max_acceleration: float = 30.0,
-                 forgetting: float = 1.0, still_speed: float = 0.12) -> None:
+                 forgetting: float = 1.0, still_speed: float = 0.12,
+                 with_acceleration: bool = True) -> None:
         if window < 2:
             raise ConfigError(f"window = {window} must be >= 2 frames (a straight-line fit)", field="window")
         if accel_window < 3:
@@ -73,6 +80,7 @@ class HumanMotionEstimator:
         if not (math.isfinite(still_speed) and still_speed >= 0.0):
             raise ConfigError(f"still_speed = {still_speed} must be finite and >= 0", field="still_speed")
         self.still_speed = float(still_speed)
+        self.with_acceleration = bool(with_acceleration)
         depth = max(self.window, self.accel_window)
         self._depth = depth
         self._w = forgetting ** np.arange(depth)[::-1]     # newest frame weighs 1
@@ -114,7 +122,8 @@ class HumanMotionEstimator:
             self.velocity[:] = 0.0
             self.acceleration[:] = 0.0
             return
-        acc = self._curvature(min(k, self.accel_window))
+        acc = (self._curvature(min(k, self.accel_window)) if self.with_acceleration
+               else np.zeros(self.m * 6))
         kv = min(k, self.window)
         tau = self._t[-kv:] - self._t[-1]
         w = self._w[-kv:]

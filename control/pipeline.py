@@ -97,6 +97,8 @@ class TickOutput:
 
 
 class _Tick:
+    HUMAN_ESTIMATE: dict = {}      # HumanMotionEstimator options for this filter's person
+
     def __init__(self, robot, k_pairs: int, with_jerk: bool, rows: int = 0) -> None:
         self.robot = robot
         self.n = robot.nq
@@ -211,7 +213,11 @@ class FanucTick(_Tick):
 
 
 class KinovaTick(_Tick):
-    """PD + distance + SSA at ~30 Hz; ``out.dq`` is the joint speed command."""
+    """PD + distance + SSA at ~30 Hz; ``out.dq`` is the joint speed command.
+    ``HUMAN_ESTIMATE``: how the person's motion is estimated for this filter
+    (``HumanMotionEstimator`` options; see there why SSA takes a quiet slope)."""
+
+    HUMAN_ESTIMATE = {"window": 6, "with_acceleration": False}
 
     def __init__(self, robot, *, params: SSAParams | None = None, safety: bool = True,
                  dt: float = KINOVA_CYCLE_S, limits: JointLimits | None = None,

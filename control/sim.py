@@ -112,7 +112,7 @@ def simulate(tick, q0, goal, human: LinearApproach, duration: float, *,
     out = TickOutput(n)
     inp.q[:] = q0
     inp.goal[:] = q0
-    est = HumanMotionEstimator(m)
+    est = HumanMotionEstimator(m, **tick.HUMAN_ESTIMATE)
     truth_data = robot.make_data()
     steps = int(math.ceil(duration / dt))
     log_t = np.zeros(steps)

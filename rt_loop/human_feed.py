@@ -24,8 +24,9 @@ __all__ = ["HumanFeed"]
 class HumanFeed:
     """``take(inputs, t_capture)`` on new frames, ``state_at(t)`` once per control step."""
 
-    def __init__(self, max_age_s: float) -> None:
+    def __init__(self, max_age_s: float, estimate: dict | None = None) -> None:
         self.max_age_s = max_age_s
+        self._options = dict(estimate or {})     # HumanMotionEstimator options
         self.state = HumanState(0, [])
         self._estimator: HumanMotionEstimator | None = None
         self.ignored_frames = 0
@@ -40,7 +41,8 @@ class HumanFeed:
         est = self._estimator
         if est is None or est.m != n:
             self.state = HumanState(n, inputs.human_radii[:n])
-            est = self._estimator = HumanMotionEstimator(n, max_age=self.max_age_s)
+            est = self._estimator = HumanMotionEstimator(n, max_age=self.max_age_s,
+                                                         **self._options)
         else:
             self.state.radii[:] = inputs.human_radii[:n]
         if t_capture <= est.t_last:        # not newer than what we have: keep the estimate

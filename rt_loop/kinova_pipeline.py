@@ -35,6 +35,7 @@ from handover.adapters.kortex.backend import (Backend, Feedback, KortexCommunica
                                               KortexRobotError)
 from handover.adapters.kortex.config import KortexConfig, resolve_credentials
 from handover.adapters.kortex.control_path import CycleResult, KinovaControlPath
+from handover.control.pipeline import KinovaTick
 from handover.control.ssa import SSAParams
 from handover.errors import ConfigError
 from handover.rt_loop.bridge import GripperState
@@ -143,7 +144,7 @@ class KinovaPipeline(Pipeline):
         self.gripper = _GripperWatch(config.gripper_stroke_m)
         self._gripper_request: bool | None = None
         self.tracking = tracking
-        self.human = HumanFeed(human_max_age_s)
+        self.human = HumanFeed(human_max_age_s, KinovaTick.HUMAN_ESTIMATE)
         self.contact = ContactMonitor(model, safety.margin_m)
         self._exempt: np.ndarray | None = None
         self.outputs = TickOutputs(self.nq)

@@ -256,7 +256,9 @@ class HandoverStateMachine:
             return self._go(obs.t, Phase.RELEASE, "hand at the tool", [Gripper(False, "release to the hand")])
         if self._elapsed(obs) > self.config.take_timeout_s:
             self._cycle_failed = "nobody took the tool"
-            return self._return_tool(obs.t, "nobody took the tool")
+            # the hand may still be at the tool (reaching, not closing): leave it as after
+            # a handoff, in contact mode
+            return self._return_tool(obs.t, "nobody took the tool", contact=True)
         if not obs.robot_settled:
             return self._go(obs.t, Phase.DELIVER, "the hand moved", [])
         return []

@@ -14,7 +14,7 @@ from handover.adapters.kortex.config import KortexConfig
 from handover.adapters.kortex.control_path import CycleResult, KinovaControlPath, gen3_limits
 from handover.adapters.kortex.fake import FakeGen3, ManualClock
 from handover.control.human_motion import HumanMotionEstimator
-from handover.control.pipeline import HumanState
+from handover.control.pipeline import HumanState, KinovaTick
 from handover.control.safe_set import SafetyResult
 from handover.control.sim import LinearApproach, reaching_human
 from handover.control.ssa import SSAParams
@@ -82,7 +82,7 @@ def test_tracking_20_s_of_goals_with_ssa_and_an_approaching_person(robot):
     person = LinearApproach(final_segments, radii, direction=[-1, 0, 0], speed=0.4,
                             distance=0.7, start_time=2.0)
     human = HumanState(len(radii), radii)
-    estimator = HumanMotionEstimator(len(radii))
+    estimator = HumanMotionEstimator(len(radii), **KinovaTick.HUMAN_ESTIMATE)
     # eta = 0.5 (spark's real-robot value): with eta = 0.1 the index is enforced only every
     # 33 ms and the arm creeps to 0.034 m in this scene (measured), see docs/kortex.md.
     path, arm, clock = make_path(robot, human=human, ssa=SSAParams(margin=margin, eta=0.5))

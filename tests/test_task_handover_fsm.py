@@ -114,7 +114,7 @@ def test_nobody_takes_the_tool_it_goes_back_to_its_place():
     m.request()
     run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
     actions = run_until(m, c, Phase.RETURN_TOOL, robot_settled=True, tool_point=HAND + 0.5)
-    assert MoveToJoints(DRILL, "return 'drill' to its place") in actions
+    assert MoveToJoints(DRILL, "return 'drill' to its place", contact=True) in actions
     run_until(m, c, Phase.IDLE, robot_settled=True)
     assert m.completed_cycles == 0 and m.history[-1].reason == "home: nobody took the tool"
 
