@@ -43,6 +43,8 @@ from handover.task.user_adaptation import AdaptParams, adapt
 
 __all__ = ["Planner", "palm_raised", "hand_offered", "hand_end", "default_home"]
 
+PRESENTED_S, PRESENTED_M = 0.5, 0.01   # the tool at rest this long, within this: presented
+
 
 # ----------------------------------------------------------------------------- gestures
 _SHOULDER = {"kinect_v2": "Shoulder{S}", "body_25": "{s}Shoulder", "coco_18": "{s}Shoulder",
@@ -153,7 +155,7 @@ class Planner:
         self._awaiting_goal = False
         self._goal_hand: np.ndarray | None = None
         self._tool_point: np.ndarray | None = None
-        self._settled = False
+        self._tool_track: deque = deque()          # (t, tool point) over PRESENTED_S
         self._seq = {"phase": 0, "adaptation": 0}
         self._history_seen = 0
         self.last_adaptation: task.Adaptation | None = None
@@ -333,7 +335,7 @@ class Planner:
             self._data.update(np.asarray(state.q))
             tool = self._data.frame_position(self.robot.ee_frame).copy()
         self._tool_point = tool
-        self._settled = settled
+        self._track_tool(now, tool)
         raised = None if frame is None else _gesture(frame, side, self.fsm.phase)
         return Observation(t=now, hand=hand, palm_raised=raised, robot_settled=settled,
                            tool_point=tool,
@@ -380,18 +382,35 @@ class Planner:
         self._publish_adaptation(goal, position, result)
 
     def _closing_in(self, hand: np.ndarray) -> bool:
-        """The tool is presented (the arm at rest at the delivery goal) and the hand, within
-        ``take_reach_m`` of it, is nearer to it than when the goal was set: the person is
-        reaching for the tool, so the goal holds still (a tool that backs off as the hand
-        comes cannot be taken). While the arm is still on its way the goal follows the
-        hand; a hand moving away or aside gets a new goal."""
+        """The tool is presented (at rest: moved less than ``PRESENTED_M`` over the last
+        ``PRESENTED_S``; a PD-tracked arm creeps its last millimetres long after) and the
+        hand, within ``take_reach_m`` of it, is nearer to it than when the goal was set:
+        the person is reaching for the tool, so the goal holds still (a tool that backs off
+        as the hand comes cannot be taken). While the arm is still on its way the goal
+        follows the hand; a hand moving away or aside gets a new goal."""
         tool = self._tool_point
         if self.fsm.phase not in (Phase.DELIVER, Phase.WAIT_TAKE) or tool is None \
-                or not self._settled:
+                or not self._tool_presented():
             return False
         near = float(np.linalg.norm(hand - tool))
         return near <= self.config.take_reach_m and \
             near < float(np.linalg.norm(self._goal_hand - tool))
+
+    def _track_tool(self, now: float, tool: np.ndarray | None) -> None:
+        track = self._tool_track
+        if tool is None:
+            track.clear()
+            return
+        track.append((now, tool))
+        while track and now - track[0][0] > PRESENTED_S:
+            track.popleft()
+
+    def _tool_presented(self) -> bool:
+        track = self._tool_track
+        if len(track) < 2 or track[-1][0] - track[0][0] < 0.8 * PRESENTED_S:
+            return False
+        newest = track[-1][1]
+        return all(float(np.linalg.norm(p - newest)) < PRESENTED_M for _, p in track)
 
     def _clear_delivery(self, goal, human, q0):
         """f() at g()'s point, and farther out along u_safe until the arm keeps the margin.

@@ -378,8 +378,9 @@ MIN_MOVE_S = 0.3           # the shortest hand move toward the tool
 # while the gripper closes (the planner's grasp_s, 0.6 s). The person reaches for a tool
 # that came toward the hand after they asked for it and rests there (moving less than
 # 1 cm for 0.8 s): not for the gripper idling at home before the robot set off, nor for
-# one that went back home. "Came from" is the last place it rested at least 0.3 s.
-OFFERED_REST_S, STILL_TOLERANCE_M, ORIGIN_REST_S = 0.8, 0.01, 0.3
+# one that went back home. "Came from" is the last place it rested at least 0.3 s, more
+# than 5 cm from where it rests now.
+OFFERED_REST_S, STILL_TOLERANCE_M, ORIGIN_REST_S, ORIGIN_MIN_M = 0.8, 0.01, 0.3, 0.05
 # Taking an object back, the gripper slows to a stop at the hand: under 5 cm/s counts.
 SLOW_MPS, SLOW_WINDOW_S = 0.05, 0.1
 
@@ -490,7 +491,7 @@ class _Timeline:
         self._wait: _Wait | None = None
         self._tool_track: deque[tuple[float, np.ndarray]] = deque()
         self._rest: tuple[float, np.ndarray] | None = None   # since when, where the tool rests
-        self._origin: np.ndarray | None = None                # where it last rested a while
+        self._origins: deque = deque(maxlen=8)   # where it rested a while, newest last
         self._last_t = -math.inf
         self._resolve()
 
@@ -612,7 +613,8 @@ class _Timeline:
         """Remember the tool's recent path and since when it rests where it is."""
         if tool is None:
             self._tool_track.clear()
-            self._rest = self._origin = None
+            self._rest = None
+            self._origins.clear()
             return
         point = np.asarray(tool, float).copy()
         self._tool_track.append((t, point))
@@ -621,9 +623,9 @@ class _Timeline:
         rest = self._rest
         if rest is None or np.linalg.norm(point - rest[1]) > STILL_TOLERANCE_M:
             if rest is None:
-                self._origin = point
+                self._origins.append(point)
             elif t - rest[0] >= ORIGIN_REST_S:
-                self._origin = rest[1]
+                self._origins.append(rest[1])
             self._rest = (t, point)
 
     def _tool_within(self, t: float, window_s: float, tolerance_m: float) -> bool:
@@ -636,11 +638,23 @@ class _Timeline:
         return all(np.linalg.norm(p - newest) <= tolerance_m
                    for ts, p in track if ts >= t - window_s)
 
+    def _came_from(self, tool: np.ndarray | None) -> np.ndarray | None:
+        """Where the tool rested a while before coming here: the newest such place more
+        than ``ORIGIN_MIN_M`` away (an arm creeping the last centimetres to its pose
+        rests on the way, and that is not where it came from)."""
+        if tool is None:
+            return None
+        for place in reversed(self._origins):
+            if np.linalg.norm(place - tool) > ORIGIN_MIN_M:
+                return place
+        return None
+
     def _take(self, t: float, tool: np.ndarray | None, timed_out: bool) -> bool:
         wait, action = self._wait, self._wait.action
-        rest, origin = self._rest, self._origin
-        ready = (tool is not None and rest is not None and rest[0] > wait.asked_t
-                 and t - rest[0] >= OFFERED_REST_S
+        rest = self._rest
+        origin = self._came_from(tool)
+        ready = (tool is not None and rest is not None and origin is not None
+                 and rest[0] > wait.asked_t and t - rest[0] >= OFFERED_REST_S
                  and _hand_distance(wait.pose, wait.side, tool) <= action.reach_m
                  and _hand_distance(wait.pose, wait.side, tool)
                  < _hand_distance(wait.pose, wait.side, origin))
