@@ -44,6 +44,7 @@ from handover.task.user_adaptation import AdaptParams, adapt
 __all__ = ["Planner", "palm_raised", "hand_offered", "hand_end", "default_home"]
 
 PRESENTED_S, PRESENTED_M = 0.5, 0.01   # the tool at rest this long, within this: presented
+SETTLED_RAD = 0.04                      # ... and this close to the goal: settled there
 
 
 # ----------------------------------------------------------------------------- gestures
@@ -326,16 +327,13 @@ class Planner:
         hand = hand_end(frame, side) if frame is not None else None
         if hand is not None:
             self._hands.append(hand)
-        # "settled" only ever refers to the planner's newest goal: after a FollowHand, the
-        # arm resting at the object is not at the delivery pose yet
-        settled = (not self._awaiting_goal and state is not None
-                   and state.goal_id == self._goal_id and state.goal_reached)
         tool = None
         if state is not None:
             self._data.update(np.asarray(state.q))
             tool = self._data.frame_position(self.robot.ee_frame).copy()
         self._tool_point = tool
         self._track_tool(now, tool)
+        settled = self._settled(state)
         raised = None if frame is None else _gesture(frame, side, self.fsm.phase)
         return Observation(t=now, hand=hand, palm_raised=raised, robot_settled=settled,
                            tool_point=tool,
@@ -395,6 +393,22 @@ class Planner:
         near = float(np.linalg.norm(hand - tool))
         return near <= self.config.take_reach_m and \
             near < float(np.linalg.norm(self._goal_hand - tool))
+
+    def _settled(self, state) -> bool:
+        """The arm is at the planner's newest goal: the daemon says so, or the tool has
+        been at rest for ``PRESENTED_S`` within ``SETTLED_RAD`` of the goal (a PD-tracked
+        Gen3 creeps its last millirad for seconds under SSA). Only the newest goal counts:
+        after a FollowHand, the arm resting at the object is not at the delivery pose."""
+        if self._awaiting_goal or state is None or state.goal_id != self._goal_id:
+            return False
+        if state.goal_reached:
+            return True
+        if state.goal_q is None or state.motion.value != "moving":
+            return False
+        error = np.asarray(state.q) - np.asarray(state.goal_q)
+        wrap = np.asarray(self.robot.continuous, bool)      # Gen3's endless joints
+        error[wrap] = (error[wrap] + np.pi) % (2 * np.pi) - np.pi
+        return bool(np.abs(error).max() < SETTLED_RAD and self._tool_presented())
 
     def _track_tool(self, now: float, tool: np.ndarray | None) -> None:
         track = self._tool_track
@@ -456,11 +470,14 @@ class Planner:
             return False
         return True
 
-    def _contact_parts(self) -> tuple[str, str]:
-        """The parts the tool must come to at a delivery or a receive: the receiving hand
-        and its forearm (the daemon's contact mode keeps every other link off them)."""
+    def _contact_parts(self) -> tuple[str, str, str]:
+        """The parts that may touch the robot at a delivery or a receive: the receiving
+        arm, hand to shoulder (the same parts f() leaves out for the tool). A person
+        reaching for the tool swings the upper arm forward too; guarded, it made the
+        filter back the Gen3 away from every take (demo run: the upper arm 0.18 m from the
+        tool and closing)."""
         side = self.config.lighting.hand
-        return (f"hand_{side}", f"forearm_{side}")
+        return (f"hand_{side}", f"forearm_{side}", f"upper_arm_{side}")
 
     def _publish_goal(self, q, contact_parts: tuple[str, ...] = ()) -> None:
         self._goal_id += 1
