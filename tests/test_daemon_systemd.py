@@ -88,6 +88,9 @@ def test_unit_file_runs_the_daemon_as_a_notify_service_without_root():
     assert service["KillMode"] == "mixed"
     assert service["LimitRTPRIO"] == "90"
     assert service["LimitMEMLOCK"] == "infinity"
+    # the compiled kernels' cache survives restarts under ProtectSystem=strict
+    assert service["CacheDirectory"] == "handover"
+    assert "Environment=NUMBA_CACHE_DIR=/var/cache/handover/numba" in UNIT.read_text()
     assert set(service["AmbientCapabilities"].split()) == {"CAP_SYS_NICE", "CAP_IPC_LOCK"}
     assert service["User"] != "root"
     assert "CPUSchedulingPolicy" not in service  # would make Zenoh's threads FIFO too
