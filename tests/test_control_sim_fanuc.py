@@ -46,12 +46,7 @@ def test_jssa_keeps_the_margin(robot, speed):
         _check_bounds(robot, log)
         assert log.count(SafetyResult.PROTECTIVE_STOP) == 0
         worst.append(log.worst_distance)
-    # At the ISO 13855 walking speed from the left the arm evades with the forearm held at
-    # the controller's J3 limit (q3 - q2 = -70 deg, enforced inside the projection): the
-    # robot's own limit leaves it 0.1 mm short of the margin. That dip, and no larger one,
-    # is accepted there and only there (docs/control.md, "Closed loop").
-    allowed_dip = 0.002 if speed >= 1.6 else 0.0
-    assert min(worst) >= margin - allowed_dip, f"{speed} m/s: worst distances {worst}"
+    assert min(worst) >= margin, f"{speed} m/s: worst distances {worst}"
 
 
 @pytest.mark.parametrize("speed", SPEEDS)
