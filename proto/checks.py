@@ -112,11 +112,21 @@ def check_fresh(t_origin: float, t_sent: float, *, received: float, now: float,
     return age
 
 
+BASE_FRAME = "base_link"     # the only frame human keypoints may be given in
+
+
 def check_human_frame(frame: HumanFrame, *, now: float, max_age_s: float,
                       received: float | None = None) -> float:
     """Check a decoded human frame completely; return its age in seconds (``check_fresh``:
     ``t_sent - t_capture`` plus the time since it was ``received``, default ``now``)."""
     check_version(frame.v, "human frame")
+    if frame.frame != BASE_FRAME:
+        # keypoints are used as robot-base coordinates: a frame in any other one (a camera
+        # frame, another robot's base) would put the person somewhere they are not
+        raise ProtocolError(ErrorCode.OUT_OF_LIMITS,
+                            f"frame {frame.frame!r} is not the robot base frame "
+                            f"{BASE_FRAME!r}; transform the keypoints before sending",
+                            field="frame", value=frame.frame, allowed=BASE_FRAME)
     expected = KEYPOINT_LAYOUTS.get(frame.layout)
     if expected is None:
         raise ProtocolError(ErrorCode.OUT_OF_LIMITS,

@@ -119,6 +119,7 @@ def test_a_good_frame_passes_and_an_undetected_keypoint_may_be_nan():
     (dict(t_capture=9.0), ErrorCode.STALE, "t_capture"),
     (dict(t_capture=10.5), ErrorCode.STALE, "t_capture"),
     (dict(t_sent=math.nan), ErrorCode.NOT_FINITE, "t_sent"),
+    (dict(frame="camera_color_optical_frame"), ErrorCode.OUT_OF_LIMITS, "frame"),
 ])
 def test_a_bad_frame_is_refused_with_its_field(change, code, field):
     with pytest.raises(ProtocolError) as err:
