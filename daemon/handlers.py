@@ -19,7 +19,7 @@ from handover.errors import ValidationError
 from handover.proto import codec
 from handover.proto.checks import ProtocolError, check_human_frame
 from handover.proto.messages import Event, EventKind, HumanFrame, Lifecycle, Motion
-from handover.proto.rpc import (CommandReply, ConfigReply, ErrorCode, GripperRequest,
+from handover.proto.rpc import (CommandReply, ConfigReply, ErrorCode, ErrorReply, GripperRequest,
                                 MoveReply, MoveRequest, Reply, StatusReply)
 from handover.rt_loop.bridge import Verb
 
@@ -61,10 +61,18 @@ class Handlers:
         self.keypoint_hold = KeypointHold(safety.keypoint_hold_s, safety.human_speed_mps,
                                           safety.human_min_confidence)
         self.recent_errors: list[str] = []
+        self.rpc_refused: dict[str, int] = {}
 
     # ---------------------------------------------------------------- RPC
     async def handle_request(self, verb: str, payload: bytes) -> Reply:
-        """Decode, check and serve one request; every failure is an ``ErrorReply``."""
+        """Decode, check and serve one request; every failure is an ``ErrorReply``, counted
+        per verb (``StatusReply.rpc_refused``)."""
+        reply = await self._serve(verb, payload)
+        if isinstance(reply, ErrorReply):
+            self.rpc_refused[verb] = self.rpc_refused.get(verb, 0) + 1
+        return reply
+
+    async def _serve(self, verb: str, payload: bytes) -> Reply:
         try:
             request = codec.decode_request(verb, payload)
             if verb == "status":
@@ -85,7 +93,8 @@ class Handlers:
         return StatusReply(robot=self.profile.name, robot_id=self.profile.robot.id,
                            state=self.link.read_state(), rt_alive=alive, rt_pid=pid,
                            realtime=self.link.realtime_report(),
-                           recent_errors=tuple(self.recent_errors))
+                           recent_errors=tuple(self.recent_errors),
+                           rpc_refused=dict(self.rpc_refused))
 
     def _config(self) -> ConfigReply:
         return ConfigReply(profile=self.profile.to_builtins(),

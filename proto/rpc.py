@@ -106,6 +106,7 @@ class StatusReply(_Reply, tag="status", kw_only=True):
     rt_pid: int | None
     realtime: dict[str, Any] = {}
     recent_errors: tuple[str, ...] = ()
+    rpc_refused: dict[str, int] = {}        # per verb: requests answered with an ErrorReply
 
 
 class MoveReply(_Reply, tag="move", kw_only=True):

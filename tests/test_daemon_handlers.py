@@ -89,7 +89,19 @@ def test_a_bad_move_is_refused_and_the_accepted_goal_stays(rig, q, scale, code, 
     bridge.goal.read()
     assert int(bridge.goal.value["goal_id"]) == good.goal_id
     assert bridge.goal.value["q"].tolist() == [0.1] * 6
-    assert any(field in e for e in _request(handlers, "status").recent_errors)
+    status = _request(handlers, "status")
+    assert any(field in e for e in status.recent_errors)
+    assert status.rpc_refused == {"move": 1}        # counted per verb, the good one not
+
+
+def test_every_refused_request_is_counted_by_verb(rig):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge, motion=RtMotion.ESTOPPED)
+    for _ in range(3):
+        _move(handlers, [0.0] * 6)                  # refused: estopped
+    _request(handlers, "move", b"\xff\x00garbage")   # refused: undecodable
+    _request(handlers, "gripper", b"")              # refused: no payload
+    assert _request(handlers, "status").rpc_refused == {"move": 4, "gripper": 1}
 
 
 def test_the_fanuc_j2_j3_interaction_limit_is_checked(rig, model):
