@@ -94,7 +94,9 @@ def _check_completed_run(robot: str, out: Path, proc, summary: dict) -> None:
     assert summary["outcome"] == "completed", f"{summary['outcome']}\n{proc.stderr[-3000:]}"
     assert summary["elapsed_s"] < 120.0
     done = summary["phases_completed"]
-    assert [p for p in done if p in _PHASES] == _PHASES, done
+    # wait_take goes back to deliver when the hand moves: a phase may recur in a row
+    seen = [p for p in done if p in _PHASES]
+    assert [p for i, p in enumerate(seen) if i == 0 or p != seen[i - 1]] == _PHASES, done
     assert summary["adaptation"]["count"] >= 1 and summary["adaptation"]["solve_ms_max"] > 0
     assert summary["loop"]["states_received"] > 0
     assert all(code in (0, -15) for code in summary["exit_codes"].values()), summary["exit_codes"]
