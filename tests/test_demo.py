@@ -88,7 +88,7 @@ def test_kinova_demo_completes_a_handover(tmp_path):
 def _check_completed_run(robot: str, out: Path, proc, summary: dict) -> None:
     _check_artifacts(robot, out, summary)
     if not summary["completed"]:
-        # the FANUC cycle completed in the last nine runs (2026-12-14); before the take and
+        # the FANUC cycle completed in the last 14 runs (2026-12-14); before the take and
         # contact-mode rules about one in four did not: a failure is reported, not hidden
         pytest.xfail(f"known: the cycle did not complete: {summary['outcome']}")
     assert summary["outcome"] == "completed", f"{summary['outcome']}\n{proc.stderr[-3000:]}"
