@@ -191,7 +191,15 @@ class FanucPipeline(Pipeline):
         if status is None:
             return Result.OK
         if not status.sysrdy:
-            # the controller has stopped the arm itself; rest is what it reports
+            # the controller has stopped the arm itself; rest is what it reports, and once
+            # at rest the state is where it holds the arm, not the last command's rates
+            # (which it no longer executes: the state said 0.8 rad/s for ever after a
+            # buffer underflow)
+            if not status.in_motion:
+                self.q[:] = status.q
+                self.dq[:] = 0.0
+                self.ddq[:] = 0.0
+                self._publish_state()
             self.outputs.at_rest = not status.in_motion
             self.outputs.fault_code = 1
             self.outputs.fault_text = (f"controller alarm: SYSRDY cleared in status "

@@ -68,6 +68,7 @@ class RtLoop:
         self._figures_every = max(1, int(_FIGURES_EVERY_S / config.period))
         self._figures = (0.0,) * len(STATE_TIMING)
         self.ticks = 0
+        self.stall = None        # rt_loop.stall.StallInjection: the overrun fault, tests only
 
     def request_shutdown(self, reason: str) -> None:
         """Bring the robot to rest and end (safe to call from a signal handler)."""
@@ -150,6 +151,8 @@ class RtLoop:
         wake = clock.sleep_until(deadline)
         mode = sup.poll(wake)
         result = self._stages(wake)
+        if self.stall is not None:
+            self.stall.after_tick(self.ticks + 1)
         out = self.pipeline.outputs
         sup.observe(wake, result, out)
         if out.replied:

@@ -122,6 +122,7 @@ def _run_child(profile, model, bridge: Bridge, allow_non_rt: bool) -> int:
     from handover.rt_loop.clock import MonotonicClock
     from handover.rt_loop.loop import RtLoop
     from handover.rt_loop.realtime import setup_realtime
+    from handover.rt_loop.stall import stall_from_env
 
     shutdown: list[str] = []
 
@@ -140,6 +141,12 @@ def _run_child(profile, model, bridge: Bridge, allow_non_rt: bool) -> int:
     loop = RtLoop(pipeline, bridge, profile.rt,
                   MonotonicClock(spin_s=profile.rt.spin_us * 1e-6),
                   q_lower=model.q_lower, q_upper=model.q_upper)
+    try:
+        loop.stall = stall_from_env()
+    except Exception as exc:  # a malformed injection request: refuse to start
+        return _fail(bridge, f"{type(exc).__name__}: {exc}")
+    if loop.stall is not None:
+        print(f"handover rt: {loop.stall.describe()}", file=sys.stderr, flush=True)
     try:
         # Real-time first: once the robot is activated its packets must be answered
         # every cycle, so nothing slow (mlockall, the GC's last collection) may come after.
