@@ -56,13 +56,12 @@ def _touching_normal(p0, p1, q0, q1, out):
 @kernel
 def k_closest_pairs(rotations, translations, slot, local, robot_radii, segments, human_radii,
                     placed, rk, hk, distance, p_robot, p_human, normal, s_robot, t_human,
-                    skip_robot, skip_human):
+                    skip):
     """The ``len(rk)`` closest pairs, closest first, into the output arrays; returns their
     count (0 without human capsules).
 
-    ``skip_robot`` (K,) / ``skip_human`` (M,) bool: the pairs of a robot capsule and a
-    human capsule both marked are left out (contact mode: the receiving hand and
-    forearm); ``skip_human`` is read only for marked robot capsules.
+    ``skip`` (at least M) bool: the human capsules whose pairs are left out (contact mode:
+    the receiving arm).
 
     ``slot`` (K,): each robot capsule's index into the placement tuples; ``local``
     (K, 2, 3): its endpoints in that joint's frame; ``placed`` (K, 2, 3): scratch for the
@@ -85,11 +84,11 @@ def k_closest_pairs(rotations, translations, slot, local, robot_radii, segments,
                 placed[i, e, r] = R[r, 0] * lx + R[r, 1] * ly + R[r, 2] * lz + t[r]
     count = 0
     for j in range(m):
+        if skip[j]:
+            continue
         q0x, q0y, q0z = segments[j, 0, 0], segments[j, 0, 1], segments[j, 0, 2]
         vx, vy, vz = segments[j, 1, 0] - q0x, segments[j, 1, 1] - q0y, segments[j, 1, 2] - q0z
         for i in range(n_robot):
-            if skip_robot[i] and skip_human[j]:
-                continue
             p0x, p0y, p0z = placed[i, 0, 0], placed[i, 0, 1], placed[i, 0, 2]
             ux, uy, uz = placed[i, 1, 0] - p0x, placed[i, 1, 1] - p0y, placed[i, 1, 2] - p0z
             wx, wy, wz = p0x - q0x, p0y - q0y, p0z - q0z

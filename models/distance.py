@@ -449,13 +449,10 @@ class PairQuery:
         self._local = np.ascontiguousarray(robot._capsule_local, dtype=float)
         self._radii = np.ascontiguousarray(robot._capsule_radii, dtype=float)
         self._placed = np.zeros_like(self._local)
-        # writable copies, always: numba compiles a kernel per array type, and a read-only
-        # mask (the model's) would be a second type compiled on the first contact tick,
-        # a 1.2 s stall inside the real-time loop
-        self._skip_all_robot = np.ones(len(self._radii), dtype=np.bool_)
-        self._skip_no_robot = np.zeros(len(self._radii), dtype=np.bool_)
-        self._skip_none = np.zeros(1, dtype=np.bool_)
-        self._skip_human = np.zeros(16, dtype=np.bool_)
+        # the mask is always this writable buffer: numba compiles a kernel per argument
+        # type, and a caller's read-only mask would be a second type compiled on the
+        # first contact tick, a 1.2 s stall inside the real-time loop
+        self._skip = np.zeros(16, dtype=np.bool_)
         self.warm_up()
 
     def warm_up(self) -> None:
@@ -470,18 +467,18 @@ class PairQuery:
         ``radii`` (M,) into ``out``; returns ``out.count``. ``contact`` (M,) bool: the
         human capsules the robot may touch (contact mode: the receiving hand and forearm);
         their pairs are left out, every other pair counts."""
+        m = segments.shape[0]
+        if m > len(self._skip):
+            self._skip = np.zeros(m, dtype=np.bool_)
+        skip = self._skip
         if contact is None:
-            skip_robot, skip_human = self._skip_no_robot, self._skip_none
+            skip[:m] = False
         else:
-            m = len(contact)
-            if m > len(self._skip_human):
-                self._skip_human = np.zeros(m, dtype=np.bool_)
-            skip_robot, skip_human = self._skip_all_robot, self._skip_human
-            skip_human[:m] = contact
+            skip[:m] = contact
         c = self._kernel(self._rotations, self._translations, self._slot, self._local, self._radii,
                          segments, radii, self._placed, out.robot_capsule, out.human_capsule,
                          out.distance, out.p_robot, out.p_human, out.normal, out.s_robot,
-                         out.t_human, skip_robot, skip_human)
+                         out.t_human, skip)
         out.count = c
         out.min_distance = float(out.distance[0]) if c else float("inf")
         return c

@@ -1,7 +1,7 @@
-"""Contact mode's distances: the receiving hand and forearm may touch the robot, nothing else may.
+"""Contact mode's distances: the receiving arm may touch the robot, nothing else may.
 
 A delivery goal names the human parts the tool is to come to (``contact_parts``: the
-receiving hand and forearm). While it is tracked, the safety filter leaves out every
+receiving arm, hand to shoulder). While it is tracked, the safety filter leaves out every
 robot pair with those capsules (``TickInput.contact``) and keeps the whole robot off the
 rest of the body, with the full margin, as outside contact mode; the daemon caps the
 goal's speed at ``[safety] contact_speed_scale``. This monitor reports what the state
@@ -16,7 +16,8 @@ hand made the arm back away from every take: with only the tool exempt, 0.34 rad
 delivery pose; with the wrist and flange exempt too, the forearm still pushed the tool
 5 cm away from the closing hand (demo runs). Transient contact of hand and forearm at a
 capped speed is the collaborative mode the standards allow for exactly these body
-regions (power and force limiting, ISO/TS 15066).
+regions (power and force limiting, ISO/TS 15066). The planner names the upper arm
+too: it swings forward with the reach and made SSA back the Gen3 away.
 
 Why no protective stop here: a stop on a link near the hand held the arm still while
 the person's hand kept coming (a demo run spent 20 s stopped with the wrist inside the
@@ -37,9 +38,8 @@ class ContactMonitor:
     """``measure(q, segments, radii, contact, out)`` in contact mode; ``outside(out)``
     otherwise. Owns its own kinematics scratch (it runs at the commanded state)."""
 
-    def __init__(self, model, margin_m: float) -> None:
+    def __init__(self, model) -> None:
         self.data = model.make_data()
-        self.margin_m = float(margin_m)
         self.tool = model.tool_capsule_index     # None: no tool, no contact distance
 
     @staticmethod

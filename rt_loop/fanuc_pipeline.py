@@ -120,7 +120,7 @@ class FanucPipeline(Pipeline):
         self.dt = client.config.period_s
         self.outputs = TickOutputs(self.nq)
         self.human = HumanFeed(human_max_age_s)
-        self.contact = ContactMonitor(model, safety.margin_m)
+        self.contact = ContactMonitor(model)
         self._data = model.make_data()
         self._names = tuple(f"human_{i}" for i in range(256))
         self._monitored: HumanCapsules | None = None

@@ -145,7 +145,7 @@ class KinovaPipeline(Pipeline):
         self._gripper_request: bool | None = None
         self.tracking = tracking
         self.human = HumanFeed(human_max_age_s, KinovaTick.HUMAN_ESTIMATE)
-        self.contact = ContactMonitor(model, safety.margin_m)
+        self.contact = ContactMonitor(model)
         self._exempt: np.ndarray | None = None
         self.outputs = TickOutputs(self.nq)
         self._estopped = False

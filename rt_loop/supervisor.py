@@ -9,8 +9,9 @@ more than a socket), and decides the tick's ``Mode``:
 - contact mode (``inputs.contact``): the tracked goal carries the contact flag and the
   newest capsules mark contact parts (the daemon marks those of its latest goal: a
   capsule is exempt only while both say so, so a lag of either side exempts nothing);
-  the pipelines then leave the tool's pairs with those capsules out of the safety
-  filter, every other pair stays guarded;
+  the pipelines then leave every robot pair with those capsules out of the safety
+  filter (they may touch it, at the capped contact speed); the rest of the body stays
+  guarded;
 - ESTOP latches until RESET; STOP drops the goal (the robot comes to rest and holds);
 - GRIPPER (``arg`` 1.0 close, 0.0 open) is handed to the pipeline for this tick, unless
   the robot is ESTOPPED or in FAULT (refused: nothing moves until RESET);

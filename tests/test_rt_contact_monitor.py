@@ -55,7 +55,7 @@ def _scene(hand: np.ndarray):
 def test_the_tool_at_a_contact_part_is_reported_and_left_out_of_the_body_distance(robot_id):
     model = load_robot(robot_id)
     q = Q[robot_id]
-    monitor, out = ContactMonitor(model, MARGIN), TickOutputs(model.nq)
+    monitor, out = ContactMonitor(model), TickOutputs(model.nq)
     segments, radii, contact = _scene(_beyond_tool(model, q, 0.005))
     monitor.measure(q, segments, radii, contact, out)
     assert out.contact
@@ -67,7 +67,7 @@ def test_the_tool_at_a_contact_part_is_reported_and_left_out_of_the_body_distanc
 def test_a_contact_part_beside_a_link_is_left_out_and_another_part_is_not(robot_id):
     model = load_robot(robot_id)
     q = Q[robot_id]
-    monitor, out = ContactMonitor(model, MARGIN), TickOutputs(model.nq)
+    monitor, out = ContactMonitor(model), TickOutputs(model.nq)
     link = model.tool_capsule_index - 3
     segments, radii, contact = _scene(_beside(model, q, link, 0.02))
     monitor.measure(q, segments, radii, contact, out)
