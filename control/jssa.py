@@ -44,7 +44,7 @@ class JSSAParams:
     k2: float = 0.6               # s^2
     eta: float = 0.5              # m^2/s
     slack_weight: float = 1e4
-    max_pairs: int = 3            # constraints in the QP (the pairs with the largest phi >= 0)
+    max_pairs: int = 3            # constraints in the QP (inside the margin first, then largest phi)
     candidates: int = 6           # closest pairs evaluated each tick
 
     def __post_init__(self) -> None:

@@ -188,10 +188,16 @@ def _link_acceleration(J, dJ, mask, dq, ddq, r):
 
 
 @kernel
-def pair_motion(J, dJ, mask, dq, ddq, count, rk, hk, p_robot, p_human, normal, t_human, distance,
-                human_vel, human_acc, robot_radii, human_radii,
-                out_p, out_v, out_a, out_nJ, out_radius_sum, out_rk, out_hk, out_distance, motion):
-    """p, v, a and n^T J of the first ``count`` pairs (``RelativeKinematics.fill_pairs``).
+def pair_motion(J, dJ, mask, dq, ddq, count, rk, hk, p_robot, p_human, normal, s_robot, t_human,
+                axis_robot, axis_human, distance, human_vel, human_acc, approach_only,
+                robot_radii, human_radii, out_p, out_v, out_a, out_nJ, out_radius_sum, out_rk,
+                out_hk, out_distance, out_slide, motion):
+    """p, v, a, n^T J and the sliding term of the first ``count`` pairs
+    (``RelativeKinematics.fill_pairs``).
+
+    ``approach_only``: of the human point's velocity and acceleration along the normal
+    only what closes the gap is kept (see ``RelativeKinematics``). ``out_slide``: what
+    the witnesses' sliding takes off the fixed-witness d'' (``_slide``).
 
     J, dJ: Pinocchio's whole-chain Jacobian and its rate (WORLD); ``mask`` (K, nv): the
     joints that move each robot capsule. The link's twist at the world origin is
@@ -225,16 +231,93 @@ def pair_motion(J, dJ, mask, dq, ddq, count, rk, hk, p_robot, p_human, normal, t
         motion[c, 15], motion[c, 16], motion[c, 17] = vpx, vpy, vpz
         motion[c, 18], motion[c, 19], motion[c, 20] = apx, apy, apz
         t = t_human[c]
+        hvx = human_vel[h, 0, 0] + t * (human_vel[h, 1, 0] - human_vel[h, 0, 0])
+        hvy = human_vel[h, 0, 1] + t * (human_vel[h, 1, 1] - human_vel[h, 0, 1])
+        hvz = human_vel[h, 0, 2] + t * (human_vel[h, 1, 2] - human_vel[h, 0, 2])
+        hax = human_acc[h, 0, 0] + t * (human_acc[h, 1, 0] - human_acc[h, 0, 0])
+        hay = human_acc[h, 0, 1] + t * (human_acc[h, 1, 1] - human_acc[h, 0, 1])
+        haz = human_acc[h, 0, 2] + t * (human_acc[h, 1, 2] - human_acc[h, 0, 2])
+        if approach_only:          # drop the normal part that opens the gap (n: human -> robot)
+            hv_n = min(nx * hvx + ny * hvy + nz * hvz, 0.0)
+            ha_n = min(nx * hax + ny * hay + nz * haz, 0.0)
+            hvx, hvy, hvz = hvx - hv_n * nx, hvy - hv_n * ny, hvz - hv_n * nz
+            hax, hay, haz = hax - ha_n * nx, hay - ha_n * ny, haz - ha_n * nz
         for r in range(3):
             out_p[c, r] = p_robot[c, r] - p_human[c, r]
-            hv = human_vel[h, 0, r] + t * (human_vel[h, 1, r] - human_vel[h, 0, r])
-            ha = human_acc[h, 0, r] + t * (human_acc[h, 1, r] - human_acc[h, 0, r])
-            out_v[c, r] = motion[c, 15 + r] - hv
-            out_a[c, r] = motion[c, 18 + r] - ha
+        out_v[c, 0], out_v[c, 1], out_v[c, 2] = vpx - hvx, vpy - hvy, vpz - hvz
+        out_a[c, 0], out_a[c, 1], out_a[c, 2] = apx - hax, apy - hay, apz - haz
         out_radius_sum[c] = robot_radii[i] + human_radii[h]
         out_rk[c] = i
         out_hk[c] = h
         out_distance[c] = distance[c]
+        out_slide[c] = _slide(out_p[c], out_v[c], normal[c], s_robot[c], t_human[c],
+                              axis_robot[c], axis_human[c], wx, wy, wz,
+                              human_vel[h, 1, 0] - human_vel[h, 0, 0],
+                              human_vel[h, 1, 1] - human_vel[h, 0, 1],
+                              human_vel[h, 1, 2] - human_vel[h, 0, 2])
+
+
+_SLIDE_EPS = 1e-9      # a witness parameter this close to 0 or 1 sits on the capsule's end
+
+
+@kernel
+def _axis_term(vx, vy, vz, nx, ny, nz, ax, ay, az, dx, dy, dz, rho):
+    """d^2 rho / (dt d sigma) of a witness sliding along the axis (ax, ay, az) whose end
+    moves relative to its start at (dx, dy, dz) (rotation rate of the axis from it):
+    (v.u)/rho + n.u'; and the unit axis u. (0, u = 0) for a degenerate axis."""
+    length = math.sqrt(ax * ax + ay * ay + az * az)
+    if length < 1e-9:
+        return 0.0, 0.0, 0.0, 0.0
+    ux, uy, uz = ax / length, ay / length, az / length
+    du = (dx * ux + dy * uy + dz * uz)
+    rx, ry, rz = (dx - du * ux) / length, (dy - du * uy) / length, (dz - du * uz) / length
+    g = (vx * ux + vy * uy + vz * uz) / rho + (nx * rx + ny * ry + nz * rz)
+    return g, ux, uy, uz
+
+
+@kernel
+def _slide(p, v, n, s, t, axis_r, axis_h, wx, wy, wz, dhx, dhy, dhz):
+    """How much smaller the pair's true d'' is than the fixed-witness d'' (>= 0, m/s^2).
+
+    The distance is a minimum over the witness parameters, f = min |r(sigma, tau, t)|,
+    and a minimum's second derivative is f_tt - g^T H^-1 g with g = d^2 f/(dt d params)
+    and H = d^2 f/d params^2 (positive definite at a strict minimum). The fixed-witness
+    model (the lab's, and ours before) stops at f_tt, so for a witness inside its segment
+    it overestimates d'': a forearm sliding past a torso read as curving away at 1-2 m/s^2
+    while it was not (the demo's 0.03 m dips). A witness on an end does not slide (it is
+    a sphere's centre) and contributes nothing. With u, u_h the unit axes (both normal to
+    n when inside), g_r = (v.u)/rho + n.u', g_h = -((v.u_h)/rho + n.u_h') and
+    H = (1/rho) [[1, -c], [-c, 1]], c = u.u_h; the robot axis turns with the link,
+    u' = w x u, the human axis with its endpoint velocities. Near-parallel axes (H
+    singular, the witnesses not unique) take the larger single-axis term.
+    """
+    px, py, pz = p[0], p[1], p[2]
+    rho = math.sqrt(px * px + py * py + pz * pz)
+    if rho < 1e-9:
+        return 0.0
+    vx, vy, vz = v[0], v[1], v[2]
+    nx, ny, nz = n[0], n[1], n[2]
+    robot_slides = _SLIDE_EPS < s < 1.0 - _SLIDE_EPS
+    human_slides = _SLIDE_EPS < t < 1.0 - _SLIDE_EPS
+    gr, ux, uy, uz = 0.0, 0.0, 0.0, 0.0
+    if robot_slides:
+        ax, ay, az = axis_r[0], axis_r[1], axis_r[2]
+        # the end moves relative to the start by w x axis (one rigid link)
+        gr, ux, uy, uz = _axis_term(vx, vy, vz, nx, ny, nz, ax, ay, az,
+                                    wy * az - wz * ay, wz * ax - wx * az, wx * ay - wy * ax,
+                                    rho)
+    gh, hx, hy, hz = 0.0, 0.0, 0.0, 0.0
+    if human_slides:
+        gh, hx, hy, hz = _axis_term(vx, vy, vz, nx, ny, nz, axis_h[0], axis_h[1],
+                                    axis_h[2], dhx, dhy, dhz, rho)
+        gh = -gh
+    if robot_slides and human_slides:
+        c = ux * hx + uy * hy + uz * hz
+        det = 1.0 - c * c
+        if det > 1e-6:
+            return max(rho * (gr * gr + 2.0 * c * gr * gh + gh * gh) / det, 0.0)
+        return rho * max(gr * gr, gh * gh)
+    return rho * (gr * gr + gh * gh)          # at most one of them is non-zero
 
 
 @kernel
@@ -284,8 +367,26 @@ def _sum_rows(x, count):
 
 
 @kernel
-def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, nJ, radius_sum, distance, margin, c1, c2,
-                 min_gradient, max_constraints, phi_out, rates, selected):
+def _less_urgent(a, b, phi, rates, radius_sum, margin):
+    """Pair ``a`` is no more urgent than pair ``b`` (so ``a`` is dropped first, and of
+    equals the later one): a pair inside the margin comes before any pair outside it, the
+    nearer of two inside first, and outside it the larger phi first. By phi alone a pair
+    already inside but barely moving (phi ~ margin^2 - d^2, a few 1e-3) lost its row to a
+    pair 10 cm away approaching at 0.5 m/s (phi ~ k1 d' = 5e-2), and the arm went on into
+    the person (the FANUC demo's forearm past the torso, measured 0.032 m)."""
+    da = rates[a, 0] - radius_sum[a]
+    db = rates[b, 0] - radius_sum[b]
+    inside_a, inside_b = da < margin, db < margin
+    if inside_a != inside_b:
+        return inside_b
+    if inside_a:
+        return da >= db
+    return phi[a] <= phi[b]
+
+
+@kernel
+def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, slide, nJ, radius_sum, distance, margin,
+                 c1, c2, min_gradient, max_constraints, phi_out, rates, selected):
     """The safe-set filter's screening of the pairs (``SafeSetFilter.step`` up to the rows).
 
     phi = margin^2 - d^2 - c1 d' - c2 d'' per pair (JSSA: c1 = k1, c2 = k2; SSA: c1 = k,
@@ -293,11 +394,13 @@ def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, nJ, radius_sum, distance, ma
     untouched when an input is not finite).
     Returns (code, m, min distance): ``SCREEN_*``; with ``SCREEN_ACTIVE`` the m pairs
     for the projection (phi >= 0 or inside the margin, and movable; at most
-    ``max_constraints``: the largest phi, ties to the lower index) are ``selected[:m]`` in
-    pair order.
+    ``max_constraints``: the pairs inside the margin, nearest first, then the largest phi,
+    ties to the lower index) are ``selected[:m]`` in pair order.
     """
     total = (_sum(u_ref) + _sum(q) + _sum(dq) + _sum(ddq) + _sum_rows(p, count)
              + _sum_rows(v, count) + _sum_rows(a, count) + _sum_rows(nJ, count))
+    for c in range(count):
+        total += slide[c]
     if not math.isfinite(total):
         return SCREEN_BAD_INPUT, 0, math.inf
     for c in range(phi_out.shape[0]):
@@ -316,7 +419,7 @@ def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, nJ, radius_sum, distance, ma
         vv = v[c, 0] * v[c, 0] + v[c, 1] * v[c, 1] + v[c, 2] * v[c, 2]
         tangential = max(vv - d1 * d1, 0.0)
         d = rho - radius_sum[c]
-        d2 = na + tangential / rho
+        d2 = na + tangential / rho - slide[c]    # the witnesses' sliding: pair_motion
         if c2 == 0.0:
             phi = margin * margin - d * d - c1 * d1
         else:
@@ -341,10 +444,10 @@ def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, nJ, radius_sum, distance, ma
         return SCREEN_STOP, 0, min_d
     if m == 0:
         return SCREEN_INACTIVE, 0, min_d
-    while m > max_constraints:          # drop the least violated (the last of equal phi)
+    while m > max_constraints:          # drop the least urgent (see _less_urgent)
         worst = 0
         for s in range(1, m):
-            if phi_out[selected[s]] <= phi_out[selected[worst]]:
+            if _less_urgent(selected[s], selected[worst], phi_out, rates, radius_sum, margin):
                 worst = s
         for s in range(worst, m - 1):
             selected[s] = selected[s + 1]

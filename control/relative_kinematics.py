@@ -25,6 +25,23 @@ The jerk drift needs a second Pinocchio pass; JSSA asks for it (``ensure_jerk``)
 when some pair has phi >= 0, so ticks with nobody near skip it.
 The human point's velocity/acceleration interpolate its capsule's endpoint estimates
 at the witness parameter.
+
+Sliding witnesses (``PairKinematics.slide``): the distance is a minimum over the witness
+parameters, and a witness inside its segment slides along it as the capsules move, so
+the true d'' is the fixed-witness one minus a non-negative term (``kernels._slide``, the
+derivation in docs/control.md, "Sliding witnesses"). The filters subtract it; without it
+an arm sliding along a body read as curving away from it.
+
+Approach only (``approach_only``, on in the product): of the human point's velocity and
+acceleration, the part along the normal that *opens* the gap is dropped; the part that
+closes it and the tangential part stay. The estimates come from noisy skeletons: a tracker
+that jitters or jumps produces a velocity away from the arm as often as one toward it, and
+a phantom retreat reads as d' > 0, so phi < 0 and the filter let the arm run on toward
+the person (a 6 cm jitter at 10 Hz then left the arm up to 5 cm inside the margin of the
+next frame, and once in contact, measured on the FANUC stand-in). A person who really
+steps back gains no clearance credit; the arm is merely no faster than for one standing.
+The paper's filters use the estimate as it is; this is where we are deliberately more
+conservative.
 """
 
 from __future__ import annotations
@@ -35,6 +52,13 @@ import pinocchio as pin
 from handover.models.distance import ClosestPairs
 
 __all__ = ["PairKinematics", "RelativeKinematics"]
+
+
+def _parameter(point: np.ndarray, start: np.ndarray, axis: np.ndarray) -> float:
+    """The segment parameter of ``point`` (a witness on the segment), in [0, 1]."""
+    length2 = float(axis @ axis)
+    t = float((point - start) @ axis) / length2 if length2 > 1e-12 else 0.0
+    return min(max(t, 0.0), 1.0)
 
 
 class PairKinematics:
@@ -56,6 +80,7 @@ class PairKinematics:
         self.robot_capsule = np.zeros(k, dtype=np.int64)
         self.human_capsule = np.zeros(k, dtype=np.int64)
         self.distance = np.zeros(k)
+        self.slide = np.zeros(k)              # the witnesses' sliding off d'' (kernels._slide)
         self._pending = None                  # the RelativeKinematics owing j_drift
         self._motion = np.zeros((k, 21))      # kernels.pair_motion's terms the jerk reuses
         self._snap = np.zeros((k, 6))
@@ -76,7 +101,8 @@ class RelativeKinematics:
     ``fill_updated`` then reads the same pass. ``fill_pairs`` does both.
     """
 
-    def __init__(self, robot, *, with_jerk: bool, eps: float = 1e-4) -> None:
+    def __init__(self, robot, *, with_jerk: bool, eps: float = 1e-4,
+                 approach_only: bool = True) -> None:
         from handover.control import kernels    # numba: loaded by the first instance built
         model = robot.pin_model
         if model.nv != robot.nq or model.njoints - 1 != robot.nq:
@@ -85,6 +111,7 @@ class RelativeKinematics:
         self.model = model
         self.with_jerk = with_jerk
         self.eps = float(eps)
+        self.approach_only = bool(approach_only)
         self._motion_kernel = kernels.pair_motion
         self._ahead_kernel = kernels.ahead_state
         self._jerk_kernel = kernels.jerk_drift
@@ -150,6 +177,7 @@ class RelativeKinematics:
             self._pairs = ClosestPairs(count)
         cp = self._pairs
         cp.count = count
+        self.update(q, dq)
         for i, w in enumerate(dist.pairs[:count]):
             cp.robot_capsule[i] = w.robot_capsule
             cp.human_capsule[i] = w.human_capsule
@@ -157,13 +185,20 @@ class RelativeKinematics:
             cp.p_robot[i] = w.p_robot
             cp.p_human[i] = w.p_human
             cp.normal[i] = w.normal
+            start, cp.axis_robot[i] = self._robot_axis(w.robot_capsule)
+            cp.s_robot[i] = _parameter(w.p_robot, start, cp.axis_robot[i])
             seg = human_segments[w.human_capsule]
-            axis = seg[1] - seg[0]
-            length2 = float(axis @ axis)
-            th = float((w.p_human - seg[0]) @ axis) / length2 if length2 > 1e-12 else 0.0
-            cp.t_human[i] = min(max(th, 0.0), 1.0)
-        self.fill_pairs(cp, human_radii, human_vel, human_acc, q, dq, ddq, out)
+            cp.axis_human[i] = seg[1] - seg[0]
+            cp.t_human[i] = _parameter(w.p_human, seg[0], cp.axis_human[i])
+        self.fill_updated(cp, human_radii, human_vel, human_acc, q, dq, ddq, out)
         out.ensure_jerk()
+
+    def _robot_axis(self, capsule: int) -> tuple[np.ndarray, np.ndarray]:
+        """World start point and axis of robot capsule ``capsule`` after ``update``."""
+        placement = self._now.oMi[int(self.robot._capsule_joint[capsule])]
+        local = self.robot._capsule_local[capsule]
+        start, end = placement.act(local[0]), placement.act(local[1])
+        return start, end - start
 
     def fill_pairs(self, pairs: ClosestPairs, human_radii: np.ndarray, human_vel: np.ndarray,
                    human_acc: np.ndarray, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
@@ -184,9 +219,11 @@ class RelativeKinematics:
             return
         self._motion_kernel(self._J, self._dJ, self._mask, dq, ddq, c, pairs.robot_capsule,
                             pairs.human_capsule, pairs.p_robot, pairs.p_human, pairs.normal,
-                            pairs.t_human, pairs.distance, human_vel, human_acc, self._radii,
-                            human_radii, out.p, out.v, out.a, out.nJ, out.radius_sum,
-                            out.robot_capsule, out.human_capsule, out.distance, out._motion)
+                            pairs.s_robot, pairs.t_human, pairs.axis_robot, pairs.axis_human,
+                            pairs.distance, human_vel, human_acc, self.approach_only,
+                            self._radii, human_radii, out.p, out.v, out.a, out.nJ,
+                            out.radius_sum, out.robot_capsule, out.human_capsule, out.distance,
+                            out.slide, out._motion)
         if self.with_jerk:
             self._ahead_kernel(q, dq, ddq, self.eps, self._q_ahead, self._dq_ahead)
             self._ddq[:] = ddq

@@ -108,7 +108,7 @@ class SafeSetFilter:
         pk = inp.pairs
         self._scratch(pk.k)
         zero = np.zeros_like(inp.u_ref)
-        self._screen(zero, zero, zero, zero, 0, pk.p, pk.v, pk.a, pk.nJ, pk.radius_sum,
+        self._screen(zero, zero, zero, zero, 0, pk.p, pk.v, pk.a, pk.slide, pk.nJ, pk.radius_sum,
                      pk.distance, self.margin, self._phi_d1, self._phi_d2, self.min_gradient,
                      self.max_constraints, out.phi.copy(), self._rates, self._selected)
         self._constraint_rows(self._selected, 0, 0, pk.p, pk.v, pk.a, pk.j_drift, pk.nJ,
@@ -124,13 +124,14 @@ class SafeSetFilter:
         shoulder for a radial approach) gives a row L ~ 0 that no control can satisfy; in
         the slack QP it would drive u to the box for nothing. Such pairs are left out of
         the projection and watched: inside the margin they stop the robot. Of the pairs
-        with phi >= 0, the ``max_constraints`` most violated go into the projection.
+        with phi >= 0 or inside the margin, the ``max_constraints`` most urgent go into
+        the projection (inside the margin first, nearest first; then the largest phi).
         """
         pk = inp.pairs
         count = pk.count
         self._scratch(pk.k)
         code, m, min_d = self._screen(inp.u_ref, inp.q, inp.dq, inp.ddq, count, pk.p, pk.v, pk.a,
-                                      pk.nJ, pk.radius_sum, pk.distance, self.margin,
+                                      pk.slide, pk.nJ, pk.radius_sum, pk.distance, self.margin,
                                       self._phi_d1, self._phi_d2, self.min_gradient,
                                       self.max_constraints, out.phi, self._rates, self._selected)
         if code == SCREEN_BAD_INPUT:

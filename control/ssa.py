@@ -32,7 +32,7 @@ class SSAParams:
     k: float = 1.5
     eta: float = 0.5
     slack_weight: float = 1e4
-    max_pairs: int = 3            # constraints in the QP (the pairs with the largest phi >= 0)
+    max_pairs: int = 3            # constraints in the QP (inside the margin first, then largest phi)
     candidates: int = 6           # closest pairs evaluated each tick
 
     def __post_init__(self) -> None:

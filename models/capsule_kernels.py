@@ -56,12 +56,13 @@ def _touching_normal(p0, p1, q0, q1, out):
 @kernel
 def k_closest_pairs(rotations, translations, slot, local, robot_radii, segments, human_radii,
                     placed, rk, hk, distance, p_robot, p_human, normal, s_robot, t_human,
-                    skip):
+                    axis_robot, axis_human, skip):
     """The ``len(rk)`` closest pairs, closest first, into the output arrays; returns their
     count (0 without human capsules).
 
     ``skip`` (at least M) bool: the human capsules whose pairs are left out (contact mode:
-    the receiving arm).
+    the receiving arm). ``axis_robot``/``axis_human`` get each pair's two capsule axes
+    (end minus start; the witnesses slide along them, ``kernels.pair_motion``).
 
     ``slot`` (K,): each robot capsule's index into the placement tuples; ``local``
     (K, 2, 3): its endpoints in that joint's frame; ``placed`` (K, 2, 3): scratch for the
@@ -121,8 +122,10 @@ def k_closest_pairs(rotations, translations, slot, local, robot_radii, segments,
         i, j = rk[c], hk[c]
         s, tt = s_robot[c], t_human[c]
         for r in range(3):
-            p_robot[c, r] = placed[i, 0, r] + s * (placed[i, 1, r] - placed[i, 0, r])
-            p_human[c, r] = segments[j, 0, r] + tt * (segments[j, 1, r] - segments[j, 0, r])
+            axis_robot[c, r] = placed[i, 1, r] - placed[i, 0, r]
+            axis_human[c, r] = segments[j, 1, r] - segments[j, 0, r]
+            p_robot[c, r] = placed[i, 0, r] + s * axis_robot[c, r]
+            p_human[c, r] = segments[j, 0, r] + tt * axis_human[c, r]
         dx = p_robot[c, 0] - p_human[c, 0]
         dy = p_robot[c, 1] - p_human[c, 1]
         dz = p_robot[c, 2] - p_human[c, 2]

@@ -406,13 +406,15 @@ class ClosestPairs:
 
     ``count`` rows are valid: capsule indices, surface ``distance``, axis witness points
     ``p_robot``/``p_human`` and their segment parameters ``s_robot``/``t_human`` (the
-    witness is ``seg[0] + s (seg[1] - seg[0])``), the unit ``normal`` from the human
-    toward the robot. No gradient: a caller that needs n^T J for all pairs gets it from
+    witness is ``seg[0] + s (seg[1] - seg[0])``), the two capsules' axes
+    ``axis_robot``/``axis_human`` (``seg[1] - seg[0]``), the unit ``normal`` from the
+    human toward the robot. No gradient: a caller that needs n^T J for all pairs gets it from
     one Jacobian pass (``handover.control.relative_kinematics``).
     """
 
     __slots__ = ("k", "count", "min_distance", "robot_capsule", "human_capsule", "distance",
-                 "p_robot", "p_human", "normal", "s_robot", "t_human")
+                 "p_robot", "p_human", "normal", "s_robot", "t_human", "axis_robot",
+                 "axis_human")
 
     def __init__(self, k: int) -> None:
         self.k = int(k)
@@ -426,6 +428,8 @@ class ClosestPairs:
         self.normal = np.zeros((k, 3))
         self.s_robot = np.zeros(k)
         self.t_human = np.zeros(k)
+        self.axis_robot = np.zeros((k, 3))
+        self.axis_human = np.zeros((k, 3))
 
 
 class PairQuery:
@@ -478,7 +482,7 @@ class PairQuery:
         c = self._kernel(self._rotations, self._translations, self._slot, self._local, self._radii,
                          segments, radii, self._placed, out.robot_capsule, out.human_capsule,
                          out.distance, out.p_robot, out.p_human, out.normal, out.s_robot,
-                         out.t_human, skip)
+                         out.t_human, out.axis_robot, out.axis_human, skip)
         out.count = c
         out.min_distance = float(out.distance[0]) if c else float("inf")
         return c

@@ -4,6 +4,10 @@ Copied from the numpy/Python code of the control tick before the kernels
 (``control/kernels.py``, ``models/capsule_kernels.py``) took over; the equivalence tests
 (tests/test_control_kernels.py, tests/test_models_capsule_kernels.py) run both on the
 same inputs. Only the class names changed (``Old*``); nothing here is used by the product.
+Two rules came later and are written into both: ``OldRelativeKinematics`` counts the
+human's motion along the pair normal only where it closes the gap (see
+``RelativeKinematics``), and ``OldJSSA`` keeps the pairs inside the margin first when it
+has more than ``max_constraints`` (see ``kernels.screen_pairs``).
 """
 
 from __future__ import annotations
@@ -384,9 +388,15 @@ class OldRelativeKinematics:
         t = pairs.t_human[:c, None]
         hv = human_vel[hk]
         ha = human_acc[hk]
+        hv_p = hv[:, 0] + t * (hv[:, 1] - hv[:, 0])
+        ha_p = ha[:, 0] + t * (ha[:, 1] - ha[:, 0])
+        # (added with the kernels' approach-only rule: the human's motion along the normal
+        # counts only where it closes the gap)
+        hv_p = hv_p - np.minimum(np.sum(hv_p * n, axis=1), 0.0)[:, None] * n
+        ha_p = ha_p - np.minimum(np.sum(ha_p * n, axis=1), 0.0)[:, None] * n
         np.subtract(p, pairs.p_human[:c], out=out.p[:c])
-        np.subtract(v_p, hv[:, 0] + t * (hv[:, 1] - hv[:, 0]), out=out.v[:c])
-        np.subtract(a_p, ha[:, 0] + t * (ha[:, 1] - ha[:, 0]), out=out.a[:c])
+        np.subtract(v_p, hv_p, out=out.v[:c])
+        np.subtract(a_p, ha_p, out=out.a[:c])
         np.add(self._radii[rk], human_radii[hk], out=out.radius_sum[:c])
         out.robot_capsule[:c] = rk
         out.human_capsule[:c] = hk
@@ -452,8 +462,13 @@ class _OldStep:
             self._stop(inp, out)
             return SafetyResult.ERROR_INPUT
         L, S = rows
-        if m > self.max_constraints:          # keep the most violated pairs
-            order = np.argsort(-np.where(active, phi, -np.inf))[:self.max_constraints]
+        if m > self.max_constraints:          # keep the most urgent pairs
+            # (added with the kernels' rule: inside the margin first, nearest first, then
+            # the largest phi; a stable sort keeps ties in pair order)
+            inside = d < self.margin
+            key = np.where(active & inside, -1e9 - (self.margin - d),
+                           np.where(active, -phi, np.inf))
+            order = np.argsort(key, kind="stable")[:self.max_constraints]
             active = np.zeros(count, dtype=bool)
             active[order] = True
             m = self.max_constraints

@@ -73,6 +73,44 @@ def test_batched_gradient_and_velocity_equal_the_models_per_pair_values(robot_id
             assert np.allclose(pk.a[i], data.point_jdot_qdot(w.robot_capsule, w.p_robot), atol=1e-12)
 
 
+@pytest.mark.parametrize("robot_id", ROBOTS)
+def test_the_human_counts_only_where_it_closes_the_gap(robot_id):
+    """A person moving away along the normal gains the arm no credit (the same v and a as
+    a person standing still); toward the arm and sideways count in full; without
+    ``approach_only`` the retreat counts too."""
+    robot = load_robot(robot_id)
+    data = robot.make_data()
+    rng = np.random.default_rng(5)
+    q, human = _scene(robot, rng)
+    dq, ddq = rng.normal(size=robot.nq), rng.normal(size=robot.nq)
+    data.update(q, dq)
+    ref = robot_human_distance(data, human, k=1)
+    n = ref.pairs[0].normal                              # human -> robot
+    side = np.cross(n, [0.0, 0.0, 1.0] if abs(n[2]) < 0.9 else [1.0, 0.0, 0.0])
+    side /= np.linalg.norm(side)
+
+    def rel(kin, v_h, a_h):
+        pk = PairKinematics(1, robot.nq)
+        vel, acc = np.zeros((5, 2, 3)), np.zeros((5, 2, 3))
+        vel[:], acc[:] = v_h, a_h
+        kin.fill(ref, human.segments, human.radii, vel, acc, q, dq, ddq, pk)
+        return pk.v[0].copy(), pk.a[0].copy()
+
+    guarded = RelativeKinematics(robot, with_jerk=True)
+    exact = RelativeKinematics(robot, with_jerk=True, approach_only=False)
+    v0, a0 = rel(guarded, 0.0, 0.0)
+    v_away, a_away = rel(guarded, -0.8 * n, -5.0 * n)
+    assert np.allclose(v_away, v0, atol=1e-12) and np.allclose(a_away, a0, atol=1e-12)
+    v_in, a_in = rel(guarded, 0.8 * n, 5.0 * n)
+    assert np.allclose(v_in, v0 - 0.8 * n, atol=1e-12)
+    assert np.allclose(a_in, a0 - 5.0 * n, atol=1e-12)
+    v_side, _ = rel(guarded, 0.8 * side - 0.5 * n, 0.0)     # sideways kept, retreat dropped
+    assert np.allclose(v_side, v0 - 0.8 * side, atol=1e-12)
+    v_exact, a_exact = rel(exact, -0.8 * n, -5.0 * n)
+    assert np.allclose(v_exact, v0 + 0.8 * n, atol=1e-12)
+    assert np.allclose(a_exact, a0 + 5.0 * n, atol=1e-12)
+
+
 def _tick_state(robot, hand):
     segs, radii = reaching_human(hand, (-1.0, 0.0, 0.0))
     hs = HumanState(len(radii), radii)

@@ -74,6 +74,14 @@ def _pairs(rng, k, closing):
     return pk
 
 
+def _constrained(d, phi, margin, max_pairs):
+    """The pairs the filter must constrain: phi >= 0 or inside the margin; of more than
+    ``max_pairs``, those inside the margin (nearest first), then the largest phi."""
+    candidates = [i for i in range(len(d)) if phi[i] >= 0 or d[i] < margin]
+    candidates.sort(key=lambda i: (0, d[i]) if d[i] < margin else (1, -phi[i]))
+    return np.array(candidates[:max_pairs], dtype=int)
+
+
 def _filter_input(pk, rng, box=60.0):
     si = SafetyInput(N, pk)
     si.u_ref[:] = rng.uniform(-box, box, size=N) * 0.8
@@ -115,7 +123,7 @@ def test_jssa_projection_satisfies_active_constraints_and_bounds(seed, k, closin
     d, d1, d2, d3, _, _ = distance_derivatives(pk.p[:k], pk.v[:k], pk.a[:k], pk.j_drift[:k], pk.radius_sum[:k])
     phi = jssa_index(d, d1, d2, params.margin, params.k1, params.k2)
     L, S = jssa_constraint_terms(d, d1, d2, d3, pk.nJ[:k], params.k1, params.k2, params.eta)
-    active = np.argsort(-np.where(phi >= 0, phi, -np.inf))[:min(params.max_pairs, int((phi >= 0).sum()))]
+    active = _constrained(d, phi, params.margin, params.max_pairs)
     if res == SafetyResult.PROJECTED:
         assert (L[active] @ so.u <= S[active] + 1e-7).all()
     else:
@@ -138,9 +146,37 @@ def test_ssa_projection_satisfies_active_constraints_and_bounds(seed, k, closing
     L, S = ssa_constraint_terms(d, d1, d2, pk.nJ[:k], params.k, params.eta)
     if (phi < 0).all() and (d >= params.margin).all():
         assert res == SafetyResult.INACTIVE and np.array_equal(so.u, si.u_ref)
-    active = np.argsort(-np.where(phi >= 0, phi, -np.inf))[:min(params.max_pairs, int((phi >= 0).sum()))]
+    active = _constrained(d, phi, params.margin, params.max_pairs)
     if res == SafetyResult.PROJECTED:
         assert (L[active] @ so.u <= S[active] + 1e-7).all()
+
+
+def test_a_pair_inside_the_margin_keeps_its_row_against_faster_pairs():
+    """Three pairs, two rows: the one already inside the margin but barely moving has the
+    smallest phi and is still constrained; the two approaching from 10 cm share one row."""
+    rng = np.random.default_rng(2)
+    pk = PairKinematics(3, N)
+    pk.count = 3
+    for i, (x, closing) in enumerate([(0.30, 0.6), (0.23, 0.02), (0.31, 0.5)]):
+        n = np.eye(3)[i]
+        pk.p[i] = n * x
+        pk.v[i] = -closing * n
+        pk.radius_sum[i] = 0.2
+        pk.nJ[i] = rng.normal(size=N) * 0.4
+        pk.distance[i] = x - 0.2
+    params = JSSAParams(max_pairs=2)
+    f = JSSA(params, _limits(), 0.008)
+    si = _filter_input(pk, rng)
+    so = SafetyOutput(N, 3)
+    res = f.step(si, so)
+    assert so.phi[1] < so.phi[0] and so.phi[1] < so.phi[2]    # by phi alone it would lose
+    assert res in (SafetyResult.PROJECTED, SafetyResult.SLACK) and so.active == 2
+    d, d1, d2, d3, _, _ = distance_derivatives(pk.p[:3], pk.v[:3], pk.a[:3], pk.j_drift[:3],
+                                               pk.radius_sum[:3])
+    L, S = jssa_constraint_terms(d, d1, d2, d3, pk.nJ[:3], params.k1, params.k2, params.eta)
+    assert list(_constrained(d, so.phi[:3], params.margin, 2)) == [1, 0]
+    if res == SafetyResult.PROJECTED:
+        assert L[1] @ so.u <= S[1] + 1e-7
 
 
 def test_non_finite_input_is_a_protective_stop():
@@ -208,6 +244,63 @@ def test_relative_kinematics_match_finite_differences(robot_id):
     assert np.allclose(pk.v[0], v, atol=1e-5)
     assert np.allclose(pk.a[0], a, atol=1e-3)
     assert np.allclose(pk.j_drift[0], j, atol=2e-2)
+
+
+def _pair_distance(data, robot_capsule, human_capsule, q, segments, radii):
+    """(surface distance, s, t) of one robot/human capsule pair at q."""
+    from handover.models.distance import capsule_distances
+    data.update(q)
+    seg_r = data.capsule_segments[robot_capsule][None]
+    d, s, t = capsule_distances(seg_r, data.capsule_radii[robot_capsule:robot_capsule + 1],
+                                segments[human_capsule][None], radii[human_capsule:human_capsule + 1])
+    return float(d[0, 0]), float(s[0, 0]), float(t[0, 0])
+
+
+def _status(s):
+    return "start" if s <= 1e-9 else "end" if s >= 1 - 1e-9 else "inside"
+
+
+@pytest.mark.parametrize("robot_id", ["fanuc_lrmate200id7l", "kinova_gen3_7dof"])
+def test_d2_of_a_sliding_witness_matches_the_distance_itself(robot_id):
+    """d'' = n.a + |v_t|^2/rho - slide is the second derivative of the pair's distance
+    (a minimum over the witnesses), checked by finite differences along the arm's
+    zero-jerk motion with the person's capsules moving too; where a witness slides, the
+    fixed-witness d'' (slide = 0) is measurably too large."""
+    robot = load_robot(robot_id)
+    data = robot.make_data()
+    kin = RelativeKinematics(robot, with_jerk=False, approach_only=False)
+    rng = np.random.default_rng(17)
+    h = 1e-3
+    checked = sliding = 0
+    for _ in range(40):
+        q = robot.random_q(rng) * 0.6
+        dq = rng.normal(size=robot.nq) * 0.8
+        ddq = rng.normal(size=robot.nq)
+        segs, radii = reaching_human(rng.uniform([0.2, -0.4, 0.1], [0.7, 0.4, 0.6]),
+                                     rng.normal(size=2).tolist() + [0.0])
+        human = HumanCapsules(tuple("abcde"), segs, radii)
+        vel = rng.normal(size=segs.shape) * 0.3
+        data.update(q, dq)
+        res = robot_human_distance(data, human, k=3)
+        pk = PairKinematics(3, robot.nq)
+        kin.fill(res, segs, radii, vel, np.zeros_like(vel), q, dq, ddq, pk)
+        for c in range(pk.count):
+            i, j = pk.robot_capsule[c], pk.human_capsule[c]
+            at = [_pair_distance(data, i, j, q + dq * t + ddq * t * t / 2, segs + vel * t, radii)
+                  for t in (-h, 0.0, h)]
+            if len({(_status(s), _status(t)) for _, s, t in at}) > 1:
+                continue                      # a witness reaches an end within +-h
+            fd = (at[2][0] - 2 * at[1][0] + at[0][0]) / h**2
+            p, v, a = pk.p[c], pk.v[c], pk.a[c]
+            rho = np.linalg.norm(p)
+            n = p / rho
+            fixed = n @ a + (v @ v - (n @ v) ** 2) / rho
+            assert fixed - pk.slide[c] == pytest.approx(fd, abs=2e-3), (c, at[1], pk.slide[c])
+            checked += 1
+            if pk.slide[c] > 0.05:
+                sliding += 1
+                assert abs(fixed - fd) > 0.04
+    assert checked >= 60 and sliding >= 10, (checked, sliding)
 
 
 def test_tick_rejects_a_non_finite_state_and_filters_a_refused_goal():

@@ -27,7 +27,8 @@ def _all_pairs(seg_a, r_a, seg_b, r_b):
     count = ck.k_closest_pairs(_I3, _O3, np.zeros(len(seg_a), dtype=np.int64), seg_a, r_a, seg_b,
                                r_b, np.zeros_like(seg_a), out.robot_capsule, out.human_capsule,
                                out.distance, out.p_robot, out.p_human, out.normal, out.s_robot,
-                               out.t_human, np.zeros(len(seg_b), dtype=np.bool_))
+                               out.t_human, out.axis_robot, out.axis_human,
+                               np.zeros(len(seg_b), dtype=np.bool_))
     assert count == k
     return out
 
