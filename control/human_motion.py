@@ -41,6 +41,12 @@ decides the distance). Between frames ``state_at`` extrapolates with the
 fitted velocity/acceleration, up to ``max_age``; older data is stale and the caller must
 stop the robot.
 
+``noise`` (M, 2): per endpoint, the measurement noise the straight-line fit leaves: the
+largest per-axis standard deviation of its residuals (the window's frames, corrected for
+the two fitted parameters; 0 with fewer than 3 frames). It is detrended, so a person
+walking steadily reads as quiet, and a turning or accelerating one as somewhat noisy,
+which errs on the safe side; ``rt_loop.human_feed`` grows the capsules by it.
+
 Caps: |v| <= ``max_speed``, |a| <= ``max_acceleration`` per endpoint, only to reject
 tracking glitches; the defaults are well above human motion (ISO 13855 uses 1.6 m/s
 walking and 2.0 m/s hand speed), so they never reduce a real estimate.
@@ -91,12 +97,14 @@ class HumanMotionEstimator:
         self.position = np.zeros((self.m, 2, 3))
         self.velocity = np.zeros((self.m, 2, 3))
         self.acceleration = np.zeros((self.m, 2, 3))
+        self.noise = np.zeros((self.m, 2))
 
     def reset(self) -> None:
         self._count = 0
         self.t_last = -math.inf
         self.velocity[:] = 0.0
         self.acceleration[:] = 0.0
+        self.noise[:] = 0.0
 
     def update(self, t: float, segments: np.ndarray) -> None:
         """Add a frame taken at time ``t`` (s, monotonic); segments (M, 2, 3) in metres."""
@@ -121,6 +129,7 @@ class HumanMotionEstimator:
         if k < 2:
             self.velocity[:] = 0.0
             self.acceleration[:] = 0.0
+            self.noise[:] = 0.0
             return
         acc = (self._curvature(min(k, self.accel_window)) if self.with_acceleration
                else np.zeros(self.m * 6))
@@ -130,7 +139,9 @@ class HumanMotionEstimator:
         y = self._y[-kv:]
         t_mean = float(w @ tau) / float(w.sum())
         dt = tau - t_mean
-        slope = (w * dt) @ (y - (w @ y) / w.sum()) / float(w @ (dt * dt))
+        mean = (w @ y) / w.sum()
+        slope = (w * dt) @ (y - mean) / float(w @ (dt * dt))
+        self._noise(kv, w, y - mean - np.outer(dt, slope))
         vel = slope - acc * t_mean          # the slope is the velocity at t_mean (<= 0)
         self.velocity[:] = vel.reshape(self.m, 2, 3)
         self.acceleration[:] = acc.reshape(self.m, 2, 3)
@@ -139,6 +150,14 @@ class HumanMotionEstimator:
         still = np.linalg.norm(self.velocity, axis=2) < self.still_speed
         self.velocity[still] = 0.0
         self.acceleration[still] = 0.0
+
+    def _noise(self, k: int, w: np.ndarray, residuals: np.ndarray) -> None:
+        """``noise`` from the straight-line fit's ``residuals`` (k frames x M*6)."""
+        if k < 3:
+            self.noise[:] = 0.0
+            return
+        variance = (w @ (residuals * residuals)) / float(w.sum()) * (k / (k - 2))
+        np.sqrt(variance.reshape(self.m, 2, 3).max(axis=2), out=self.noise)
 
     def _curvature(self, k: int) -> np.ndarray:
         """Acceleration of every coordinate: the quadratic fit over the last ``k`` frames

@@ -8,6 +8,15 @@ with the state extrapolated to that step's time. A change in the number of capsu
 A change of radii alone (a held keypoint's part grown for a frame, then back) keeps the
 estimate: the same parts move as before, and restarting would zero the person's velocity
 exactly when the data is least certain.
+
+Every capsule's radius is grown by ``noise_sigmas`` times its endpoints' measurement
+noise (``HumanMotionEstimator.noise``, the larger of the two ends). The filters keep the
+margin to the person they are given; with a jittering skeleton that person is off the
+real one by about the noise, so the real clearance dipped below the margin by it (the
+FANUC demo: a forearm held at 0.0495 m from the perceived torso was 0.0475 m from the
+true one, Kinect noise of a few millimetres). Two sigmas of the detrended noise cover
+the jitter of a frame in about 98 % of cases along any one direction. The published
+distance (``d(q, E)`` of the state) stays the one to the capsules as perceived.
 """
 
 from __future__ import annotations
@@ -24,10 +33,13 @@ __all__ = ["HumanFeed"]
 class HumanFeed:
     """``take(inputs, t_capture)`` on new frames, ``state_at(t)`` once per control step."""
 
-    def __init__(self, max_age_s: float, estimate: dict | None = None) -> None:
+    def __init__(self, max_age_s: float, estimate: dict | None = None, *,
+                 noise_sigmas: float = 2.0) -> None:
         self.max_age_s = max_age_s
+        self.noise_sigmas = float(noise_sigmas)
         self._options = dict(estimate or {})     # HumanMotionEstimator options
         self.state = HumanState(0, [])
+        self._radii = np.zeros(0)                # as perceived, before the noise growth
         self._estimator: HumanMotionEstimator | None = None
         self.ignored_frames = 0
 
@@ -41,10 +53,11 @@ class HumanFeed:
         est = self._estimator
         if est is None or est.m != n:
             self.state = HumanState(n, inputs.human_radii[:n])
+            self._radii = np.array(inputs.human_radii[:n], dtype=float)
             est = self._estimator = HumanMotionEstimator(n, max_age=self.max_age_s,
                                                          **self._options)
         else:
-            self.state.radii[:] = inputs.human_radii[:n]
+            self._radii[:] = inputs.human_radii[:n]
         if t_capture <= est.t_last:        # not newer than what we have: keep the estimate
             self.ignored_frames += 1
             return
@@ -59,4 +72,7 @@ class HumanFeed:
             return False
         if not est.state_at(t, s.segments, s.velocity, s.acceleration):
             return False
+        np.max(est.noise, axis=1, out=s.radii)
+        s.radii *= self.noise_sigmas
+        s.radii += self._radii
         return True

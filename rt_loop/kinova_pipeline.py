@@ -144,7 +144,8 @@ class KinovaPipeline(Pipeline):
         self.gripper = _GripperWatch(config.gripper_stroke_m)
         self._gripper_request: bool | None = None
         self.tracking = tracking
-        self.human = HumanFeed(human_max_age_s, KinovaTick.HUMAN_ESTIMATE)
+        self.human = HumanFeed(human_max_age_s, KinovaTick.HUMAN_ESTIMATE,
+                               noise_sigmas=safety.human_noise_sigmas)
         self.contact = ContactMonitor(model)
         self._exempt: np.ndarray | None = None
         self.outputs = TickOutputs(self.nq)

@@ -1,9 +1,11 @@
-"""HumanFeed: the person's motion estimate survives a part growing for a frame.
+"""HumanFeed: the person's motion estimate survives a part growing for a frame, and the
+filter's person is grown by the skeleton's jitter.
 
 A keypoint held over a one-frame dropout grows its part's radius for that frame (the
 keypoint hold); the parts themselves are the same and keep moving, so the velocity the
 safety filter reads must not drop to zero then. A change in the number of parts is a
-different person model and starts a new estimate.
+different person model and starts a new estimate. A person walking steadily is not
+grown; a jittering one is, by ``noise_sigmas`` standard deviations of the jitter.
 """
 
 from __future__ import annotations
@@ -35,12 +37,12 @@ def test_a_grown_radius_keeps_the_velocity_estimate():
     _frame(inputs, 8 * DT, [0.15 + 2.0 * DT, 0.05])     # a held keypoint grew the first part
     feed.take(inputs, 8 * DT)
     assert feed.state_at(8 * DT)
-    assert feed.state.radii.tolist() == [0.15 + 2.0 * DT, 0.05]
+    np.testing.assert_allclose(feed.state.radii, [0.15 + 2.0 * DT, 0.05], atol=1e-9)
     np.testing.assert_allclose(feed.state.velocity[0, 0], SPEED, atol=1e-6)
     _frame(inputs, 9 * DT, [0.15, 0.05])                # detected again
     feed.take(inputs, 9 * DT)
     assert feed.state_at(9 * DT)
-    assert feed.state.radii.tolist() == [0.15, 0.05]
+    np.testing.assert_allclose(feed.state.radii, [0.15, 0.05], atol=1e-9)
     np.testing.assert_allclose(feed.state.velocity[1, 1], SPEED, atol=1e-6)
 
 
@@ -54,3 +56,39 @@ def test_a_change_in_the_number_of_parts_starts_a_new_estimate():
     assert feed.state_at(8 * DT)
     assert len(feed.state) == 1
     np.testing.assert_array_equal(feed.state.velocity, 0.0)
+
+
+def _jittering(feed: HumanFeed, sigma: float, frames: int = 10) -> np.ndarray:
+    """Feed a standing two-part person with Gaussian jitter; the radii the filter sees."""
+    inputs = TickInputs(6, 8)
+    rng = np.random.default_rng(4)
+    base = np.array([[[1.0, 0.0, 0.0], [1.0, 0.0, 1.0]], [[1.2, 0.0, 0.0], [1.2, 0.0, 1.0]]])
+    grown = []
+    for i in range(frames * 20):
+        inputs.human_n = 2
+        inputs.human_segments[:2] = base + rng.normal(scale=sigma, size=base.shape)
+        inputs.human_radii[:2] = [0.15, 0.05]
+        feed.take(inputs, i * DT)
+        assert feed.state_at(i * DT)
+        if i >= frames:
+            grown.append(feed.state.radii - [0.15, 0.05])
+    return np.array(grown)
+
+
+def test_jitter_grows_the_filters_person_by_two_sigmas():
+    grown = _jittering(HumanFeed(max_age_s=0.2), sigma=0.005)
+    # the largest of six per-axis std estimates (two ends, three axes) from six frames:
+    # on average above the true 5 mm, never far from it
+    assert 2 * 0.005 < np.median(grown) < 2 * 0.0085
+    assert (grown > 0.0).all()
+
+
+def test_no_growth_without_jitter_or_when_turned_off():
+    inputs, feed = TickInputs(6, 8), HumanFeed(max_age_s=0.2)
+    for i in range(12):                              # walking steadily at 1 m/s
+        _frame(inputs, i * DT, [0.15, 0.05])
+        feed.take(inputs, i * DT)
+    assert feed.state_at(11 * DT)
+    np.testing.assert_allclose(feed.state.radii, [0.15, 0.05], atol=1e-9)
+    grown = _jittering(HumanFeed(max_age_s=0.2, noise_sigmas=0.0), sigma=0.005)
+    np.testing.assert_array_equal(grown, 0.0)
