@@ -277,7 +277,9 @@ class HandoverStateMachine:
                             [Gripper(False, "open to receive"), FollowHand("receive from the hand")])
         if not obs.robot_settled:
             return []
-        return self._go(obs.t, Phase.WAIT_RETURN, "waiting for the tool to come back", [])
+        # the same wait as the retreat's, arm now home: a gesture under way carries over
+        return self._go(obs.t, Phase.WAIT_RETURN, "waiting for the tool to come back", [],
+                        keep_gesture=True)
 
     def _in_wait_return(self, obs: Observation) -> list[Action]:
         # A hand still out after the take is not a hand-back: the person must first bring
@@ -438,10 +440,14 @@ class HandoverStateMachine:
     def _elapsed(self, obs: Observation) -> float:
         return obs.t - self._timers.entered
 
-    def _go(self, t: float, target: Phase, reason: str, actions: list[Action]) -> list[Action]:
+    def _go(self, t: float, target: Phase, reason: str, actions: list[Action], *,
+            keep_gesture: bool = False) -> list[Action]:
+        """Enter ``target``. A new phase watches for a new gesture (the hand seen down
+        first), unless ``keep_gesture``: the phase goes on waiting for the same one."""
         self.history.append(Transition(t, self.phase, target, reason))
         self.phase = target
         self._timers.entered = t
         self._timers.near_since = None
-        self._timers.palm_down_seen = False
+        if not keep_gesture:
+            self._timers.palm_down_seen = False
         return actions

@@ -224,7 +224,8 @@ def test_a_hand_still_out_after_the_take_is_not_a_hand_back():
     m.request()
     run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
     m.step(c.obs(robot_settled=True, tool_point=TOOL))
-    run_until(m, c, Phase.WAIT_RETURN, robot_settled=True, tool_point=TOOL, hand=TOOL)
+    run_until(m, c, Phase.WAIT_RETURN, robot_settled=True, tool_point=TOOL, hand=TOOL,
+              palm_raised=True)
     for _ in range(30):                       # the arm stays out with the tool in it
         m.step(c.obs(palm_raised=True, robot_settled=True))
     assert m.phase is Phase.WAIT_RETURN
@@ -240,3 +241,19 @@ def test_a_hand_back_offered_while_the_arm_retreats_is_received():
     run_until(m, c, Phase.RETREAT, robot_settled=True, tool_point=TOOL, hand=TOOL)
     m.step(c.obs(palm_raised=False))                 # the tool brought in ...
     run_until(m, c, Phase.RECEIVE, palm_raised=True)  # ... and offered back before the arm is home
+
+
+def test_a_hand_back_offered_just_before_the_arm_settles_home_is_received():
+    """The tool brought in and offered during the retreat, the arm home before the offer
+    was held long enough: the wait for the return goes on counting the same gesture (it
+    used to forget the hand had been down and wait for a second gesture forever)."""
+    m, c = machine(), Clock()
+    m.request()
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    m.step(c.obs(robot_settled=True, tool_point=TOOL))
+    run_until(m, c, Phase.RETREAT, robot_settled=True, tool_point=TOOL, hand=TOOL)
+    m.step(c.obs(palm_raised=False))                 # the tool brought in ...
+    m.step(c.obs(palm_raised=True))                  # ... offered, and the arm is home
+    m.step(c.obs(palm_raised=True, robot_settled=True))
+    assert m.phase is Phase.WAIT_RETURN
+    run_until(m, c, Phase.RECEIVE, max_steps=20, palm_raised=True, robot_settled=True)
