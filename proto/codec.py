@@ -1,10 +1,12 @@
 """Encoding and decoding: one encoder and one typed decoder per message type, built once.
 
 Decoding never lets a msgspec error escape: a payload that does not decode as its type
-raises ``ProtocolError(MALFORMED)`` whose message keeps msgspec's path (e.g.
-``Expected `float`, got `str` - at `$[5][2]```), and a decoded message of a schema version
-this build does not speak raises ``UNSUPPORTED_VERSION``. Semantic checks (finite, in
-limits, fresh) are in ``handover.proto.checks`` because they need the robot and a clock.
+raises ``ProtocolError(MALFORMED)`` whose message keeps msgspec's words and path, with
+field names where msgspec gives array positions (``Expected `float`, got `str` - at
+`$.keypoints[2]``` rather than ``$[7][2]``, ``handover.proto.paths``); its ``field`` is
+that path. A decoded message of a schema version this build does not speak raises
+``UNSUPPORTED_VERSION``. Semantic checks (finite, in limits, fresh) are in
+``handover.proto.checks`` because they need the robot and a clock.
 
 RPC payloads may be msgpack (what the client library sends) or JSON (handy from the
 ``zenoh`` command line): a payload starting with ``{`` is JSON, and the reply is encoded
@@ -19,10 +21,11 @@ import msgspec
 
 from handover.proto.checks import ProtocolError, check_version
 from handover.proto.messages import Event, HumanFrame, JointGoal, RobotState
+from handover.proto.paths import name_fields
 from handover.proto.rpc import REQUEST_TYPES, ErrorCode, Reply, Request
 
 __all__ = ["MessageCodec", "HUMAN", "GOAL", "STATE", "EVENT", "decode_request",
-           "encode_request", "encode_reply", "decode_reply", "is_json"]
+           "encode_request", "encode_reply", "decode_reply", "is_json", "malformed"]
 
 T = TypeVar("T")
 
@@ -47,8 +50,7 @@ class MessageCodec(Generic[T]):
         try:
             message = self._decoder.decode(payload)
         except msgspec.DecodeError as exc:
-            raise ProtocolError(ErrorCode.MALFORMED, f"{self.name}: {exc}",
-                                field=_path_of(exc)) from None
+            raise malformed(exc, self.type, self.name) from None
         check_version(message.v, self.name)
         return message
 
@@ -89,8 +91,7 @@ def decode_request(verb: str, payload: bytes) -> Request:
             raise ProtocolError(ErrorCode.WRONG_VERB,
                                 f"request sent to rpc/{verb} is not a '{verb}' request ({text})",
                                 field="verb", allowed=verb) from None
-        raise ProtocolError(ErrorCode.MALFORMED, f"{verb} request: {text}",
-                            field=_path_of(exc)) from None
+        raise malformed(exc, cls, f"{verb} request") from None
     check_version(request.v, f"{verb} request")
     return request
 
@@ -109,12 +110,18 @@ def decode_reply(payload: bytes) -> Reply:
     try:
         return decoder.decode(payload)
     except msgspec.DecodeError as exc:
-        raise ProtocolError(ErrorCode.MALFORMED, f"reply: {exc}", field=_path_of(exc)) from None
+        raise malformed(exc, Reply, "reply") from None
 
 
-def _path_of(exc: Exception) -> str | None:
+def malformed(exc: msgspec.DecodeError, message_type: object, what: str) -> ProtocolError:
+    """The refusal of a payload that is not a ``message_type``: msgspec's reason, its path
+    naming fields (``handover.proto.paths``), under ``what`` the payload was meant to be."""
+    text = name_fields(str(exc), message_type)
+    return ProtocolError(ErrorCode.MALFORMED, f"{what}: {text}", field=_path_of(text))
+
+
+def _path_of(text: str) -> str | None:
     """The ``$...`` path msgspec appends to its messages, if any."""
-    text = str(exc)
     marker = " - at `"
     if marker in text:
         return text.rsplit(marker, 1)[1].rstrip("`")

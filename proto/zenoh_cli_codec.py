@@ -66,7 +66,7 @@ def encode(key, value: str) -> bytes:
         raise ValueError(f"{key}: expected a JSON object with the fields of "
                          f"{stream_codec.type.__name__}")
     # Build, encode, then decode with the typed decoder: the decode is what checks types
-    # and constraints, exactly as the daemon will.
+    # and constraints, exactly as the daemon will, and its refusal names the field.
     try:
         message = stream_codec.type(**fields)
     except TypeError as exc:
@@ -75,18 +75,5 @@ def encode(key, value: str) -> bytes:
     try:
         stream_codec.decode(payload)
     except ProtocolError as exc:
-        raise ValueError(f"{key}: {_name_fields(str(exc), stream_codec.type)}") from None
+        raise ValueError(f"{key}: {exc}") from None
     return payload
-
-
-def _name_fields(text: str, message_type: type) -> str:
-    """Replace the array index of an ``array_like`` message (``$[2]``) by its field name."""
-    names = ["type", *message_type.__struct_fields__]
-    marker = "- at `$["
-    if marker not in text:
-        return text
-    head, tail = text.split(marker, 1)
-    index, rest = tail.split("]", 1)
-    if index.isdigit() and int(index) < len(names):
-        return f"{head}- at `{names[int(index)]}{rest}"
-    return text

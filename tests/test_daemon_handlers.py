@@ -261,6 +261,39 @@ def test_published_goals_are_checked_like_moves_including_their_age(rig):
     assert "t_sent is nan" in handlers.recent_errors[-1]
 
 
+def test_a_malformed_goal_or_frame_is_refused_naming_the_field_not_its_position(rig):
+    """Goals and frames are array_like on the wire: msgspec alone would say ``$[4][2]``."""
+    handlers, bridge, events, _ = rig
+    _rt_state(bridge)
+    handlers.handle_goal(codec.GOAL.encode(JointGoal(goal_id=60, t_sent=time.monotonic(),
+                                                     q=(0.1, 0.1, "zero", 0.1, 0.1, 0.1))))
+    points = list(_frame().keypoints)
+    points[4] = (1.0, 0.0, "high")
+    handlers.handle_human(codec.HUMAN.encode(_frame(keypoints=tuple(points))))
+    assert handlers.recent_errors[-2:] == [
+        "goal refused: joint goal: Expected `float`, got `str` - at `$.q[2]`",
+        "human frame refused: human frame: Expected `float`, got `str` - at `$.keypoints[4][2]`"]
+    assert [e.text for e in events] == [f"[malformed] {handlers.recent_errors[-2]}",
+                                        f"[malformed] {handlers.recent_errors[-1]}"]
+    status = _request(handlers, "status")
+    assert status.recent_errors[-2:] == tuple(handlers.recent_errors[-2:])
+
+
+@pytest.mark.parametrize("verb, payload, field", [
+    ("move", b'{"verb": "move", "q": [0.0, 0.1, "x", 0.0, 0.0, 0.0]}', "$.q[2]"),
+    ("move", codec.encode_request(MoveRequest(q=(0.0,) * 6, contact_parts=(3,))),
+     "$.contact_parts[0]"),
+    ("gripper", b'{"verb": "gripper", "close": "yes"}', "$.close"),
+])
+def test_a_malformed_request_gets_a_reply_naming_the_field(rig, verb, payload, field):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge)
+    reply = _request(handlers, verb, payload)
+    assert isinstance(reply, ErrorReply) and reply.code is ErrorCode.MALFORMED
+    assert reply.field == field and reply.message.endswith(f" - at `{field}`")
+    assert handlers.recent_errors[-1] == f"rpc/{verb}: {reply.message}"
+
+
 def test_state_reports_the_q_of_the_goal_the_rt_loop_tracks_from_either_source(rig):
     handlers, bridge, _, _ = rig
     _rt_state(bridge)

@@ -88,15 +88,39 @@ def test_contact_fields_are_appended_last_and_default_for_an_older_sender():
     assert codec.GOAL.decode(msgspec.msgpack.encode(raw[:-1])).contact_parts == ()
 
 
-def test_a_wrong_type_names_the_element_and_is_malformed():
+def test_a_wrong_type_names_the_field_not_its_position_and_is_malformed():
     raw = msgspec.msgpack.decode(codec.GOAL.encode(JointGoal(goal_id=1, t_sent=0.0,
                                                              q=(0.0,) * 6)))
-    raw[4][2] = "zero"  # q[2]
+    raw[4][2] = "zero"  # q[2]: element 4 of the wire array (after the tag, v, goal_id, t_sent)
     with pytest.raises(ProtocolError) as err:
         codec.GOAL.decode(msgspec.msgpack.encode(raw))
     assert err.value.code is ErrorCode.MALFORMED
-    assert "Expected `float`, got `str`" in str(err.value)
-    assert err.value.field == "$[4][2]"
+    assert str(err.value) == "joint goal: Expected `float`, got `str` - at `$.q[2]`"
+    assert err.value.field == "$.q[2]"
+
+
+@pytest.mark.parametrize("name, value, field", [
+    ("type", "goal", "$.type"),                                      # the tag
+    ("goal_q", [0.0, "x"], "$.goal_q[1]"),                           # inside an optional
+    ("counters", [0, 0, 0, 0, 0, -1], "$.counters.goals_rejected"),  # a nested array_like
+    ("stats", [0.001, 1, 2, "3", 4, 5, 6], "$.stats.wake_max_us"),   # ... inside an optional
+])
+def test_paths_into_a_state_name_every_struct_field(name, value, field):
+    raw = msgspec.msgpack.decode(codec.STATE.encode(_state()))
+    raw[["type", *RobotState.__struct_fields__].index(name)] = value
+    with pytest.raises(ProtocolError) as err:
+        codec.STATE.decode(msgspec.msgpack.encode(raw))
+    assert err.value.field == field and str(err.value).endswith(f"`{field}`")
+
+
+def test_a_reply_path_names_the_fields_of_the_state_inside_it():
+    reply = StatusReply(robot="fanuc", robot_id="fanuc_lrmate200id7l", state=_state(),
+                        rt_alive=True, rt_pid=1)
+    raw = msgspec.msgpack.decode(codec.encode_reply(reply))
+    raw["state"][RobotState.__struct_fields__.index("q") + 1][3] = None
+    with pytest.raises(ProtocolError) as err:
+        codec.decode_reply(msgspec.msgpack.encode(raw))
+    assert err.value.field == "$.state.q[3]"
 
 
 def test_another_schema_version_is_refused_naming_both_versions():

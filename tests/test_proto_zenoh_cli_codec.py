@@ -87,6 +87,12 @@ def test_encoder_builds_a_valid_goal_and_refuses_a_bad_one():
     assert goal.goal_id == 2 and goal.q == (0.0, 0.0, 0.0, 0.0, -1.5, 0.0)
     with pytest.raises(Exception, match="goal_id"):
         encode("handover/cell1/goal", '{"goal_id": -1, "t_sent": 0, "q": [0]}')
+    with pytest.raises(ValueError) as err:
+        encode("handover/cell1/human", '{"seq": 1, "t_capture": 0, "t_sent": 0, '
+               '"layout": "coco_17", "keypoints": [[0, 0, "up"]], "confidence": [1], '
+               '"std": [[0, 0, 0]]}')
+    assert str(err.value) == ("handover/cell1/human: human frame: Expected `float`, got "
+                              "`str` - at `$.keypoints[0][2]`")
 
 
 def test_undecodable_payloads_are_shown_not_dropped():

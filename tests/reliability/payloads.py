@@ -8,8 +8,8 @@ about them: those check that no byte sequence crashes or confuses the daemon, th
 constructed ones check that every refusal names the right problem.
 
 Published messages (goal, human) are ``array_like``: a msgpack array led by the tag,
-fields in definition order, so a decode error names a position (``$[3]``), which
-``position`` computes from the Struct.
+fields in definition order. ``position`` computes where a field sits in that array, to
+break it; the daemon's refusal names the field itself (``$.goal_id``), never the position.
 """
 
 from __future__ import annotations
@@ -267,8 +267,7 @@ def _goal(q) -> list:
 
 def _malformed_at(cls: type, wire: list, name: str, value, what: str) -> Case:
     wire[position(cls, name)] = value
-    return Case(what, _MSGPACK.encode(wire), ErrorCode.MALFORMED,
-                mentions=f"$[{position(cls, name)}]")
+    return Case(what, _MSGPACK.encode(wire), ErrorCode.MALFORMED, mentions=f"`$.{name}`")
 
 
 _ARRAY_DEFECTS = ["tag", "version", "too_short", "type"]
@@ -282,7 +281,7 @@ def _array_defect(draw, kind: str, cls: type, wire: list, int_fields: tuple[str,
         wire[0] = draw(st.one_of(st.sampled_from(["goal", "human", "state", "event"]),
                                  st.text(max_size=8), _WIRE_INT).filter(
             lambda t: t != cls.__struct_config__.tag))
-        return Case("wrong tag", _MSGPACK.encode(wire), ErrorCode.MALFORMED, mentions="$[0]")
+        return Case("wrong tag", _MSGPACK.encode(wire), ErrorCode.MALFORMED, mentions="`$.type`")
     if kind == "version":
         wire[1] = draw(st.integers(-2**63, 2**64 - 1).filter(lambda v: v != 1))
         return Case("unsupported schema version", _MSGPACK.encode(wire),
