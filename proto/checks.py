@@ -41,7 +41,7 @@ def check_version(v: int, what: str) -> None:
     """Refuse a schema major version this build does not speak."""
     if v != SCHEMA_VERSION:
         raise ProtocolError(ErrorCode.UNSUPPORTED_VERSION,
-                            f"{what}: schema version {v} is not supported (this daemon "
+                            f"{what}: schema version {v} is not supported (this build "
                             f"speaks version {SCHEMA_VERSION})",
                             field="v", value=v, allowed=str(SCHEMA_VERSION))
 

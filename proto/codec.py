@@ -10,11 +10,14 @@ that path. A decoded message of a schema version this build does not speak raise
 
 RPC payloads may be msgpack (what the client library sends) or JSON (handy from the
 ``zenoh`` command line): a payload starting with ``{`` is JSON, and the reply is encoded
-the way the request was.
+the way the request was. The planner's requests (``handover.proto.task``) are decoded
+by the same ``decode_request``, so both servers refuse bad input in the same words.
 """
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Mapping
 from typing import Generic, TypeVar
 
 import msgspec
@@ -28,6 +31,7 @@ __all__ = ["MessageCodec", "HUMAN", "GOAL", "STATE", "EVENT", "decode_request",
            "encode_request", "encode_reply", "decode_reply", "is_json", "malformed"]
 
 T = TypeVar("T")
+R = TypeVar("R", bound=msgspec.Struct)
 
 _MSGPACK_ENCODER = msgspec.msgpack.Encoder()
 _JSON_ENCODER = msgspec.json.Encoder()
@@ -60,8 +64,6 @@ GOAL: MessageCodec[JointGoal] = MessageCodec(JointGoal, "joint goal")
 STATE: MessageCodec[RobotState] = MessageCodec(RobotState, "robot state")
 EVENT: MessageCodec[Event] = MessageCodec(Event, "event")
 
-_REQUEST_MSGPACK = {verb: msgspec.msgpack.Decoder(cls) for verb, cls in REQUEST_TYPES.items()}
-_REQUEST_JSON = {verb: msgspec.json.Decoder(cls) for verb, cls in REQUEST_TYPES.items()}
 _REPLY_MSGPACK = msgspec.msgpack.Decoder(Reply)
 _REPLY_JSON = msgspec.json.Decoder(Reply)
 
@@ -71,9 +73,19 @@ def is_json(payload: bytes) -> bool:
     return payload[:1] == b"{"
 
 
-def decode_request(verb: str, payload: bytes) -> Request:
-    """Decode the request sent to ``rpc/<verb>``; empty means the verb's defaults."""
-    cls = REQUEST_TYPES[verb]
+@functools.lru_cache(maxsize=None)
+def _request_decoder(cls: type, as_json: bool) -> msgspec.json.Decoder | msgspec.msgpack.Decoder:
+    return msgspec.json.Decoder(cls) if as_json else msgspec.msgpack.Decoder(cls)
+
+
+def decode_request(verb: str, payload: bytes,
+                   types: Mapping[str, type[R]] = REQUEST_TYPES,  # type: ignore[assignment]
+                   *, prefix: str = "rpc") -> R:
+    """Decode the request sent to ``<prefix>/<verb>``; empty means the verb's defaults.
+
+    ``types`` maps each verb to its request type (tag field ``verb``): the daemon's by
+    default, the planner's for ``task/rpc``."""
+    cls = types[verb]
     if not payload:
         try:
             return cls()
@@ -82,14 +94,14 @@ def decode_request(verb: str, payload: bytes) -> Request:
                                 f"{verb}: an empty request is not enough, "
                                 f"fields {list(_required_fields(cls))} are required",
                                 field=", ".join(_required_fields(cls))) from None
-    decoder = (_REQUEST_JSON if is_json(payload) else _REQUEST_MSGPACK)[verb]
     try:
-        request = decoder.decode(payload)
+        request = _request_decoder(cls, is_json(payload)).decode(payload)
     except msgspec.DecodeError as exc:
         text = str(exc)
         if _wrong_tag(text):
             raise ProtocolError(ErrorCode.WRONG_VERB,
-                                f"request sent to rpc/{verb} is not a '{verb}' request ({text})",
+                                f"request sent to {prefix}/{verb} is not a '{verb}' request "
+                                f"({text})",
                                 field="verb", allowed=verb) from None
         raise malformed(exc, cls, f"{verb} request") from None
     check_version(request.v, f"{verb} request")

@@ -15,10 +15,10 @@ from typing import Final, Union
 import msgspec
 
 from handover.errors import ValidationError
-from handover.proto.checks import ProtocolError
+from handover.proto import codec
 from handover.proto.keys import RobotKeys
 from handover.proto.messages import SCHEMA_VERSION, NonNegativeInt, Point
-from handover.proto.rpc import ErrorCode, ErrorReply
+from handover.proto.rpc import ErrorReply
 
 __all__ = ["TASK_RPC_VERBS", "TaskKeys", "PhaseChange", "Adaptation", "HandoverRequest",
            "CancelRequest", "TaskStatusRequest", "TaskRequest", "TASK_REQUEST_TYPES",
@@ -147,8 +147,6 @@ _PHASE = msgspec.msgpack.Decoder(PhaseChange)
 _ADAPTATION = msgspec.msgpack.Decoder(Adaptation)
 _REPLY = msgspec.msgpack.Decoder(TaskReply)
 _REPLY_JSON = msgspec.json.Decoder(TaskReply)
-_REQUESTS = {verb: msgspec.msgpack.Decoder(cls) for verb, cls in TASK_REQUEST_TYPES.items()}
-_REQUESTS_JSON = {verb: msgspec.json.Decoder(cls) for verb, cls in TASK_REQUEST_TYPES.items()}
 
 
 def encode(message: msgspec.Struct, *, json: bool = False) -> bytes:
@@ -168,11 +166,8 @@ def decode_task_reply(payload: bytes) -> TaskReply:
 
 
 def decode_task_request(verb: str, payload: bytes) -> TaskRequest:
-    """Decode a request sent to ``task/rpc/<verb>``; empty = the verb's defaults."""
-    if not payload:
-        return TASK_REQUEST_TYPES[verb]()
-    decoders = _REQUESTS_JSON if payload[:1] == b"{" else _REQUESTS
-    try:
-        return decoders[verb].decode(payload)
-    except msgspec.DecodeError as exc:
-        raise ProtocolError(ErrorCode.MALFORMED, f"{verb} request: {exc}") from None
+    """Decode a request sent to ``task/rpc/<verb>``; empty = the verb's defaults.
+
+    The daemon's request decoder, so a refusal is the same as the daemon's: the field it
+    names (``$.abort``), a request sent to the wrong verb, an unknown schema version."""
+    return codec.decode_request(verb, payload, TASK_REQUEST_TYPES, prefix="task/rpc")

@@ -42,5 +42,12 @@ def test_requests_decode_with_defaults_and_refuse_garbage():
     assert task.decode_task_request("cancel", b'{"verb": "cancel", "abort": true}').abort
     with pytest.raises(ProtocolError, match="handover request"):
         task.decode_task_request("handover", b"\xc1")
+    with pytest.raises(ProtocolError) as err:
+        task.decode_task_request("cancel", b'{"verb": "cancel", "abort": "yes"}')
+    assert err.value.code is ErrorCode.MALFORMED and err.value.field == "$.abort"
+    assert str(err.value) == "cancel request: Expected `bool`, got `str` - at `$.abort`"
+    with pytest.raises(ProtocolError) as err:
+        task.decode_task_request("handover", task.encode(task.CancelRequest()))
+    assert err.value.code is ErrorCode.WRONG_VERB and "task/rpc/handover" in str(err.value)
     assert catalog.decoder_for_key("elsewhere/x") is None
     assert catalog.decoder_for_key("handover/cell1/unknown") is None

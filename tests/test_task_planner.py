@@ -18,7 +18,7 @@ from handover.clients import Connection, HandoverClient, HandoverFailed
 from handover.models import LAYOUTS
 from handover.proto import codec, task
 from handover.proto.messages import HumanFrame, Lifecycle, Motion, RobotState
-from handover.proto.rpc import CommandReply
+from handover.proto.rpc import CommandReply, ErrorCode, ErrorReply
 from handover.task.planner import Planner, hand_end, palm_raised
 from handover.task.planner_config import TaskConfig
 from handover.task.skeleton import SkeletonFrame
@@ -231,3 +231,19 @@ def test_bad_requests_are_refused_with_reasons(bus):
     assert daemon.stops == 1
     client.cancel()                                 # from ABORTED: reset
     _wait_phase(planner, "idle", timeout_s=20.0)
+
+
+def test_malformed_requests_are_refused_naming_the_field(bus):
+    planner, _, _, client = bus
+    keys = task.TaskKeys(ROBOT)
+    for verb, payload, code, field in [
+        ("cancel", b'{"verb": "cancel", "abort": "yes"}', ErrorCode.MALFORMED, "$.abort"),
+        ("handover", task.encode(task.HandoverRequest(object=3)), ErrorCode.MALFORMED,
+         "$.object"),
+        ("handover", task.encode(task.CancelRequest()), ErrorCode.WRONG_VERB, "verb"),
+        ("handover", b'{"verb": "handover", "v": 2}', ErrorCode.UNSUPPORTED_VERSION, "v"),
+    ]:
+        reply = task.decode_task_reply(client.request(keys.rpc(verb), payload, server="planner"))
+        assert isinstance(reply, ErrorReply), (verb, payload, reply)
+        assert (reply.code, reply.field) == (code, field), reply
+    assert planner.fsm.phase.value == "idle"
