@@ -9,7 +9,8 @@ section: ``[fanuc]`` (``handover.adapters.fanuc.config.FanucConfig``) or ``[kort
 
 Decoding is msgspec's typed ``convert`` of the parsed TOML, so a wrong type, an unknown
 key or a value outside a ``Meta`` bound is reported with its dotted field; ``load_profile``
-turns that into a ``ConfigError`` naming the file, the line and the field. Everything is
+turns that into a ``ConfigError`` naming the file, the line and the field, and a TOML
+syntax error into one starting ``file:line:column:`` (``handover.tomlfile``). Everything is
 frozen: a running daemon never changes its profile. The rt loop imports this module, so
 it must never import zenoh.
 """
@@ -17,8 +18,6 @@ it must never import zenoh.
 from __future__ import annotations
 
 import math
-import re
-import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
 
@@ -31,6 +30,7 @@ from handover.errors import ConfigError
 from handover.proto.keys import check_segment
 from handover.rt_loop.config import RtConfig
 from handover.task.planner_config import TaskConfig
+from handover.tomlfile import convert, line_of, located, parse
 
 __all__ = ["RobotSection", "SafetyConfig", "TrackingConfig", "ZenohConfig", "RobotProfile",
            "load_profile", "profile_path", "CONFIG_DIR", "DEFAULT_STATE_RATE_HZ"]
@@ -209,27 +209,19 @@ def load_profile(profile: str | Path) -> RobotProfile:
     path = profile_path(profile)
     text = path.read_text(encoding="utf-8")
     try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", path=str(path)) from None
-    try:
-        decoded = msgspec.convert(data, RobotProfile)
-    except msgspec.ValidationError as exc:
-        message, field = _split_msgspec_error(str(exc))
-        if field == "robot.id":
-            message += f"; known robots: {', '.join(get_args(RobotId))}"
-        raise ConfigError(message, path=str(path), field=field,
-                          line=_line_of(text, field)) from None
-    except ConfigError as exc:  # a section's own range checks (__post_init__) know no file
-        raise ConfigError(exc.reason, path=str(path), field=exc.field,
-                          line=_line_of(text, exc.field)) from None
+        decoded = convert(parse(text, path=str(path)), RobotProfile, text, path=str(path))
+    except ConfigError as exc:
+        if exc.field == "robot.id":
+            raise ConfigError(f"{exc.reason}; known robots: {', '.join(get_args(RobotId))}",
+                              path=exc.path, field=exc.field, line=exc.line) from None
+        raise
     return _checked(decoded, path, text)
 
 
 def _checked(profile: RobotProfile, path: Path, text: str) -> RobotProfile:
     """Cross-field checks msgspec cannot express, and path resolution."""
     def fail(field: str, message: str) -> ConfigError:
-        return ConfigError(message, path=str(path), field=field, line=_line_of(text, field))
+        return ConfigError(message, path=str(path), field=field, line=line_of(text, field))
 
     try:
         check_segment(profile.robot.key_name, "robot.name")
@@ -254,8 +246,7 @@ def _checked(profile: RobotProfile, path: Path, text: str) -> RobotProfile:
         if profile.fanuc is not None:
             profile.fanuc.validate(str(path))
     except ConfigError as exc:
-        raise ConfigError(exc.reason, path=str(path), field=exc.field,
-                          line=_line_of(text, exc.field)) from None
+        raise located(exc, text, str(path)) from None
     if profile.zenoh.config_file:
         resolved = (path.parent / profile.zenoh.config_file).resolve()
         if not resolved.is_file():
@@ -263,33 +254,3 @@ def _checked(profile: RobotProfile, path: Path, text: str) -> RobotProfile:
         profile = msgspec.structs.replace(
             profile, zenoh=msgspec.structs.replace(profile.zenoh, config_file=str(resolved)))
     return profile
-
-
-_AT = re.compile(r"^(?P<msg>.*) - at `\$(?P<path>[^`]*)`$")
-
-
-def _split_msgspec_error(text: str) -> tuple[str, str | None]:
-    """'Expected `float`, got `str` - at `$.safety.margin_m`' -> (message, 'safety.margin_m')."""
-    m = _AT.match(text)
-    if not m:
-        return text, None
-    field = m.group("path").lstrip(".")
-    return m.group("msg"), field or None
-
-
-def _line_of(text: str, field: str | None) -> int | None:
-    """Line of ``key`` in table ``[a.b]`` for a dotted field ``a.b.key`` (or of the table)."""
-    if not field:
-        return None
-    parts = re.sub(r"\[\d+\]", "", field).split(".")
-    table, key = ".".join(parts[:-1]), parts[-1]
-    current = ""
-    for number, raw in enumerate(text.splitlines(), start=1):
-        line = raw.split("#", 1)[0].strip()
-        if line.startswith("[") and line.endswith("]"):
-            current = line.strip("[] ")
-            if current == field:
-                return number
-        elif current == table and re.match(rf"{re.escape(key)}\s*=", line):
-            return number
-    return None

@@ -32,15 +32,17 @@ class HandoverError(Exception):
 class ConfigError(HandoverError):
     """A configuration, profile or scenario file is missing, malformed or out of range.
 
-    ``path`` is the file (or None), ``field`` the dotted field name, ``line`` the line
-    number where known.
+    ``path`` is the file (or None), ``field`` the dotted field name, ``line`` and
+    ``column`` (1-based) where known; the text starts ``path:line:column:`` as compilers
+    write it, so editors and terminals can jump there.
     """
 
     def __init__(self, message: str, *, path: str | None = None, field: str | None = None,
-                 line: int | None = None) -> None:
+                 line: int | None = None, column: int | None = None) -> None:
         where = []
         if path:
-            where.append(str(path) + (f":{line}" if line else ""))
+            place = f":{line}" + (f":{column}" if column else "") if line else ""
+            where.append(str(path) + place)
         if field:
             where.append(f"field '{field}'")
         super().__init__(f"{': '.join(where)}: {message}" if where else message)
@@ -48,6 +50,7 @@ class ConfigError(HandoverError):
         self.path = path
         self.field = field
         self.line = line
+        self.column = column
 
 
 class ValidationError(HandoverError):

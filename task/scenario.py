@@ -3,25 +3,21 @@
 A scenario drives the simulated person (task/sim_human.py) and names the robot, the sensor
 and the lighting whose noise the simulation applies (paper Table 1). The schema is a set
 of msgspec Structs: msgspec does the typed decoding and range checks (``Meta``); this
-module adds the cross-field checks and turns every error into a ``ConfigError`` naming the
-file, the line and the dotted field.
-
-Why a hand-written line locator: neither ``tomllib`` nor msgspec's TOML decoder keep
-source positions, so ``_line_of`` finds the line of a decoded path (``timeline[2].speed_mps``)
-by walking the table headers and keys of the text itself.
+module adds the cross-field checks. Every error is a ``ConfigError`` naming the file, the
+line and the dotted field (``timeline[2].speed_mps``), a syntax error its line and column:
+``handover.tomlfile`` parses, converts and finds the lines, as for robot profiles.
 """
 
 from __future__ import annotations
 
 import math
-import re
-import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
 
 from handover.errors import ConfigError
+from handover.tomlfile import convert, line_of, parse
 
 __all__ = [
     "Scenario", "Camera", "Room", "Person", "Noise", "SceneObject", "Expect", "Action",
@@ -210,27 +206,8 @@ def load_scenario(path: str | Path) -> Scenario:
 
 
 def parse_scenario(text: str, *, path: str | None = None) -> Scenario:
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        m = re.search(r"line (\d+)", str(exc))
-        raise ConfigError(f"not valid TOML: {exc}", path=path,
-                          line=int(m.group(1)) if m else None) from None
-    try:
-        scenario = msgspec.convert(raw, Scenario)
-    except msgspec.ValidationError as exc:
-        message = str(exc)
-        m = re.search(r" - at `\$(.*)`$", message)
-        tokens = _tokens(m.group(1)) if m else []
-        unknown = re.search(r"unknown field `([^`]+)`", message)
-        if unknown:  # point at the offending key itself, which has a line of its own
-            tokens.append(unknown.group(1))
-        line = _line_of(text, tokens)
-        missing = re.search(r"missing required field `([^`]+)`", message)
-        if missing:  # name the absent key; the line is its table's (none at top level)
-            tokens.append(missing.group(1))
-        raise ConfigError(message[:m.start()] if m else message, path=path,
-                          field=_dotted(tokens) or None, line=line) from None
+    """Validate a scenario's text; ``path`` is the file its errors name."""
+    scenario = convert(parse(text, path=path), Scenario, text, path=path)
     _check_references(scenario, text, path)
     return scenario
 
@@ -241,78 +218,18 @@ def _check_references(sc: Scenario, text: str, path: str | None) -> None:
         if names.index(name) != i:
             raise ConfigError(f"object name '{name}' is used twice", path=path,
                               field=f"objects[{i}].name",
-                              line=_line_of(text, ["objects", i, "name"]))
+                              line=line_of(text, ["objects", i, "name"]))
     for i, action in enumerate(sc.timeline):
         obj = getattr(action, "object", None)
         if isinstance(action, (Take, HandBack)) and obj not in names:
             allowed = ", ".join(names) if names else "none defined"
             raise ConfigError(f"unknown object '{obj}' (objects: {allowed})", path=path,
                               field=f"timeline[{i}].object",
-                              line=_line_of(text, ["timeline", i, "object"]))
+                              line=line_of(text, ["timeline", i, "object"]))
     if math.dist(sc.camera.position, sc.camera.look_at) < 0.1:
         raise ConfigError("camera look_at must be at least 0.1 m from its position",
                           path=path, field="camera.look_at",
-                          line=_line_of(text, ["camera", "look_at"]))
+                          line=line_of(text, ["camera", "look_at"]))
     if math.dist(sc.person.position, sc.person.facing) < 0.05:
         raise ConfigError("person.facing must differ from person.position", path=path,
-                          field="person.facing", line=_line_of(text, ["person", "facing"]))
-
-
-def _tokens(path: str) -> list[str | int]:
-    """'.timeline[2].speed_mps' -> ['timeline', 2, 'speed_mps']."""
-    return [int(t[1:-1]) if t.startswith("[") else t
-            for t in re.findall(r"\[\d+\]|[^.\[\]]+", path)]
-
-
-def _dotted(tokens: list[str | int]) -> str:
-    """['timeline', 2, 'speed_mps'] -> 'timeline[2].speed_mps'."""
-    out = ""
-    for t in tokens:
-        out += f"[{t}]" if isinstance(t, int) else (f".{t}" if out else t)
-    return out
-
-
-_HEADER = re.compile(r"^\s*(\[\[?)\s*([A-Za-z0-9_.\-\"' ]+?)\s*\]\]?\s*(#.*)?$")
-_KEY = re.compile(r"^\s*([A-Za-z0-9_\-]+)\s*=")
-
-
-def _line_of(text: str, tokens: list[str | int]) -> int | None:
-    """1-based line of the deepest part of ``tokens`` found in ``text`` (None if none).
-
-    Handles what scenario files use: ``[table]``, ``[[array]]`` headers and ``key = value``
-    lines; an index into an inline array resolves to the key's line.
-    """
-    table, index, key = _split_path(tokens)
-    lines = text.splitlines()
-    counts: dict[str, int] = {}
-    current: tuple[str, int] | None = ("", 0)
-    best: int | None = None
-    for number, line in enumerate(lines, start=1):
-        h = _HEADER.match(line)
-        if h:
-            name = h.group(2).strip()
-            if h.group(1) == "[[":
-                counts[name] = counts.get(name, -1) + 1
-                current = (name, counts[name])
-            else:
-                current = (name, 0)
-            if current == (table, index) or (table == "" and current == (key, 0)):
-                best = best or number
-            continue
-        k = _KEY.match(line)
-        if k and current == (table, index) and key is not None and k.group(1) == key:
-            return number
-    return best
-
-
-def _split_path(tokens: list[str | int]) -> tuple[str, int, str | None]:
-    """(table, array index, key) of a decoded path: top-level keys live in table ''."""
-    if not tokens:
-        return "", 0, None
-    if len(tokens) == 1:
-        return "", 0, str(tokens[0])
-    head, second = tokens[0], tokens[1]
-    if isinstance(second, int):
-        key = tokens[2] if len(tokens) > 2 and isinstance(tokens[2], str) else None
-        return str(head), second, key
-    return str(head), 0, str(second)
+                          field="person.facing", line=line_of(text, ["person", "facing"]))

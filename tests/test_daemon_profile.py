@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import msgspec
@@ -54,6 +56,10 @@ def _fanuc_with(tmp_path, old: str, new: str) -> Path:
     return _write(tmp_path, text.replace(old, new, 1))
 
 
+def _line_with(path: Path, text: str) -> int:
+    return next(i for i, l in enumerate(path.read_text().splitlines(), 1) if text in l)
+
+
 def test_a_wrong_type_names_file_line_and_field(tmp_path):
     path = _fanuc_with(tmp_path, "margin_m = 0.05", 'margin_m = "five cm"')
     with pytest.raises(ConfigError) as err:
@@ -66,8 +72,29 @@ def test_a_wrong_type_names_file_line_and_field(tmp_path):
 
 def test_an_unknown_key_is_an_error_not_ignored(tmp_path):
     path = _fanuc_with(tmp_path, "eta = 0.1", "eta = 0.1\netta = 0.2")
-    with pytest.raises(ConfigError, match="Object contains unknown field `etta`"):
+    with pytest.raises(ConfigError, match="Object contains unknown field `etta`") as err:
         load_profile(path)
+    line = _line_with(path, "etta = 0.2")
+    assert (err.value.field, err.value.line) == ("safety.etta", line)   # the key's own line
+    assert str(err.value).startswith(f"{path}:{line}: field 'safety.etta': ")
+
+
+def test_a_toml_syntax_error_starts_with_file_line_and_column(tmp_path):
+    path = _fanuc_with(tmp_path, "margin_m = 0.05", "margin_m = = 0.05")
+    with pytest.raises(ConfigError) as err:
+        load_profile(path)
+    line = _line_with(path, "margin_m = = 0.05")
+    assert (err.value.line, err.value.column) == (line, 12)     # the second '='
+    assert str(err.value) == f"{path}:{line}:12: not valid TOML: Invalid value"
+
+
+def test_a_syntax_error_at_the_end_is_placed_where_the_text_ends(tmp_path):
+    text = FANUC.read_text()
+    path = _write(tmp_path, text + "extra = [1,\n")
+    with pytest.raises(ConfigError) as err:
+        load_profile(path)
+    assert (err.value.line, err.value.column) == (text.count("\n") + 2, 1)
+    assert str(err.value).endswith(": not valid TOML: Invalid value")
 
 
 def test_a_value_outside_its_bound_is_refused(tmp_path):
@@ -123,5 +150,22 @@ def test_an_unknown_profile_name_lists_the_shipped_ones():
 
 
 def test_not_toml_is_a_config_error(tmp_path):
-    with pytest.raises(ConfigError, match="not valid TOML"):
-        load_profile(_write(tmp_path, "[robot\nid = 1\n"))
+    path = _write(tmp_path, "[robot\nid = 1\n")
+    with pytest.raises(ConfigError) as err:
+        load_profile(path)
+    assert str(err.value) == (f"{path}:1:7: not valid TOML: Expected ']' at the end of a "
+                              f"table declaration")
+
+
+@pytest.mark.parametrize("old, new, expected", [
+    ("margin_m = 0.05", "margin_m = = 0.05", ":{line}:12: not valid TOML: Invalid value"),
+    ("margin_m = 0.05", 'margin_m = "five cm"',
+     ":{line}: field 'safety.margin_m': Expected `float`, got `str`"),
+])
+def test_the_daemon_refuses_a_broken_profile_in_one_line(tmp_path, old, new, expected):
+    path = _fanuc_with(tmp_path, old, new)
+    done = subprocess.run([sys.executable, "-m", "handover", "daemon", "--profile", str(path),
+                           "--allow-non-rt"], capture_output=True, text=True, timeout=60)
+    line = _line_with(path, new)
+    assert done.returncode == 2
+    assert done.stderr == f"handover daemon: error: {path}{expected.format(line=line)}\n"

@@ -80,7 +80,8 @@ def test_missing_required_field_and_syntax_error():
     err = _error(GOOD.replace('to = [0.9, 0.0]\n', ''))
     assert err.field == "timeline[1].to" and err.line == 16
     err = _error(GOOD.replace('height_m = 1.8', 'height_m = = 1.8'))
-    assert err.line == 6 and "not valid TOML" in str(err)
+    assert (err.line, err.column) == (6, 12)
+    assert str(err) == "s.toml:6:12: not valid TOML: Invalid value"
     err = _error('lighting = "dark"\n[[timeline]]\naction = "stand"\n')
     assert err.field == "robot" and "missing required field `robot`" in str(err)
 

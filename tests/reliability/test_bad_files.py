@@ -5,7 +5,8 @@ breaks one line (a value of another type or out of range, an unknown key, a synt
 error) and loads the result. Loading either succeeds (the new value happens to be
 allowed) or raises ``ConfigError`` whose text starts with ``file:line`` and that names
 the broken key on the broken line or, for a cross-field check, another field on exactly
-the line where that field is written. Nothing else may escape.
+the line where that field is written; a syntax error starts with ``file:line:column``
+of the broken line. Nothing else may escape.
 """
 
 from __future__ import annotations
@@ -94,7 +95,7 @@ def _check_refusal(err: ConfigError, text_of_file: str, path: str, number: int, 
     check) another field, on exactly the line where that field is written."""
     text = str(err)
     if what == "syntax":
-        assert text.startswith(path) and f"line {number}" in text, text
+        assert re.match(rf"{re.escape(path)}:{number}:\d+: not valid TOML: ", text), text
         return
     assert err.field is not None and text.startswith(f"{path}:{err.line}:"), text
     named = re.sub(r"\[\d+\]", "", err.field).split(".")[-1]
