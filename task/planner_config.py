@@ -19,13 +19,13 @@ still runs a handover of a default object; a present field is checked by its typ
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Annotated, Literal
 
 import msgspec
 
 from handover.errors import ConfigError
+from handover.tomlfile import convert, parse
 
 __all__ = ["ObjectPlace", "LightingSection", "AdaptationSection", "TaskConfig",
            "load_task_config", "DEFAULT_OBJECTS"]
@@ -103,18 +103,12 @@ class TaskConfig(_Section):
 
 
 def load_task_config(profile_path: str | Path) -> TaskConfig:
-    """The ``[task]`` section of a profile file (defaults when absent)."""
+    """The ``[task]`` section of a profile file (defaults when absent); errors name the
+    file, the line and the field (``task.lighting.lam[1]``) as ``load_profile``'s do."""
     path = Path(profile_path)
     try:
-        document = tomllib.loads(path.read_text())
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read the profile: {exc.strerror}", path=str(path)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", path=str(path)) from None
-    try:
-        return msgspec.convert(document.get("task", {}), TaskConfig)
-    except msgspec.ValidationError as exc:
-        text = str(exc)
-        field = text.rsplit("- at `$.", 1)[1].rstrip("`") if "- at `$." in text else None
-        raise ConfigError(text.split(" - at ")[0], path=str(path),
-                          field=f"task.{field}" if field else "task") from None
+    document = parse(text, path=str(path))
+    return convert(document.get("task", {}), TaskConfig, text, path=str(path), at=("task",))

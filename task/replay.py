@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ import numpy as np
 
 from handover.errors import ConfigError
 from handover.task.skeleton import SkeletonFrame, keypoint_names
+from handover.tomlfile import located, parse
 
 __all__ = ["CameraTransform", "read_trc", "read_jsonl", "load_transform", "load_keypoint_map",
            "replay_frames", "RecordedFrame"]
@@ -69,15 +69,28 @@ class RecordedFrame:
     confidence: dict[str, float] | None = None
 
 
+def _table(path: Path) -> tuple[str, dict]:
+    """The text and top-level table of a side file, JSON if it ends in ``.json``, else
+    TOML; a syntax error starts ``file:line:column:`` like a profile's."""
+    text = path.read_text(encoding="utf-8")
+    if path.suffix == ".json":
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"not valid JSON: {exc.msg}", path=str(path), line=exc.lineno,
+                              column=exc.colno) from None
+    else:
+        raw = parse(text, path=str(path))
+    if not isinstance(raw, dict):
+        raise ConfigError("must be a table (a JSON object) at the top level", path=str(path))
+    return text, raw
+
+
 def load_transform(path: str | Path) -> CameraTransform:
     """A camera-to-base transform file (TOML or JSON): ``rotation`` 3x3 rows or
     ``quaternion`` [w, x, y, z], and ``translation`` [x, y, z] in metres."""
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
-    try:
-        raw = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"cannot parse: {exc}", path=str(path)) from None
+    text, raw = _table(path)
     try:
         t = np.asarray(raw.get("translation", [0.0, 0.0, 0.0]), float)
         if "quaternion" in raw:
@@ -88,8 +101,8 @@ def load_transform(path: str | Path) -> CameraTransform:
         else:
             R = np.asarray(raw.get("rotation", np.eye(3)), float)
         return CameraTransform(R, t)
-    except ConfigError as exc:
-        raise ConfigError(str(exc), path=str(path)) from None
+    except ConfigError as exc:  # the transform's checks name the field; the line is TOML's
+        raise located(exc, "" if path.suffix == ".json" else text, str(path)) from None
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"rotation/quaternion/translation malformed: {exc}",
                           path=str(path)) from None
@@ -98,8 +111,7 @@ def load_transform(path: str | Path) -> CameraTransform:
 def load_keypoint_map(path: str | Path) -> dict[str, str]:
     """A {file marker name: layout keypoint name} table (TOML or JSON, one flat table)."""
     path = Path(path)
-    text = path.read_text(encoding="utf-8")
-    raw = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    _, raw = _table(path)
     raw = raw.get("keypoints", raw)
     if not all(isinstance(k, str) and isinstance(v, str) for k, v in raw.items()):
         raise ConfigError("keypoint map must map marker names to keypoint names (strings)",

@@ -20,7 +20,8 @@ from handover.proto import codec, task
 from handover.proto.messages import HumanFrame, Lifecycle, Motion, RobotState
 from handover.proto.rpc import CommandReply, ErrorCode, ErrorReply
 from handover.task.planner import Planner, hand_end, palm_raised
-from handover.task.planner_config import TaskConfig
+from handover.errors import ConfigError
+from handover.task.planner_config import TaskConfig, load_task_config
 from handover.task.skeleton import SkeletonFrame
 
 ROBOT = "cell7"
@@ -62,6 +63,25 @@ def test_gestures_on_a_kinect_frame():
                                             frame_id=0, source="test")
     assert palm_raised(frame(_ARM_RAISED)) and not palm_raised(frame(_ARM_DOWN))
     np.testing.assert_allclose(hand_end(frame(_ARM_OUT)), _ARM_OUT["HandTipRight"])
+
+
+@pytest.mark.parametrize("section, expected", [
+    ("[task]\nrate_hz = 30.0\n[task.lighting\n", ":5:15: not valid TOML: Expected ']' at the "
+                                                  "end of a table declaration"),
+    ("[task]\nrate_hz = 30.0\n[task.lighting]\nlam = [1.0, true, 1.0]\n",
+     ":6: field 'task.lighting.lam[1]': Expected `float`, got `bool`"),
+    ("[task]\nrate_hz = 30.0\n[task.objects.drill]\nposition = [0.4, 0.0, 0.1]\n"
+     "q = [0.0, 0.0, 0.0, 0.0, -1.2, 0.0]\n",
+     ":5: field 'task.objects': give exactly one of 'position' (m) or 'q' (rad)"),
+    ("[task]\nrate_hz = 30.0\nrate = 10\n", ":5: field 'task.rate': Object contains unknown "
+                                             "field `rate`"),
+])
+def test_a_broken_task_section_names_file_line_and_field(tmp_path, section, expected):
+    path = tmp_path / "profile.toml"
+    path.write_text('[robot]\nid = "fanuc_lrmate200id7l"\n' + section)
+    with pytest.raises(ConfigError) as err:
+        load_task_config(path)
+    assert str(err.value) == f"{path}{expected}"
 
 
 class StandInDaemon:

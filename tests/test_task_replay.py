@@ -75,13 +75,32 @@ def test_bad_files_are_config_errors_with_lines(tmp_path):
     with pytest.raises(ConfigError, match="not a TRC"):
         list(replay.read_trc(not_trc))
     rot = tmp_path / "rot.toml"
-    rot.write_text("rotation = [[2, 0, 0], [0, 1, 0], [0, 0, 1]]\n")
-    with pytest.raises(ConfigError, match="rotation"):
+    rot.write_text("translation = [0.0, 0.0, 0.0]\nrotation = [[2, 0, 0], [0, 1, 0], [0, 0, 1]]\n")
+    with pytest.raises(ConfigError) as err:
         replay.load_transform(rot)
+    assert str(err.value).startswith(f"{rot}:2: field 'rotation': rotation is not a proper")
     lines = tmp_path / "k.jsonl"
     lines.write_text('{"t": 0.0, "keypoints": {}}\n{"keypoints": {}}\n')
     with pytest.raises(ConfigError, match=r"k.jsonl:2"):
         list(replay.read_jsonl(lines))
+
+
+@pytest.mark.parametrize("name, text, load, expected", [
+    ("cam.toml", "translation = [2.0, 0.0, 0.1]\nrotation = ]\n", replay.load_transform,
+     ":2:12: not valid TOML: Invalid value"),
+    ("names.toml", 'RWrist = "WristRight\n', replay.load_keypoint_map,
+     ":1:21: not valid TOML: Illegal character '\\n'"),
+    ("names.json", '{"RWrist": "WristRight",\n "Neck": }', replay.load_keypoint_map,
+     ":2:10: not valid JSON: Expecting value"),
+    ("cam.json", "[1, 2]", replay.load_transform,
+     ": must be a table (a JSON object) at the top level"),
+])
+def test_unparsable_side_files_say_where(tmp_path, name, text, load, expected):
+    path = tmp_path / name
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load(path)
+    assert str(err.value) == f"{path}{expected}"
 
 
 def test_perception_output_replays_to_the_same_frames(tmp_path):
