@@ -105,6 +105,22 @@ def test_profile_errors_name_the_field_and_range(tmp_path):
         FanucConfig(velocity_limit=[1.0] * 5).validate()
 
 
+@pytest.mark.parametrize("old, new, expected", [
+    ("period_ms = 8", "period_ms = 5", ": field 'fanuc.period_ms': 5 is outside {4, 8}"),
+    ("period_ms = 8", "period_ms = 8.5", ": field 'fanuc.period_ms': Expected `int`, got `float`"),
+    ("period_ms = 8", "period_ms = = 8", ":13: not valid TOML: Invalid value"),   # second '='
+])
+def test_profile_errors_name_the_line(tmp_path, old, new, expected):
+    bad = tmp_path / "bad.toml"
+    text = PROFILE.read_text()
+    assert old in text
+    bad.write_text(text.replace(old, new, 1))
+    line = next(i for i, l in enumerate(bad.read_text().splitlines(), 1) if l.startswith(new))
+    with pytest.raises(ConfigError) as err:
+        load_fanuc_config(bad)
+    assert str(err.value).startswith(f"{bad}:{line}{expected}")
+
+
 def test_lowest_up_to_matches_a_brute_force_minimum():
     rng = np.random.default_rng(4)
     mx = rng.uniform(10, 100, size=(3, 2, STAGES))

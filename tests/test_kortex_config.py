@@ -74,6 +74,10 @@ def test_file_credentials_need_a_file_and_both_keys(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         resolve_credentials(KortexConfig(credentials="file",
                                          credentials_file=str(tmp_path / "none")), {})
+    path.write_text('username = "op"\npassword = \n')
+    with pytest.raises(ConfigError) as err:
+        resolve_credentials(KortexConfig(credentials="file", credentials_file=str(path)), {})
+    assert str(err.value) == f"{path}:2:12: not valid TOML: Invalid value"
 
 
 def test_the_factory_builds_the_backend_the_section_names():

@@ -13,12 +13,12 @@ client ignores it.
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 
 import msgspec
 
 from handover.errors import ConfigError
+from handover.tomlfile import convert, located, parse
 
 __all__ = ["FanucConfig", "EmulatorConfig", "load_fanuc_config", "UNDERFLOW_MODES"]
 
@@ -174,16 +174,14 @@ def load_fanuc_config(path: str | Path) -> FanucConfig:
     """Read and validate the ``[fanuc]`` section of a TOML profile."""
     path = Path(path)
     try:
-        with path.open("rb") as f:
-            doc = tomllib.load(f)
+        text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(f"cannot read profile: {exc.strerror}", path=str(path)) from exc
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", path=str(path)) from exc
+    doc = parse(text, path=str(path))
     if "fanuc" not in doc:
         raise ConfigError("no [fanuc] section", path=str(path), field="fanuc")
+    cfg = convert(doc["fanuc"], FanucConfig, text, path=str(path), at=("fanuc",))
     try:
-        cfg = msgspec.convert(doc["fanuc"], FanucConfig)
-    except msgspec.ValidationError as exc:
-        raise ConfigError(str(exc), path=str(path), field="fanuc") from exc
-    return cfg.validate(str(path))
+        return cfg.validate(str(path))
+    except ConfigError as exc:
+        raise located(exc, text, str(path)) from None

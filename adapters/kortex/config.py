@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 import stat
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ import msgspec
 
 from handover.adapters.kortex.backend import GEN3_HARD_SPEED_LIMIT, N_JOINTS
 from handover.errors import ConfigError
+from handover.tomlfile import parse
 
 __all__ = ["KortexConfig", "Credentials", "load_kortex_section", "resolve_credentials",
            "MAX_COMMAND_RATE_HZ"]
@@ -147,10 +147,7 @@ def _credentials_from_file(path: Path) -> Credentials:
         raise ConfigError(f"credentials file mode is {stat.S_IMODE(mode):o}; it must not be "
                           "readable by group or others (chmod 600)", path=str(path),
                           field="kortex.credentials_file")
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"not valid TOML: {exc}", path=str(path)) from exc
+    data = parse(text, path=str(path))
     user, password = data.get("username"), data.get("password")
     if not isinstance(user, str) or not user or not isinstance(password, str):
         raise ConfigError("needs string keys 'username' and 'password'", path=str(path),
