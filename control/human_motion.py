@@ -45,7 +45,11 @@ stop the robot.
 largest per-axis standard deviation of its residuals (the window's frames, corrected for
 the two fitted parameters; 0 with fewer than 3 frames). It is detrended, so a person
 walking steadily reads as quiet, and a turning or accelerating one as somewhat noisy,
-which errs on the safe side; ``rt_loop.human_feed`` grows the capsules by it.
+which errs on the safe side; ``rt_loop.human_feed`` grows the capsules by it. A rise
+counts at once, a fall only as fast as ``noise_decay_s`` lets the held value decay: six
+frames of a jumping skeleton give a residual that swings with the jumps' phase in the
+window, and a capsule whose radius swung by centimetres every frame pushed the arm about
+at 0.2-0.3 m from the person (it never settled at its goal; held, it does).
 
 Caps: |v| <= ``max_speed``, |a| <= ``max_acceleration`` per endpoint, only to reject
 tracking glitches; the defaults are well above human motion (ISO 13855 uses 1.6 m/s
@@ -69,7 +73,7 @@ class HumanMotionEstimator:
     def __init__(self, n_capsules: int, *, window: int = 6, accel_window: int = 10,
                  max_age: float = 0.2, max_speed: float = 3.0, max_acceleration: float = 30.0,
                  forgetting: float = 1.0, still_speed: float = 0.12,
-                 with_acceleration: bool = True) -> None:
+                 with_acceleration: bool = True, noise_decay_s: float = 1.0) -> None:
         if window < 2:
             raise ConfigError(f"window = {window} must be >= 2 frames (a straight-line fit)", field="window")
         if accel_window < 3:
@@ -87,6 +91,10 @@ class HumanMotionEstimator:
             raise ConfigError(f"still_speed = {still_speed} must be finite and >= 0", field="still_speed")
         self.still_speed = float(still_speed)
         self.with_acceleration = bool(with_acceleration)
+        if not (math.isfinite(noise_decay_s) and noise_decay_s > 0.0):
+            raise ConfigError(f"noise_decay_s = {noise_decay_s} must be finite and > 0",
+                              field="noise_decay_s")
+        self.noise_decay_s = float(noise_decay_s)
         depth = max(self.window, self.accel_window)
         self._depth = depth
         self._w = forgetting ** np.arange(depth)[::-1]     # newest frame weighs 1
@@ -141,7 +149,7 @@ class HumanMotionEstimator:
         dt = tau - t_mean
         mean = (w @ y) / w.sum()
         slope = (w * dt) @ (y - mean) / float(w @ (dt * dt))
-        self._noise(kv, w, y - mean - np.outer(dt, slope))
+        self._noise(kv, w, y - mean - np.outer(dt, slope), float(self._t[-1] - self._t[-2]))
         vel = slope - acc * t_mean          # the slope is the velocity at t_mean (<= 0)
         self.velocity[:] = vel.reshape(self.m, 2, 3)
         self.acceleration[:] = acc.reshape(self.m, 2, 3)
@@ -151,13 +159,15 @@ class HumanMotionEstimator:
         self.velocity[still] = 0.0
         self.acceleration[still] = 0.0
 
-    def _noise(self, k: int, w: np.ndarray, residuals: np.ndarray) -> None:
-        """``noise`` from the straight-line fit's ``residuals`` (k frames x M*6)."""
+    def _noise(self, k: int, w: np.ndarray, residuals: np.ndarray, dt: float) -> None:
+        """``noise`` from the straight-line fit's ``residuals`` (k frames x M*6), ``dt``
+        after the previous frame: the new value, or the held one decayed if larger."""
         if k < 3:
             self.noise[:] = 0.0
             return
         variance = (w @ (residuals * residuals)) / float(w.sum()) * (k / (k - 2))
-        np.sqrt(variance.reshape(self.m, 2, 3).max(axis=2), out=self.noise)
+        now = np.sqrt(variance.reshape(self.m, 2, 3).max(axis=2))
+        np.maximum(now, self.noise * math.exp(-dt / self.noise_decay_s), out=self.noise)
 
     def _curvature(self, k: int) -> np.ndarray:
         """Acceleration of every coordinate: the quadratic fit over the last ``k`` frames

@@ -86,7 +86,8 @@ class SafetyConfig(_Section):
     ``contact_speed_scale``: the speed scale a contact goal (one with ``contact_parts``,
     a delivery to the hand) is capped at.
     ``human_noise_sigmas``: the safety filter sees every human capsule grown by this many
-    standard deviations of its measured jitter (rt_loop/human_feed.py; 0 turns it off).
+    standard deviations of its measured jitter, up to ``human_noise_max_m``
+    (rt_loop/human_feed.py; 0 turns it off).
     Defaults are the closed-loop suite's (docs/control.md): k1 2.0 s, k2 0.6 s^2, eta
     0.5 m^2/s, 3 constraints (at most 8: each adds a QP row every 8 ms tick). The lab's
     (Stream_Motion_Controller: k1 0.1, k2 0.001) give the jerk almost no gain in phi', so
@@ -104,6 +105,7 @@ class SafetyConfig(_Section):
     human_speed_mps: Annotated[float, msgspec.Meta(ge=1.6, le=10.0)] = 2.0
     contact_speed_scale: Fraction = 0.3
     human_noise_sigmas: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 2.0
+    human_noise_max_m: Annotated[float, msgspec.Meta(ge=0.0, le=0.2)] = 0.03
 
 
 class TrackingConfig(_Section):

@@ -119,7 +119,8 @@ class FanucPipeline(Pipeline):
                                       candidates=max(6, safety.max_constraints))
         self.dt = client.config.period_s
         self.outputs = TickOutputs(self.nq)
-        self.human = HumanFeed(human_max_age_s, noise_sigmas=safety.human_noise_sigmas)
+        self.human = HumanFeed(human_max_age_s, noise_sigmas=safety.human_noise_sigmas,
+                               noise_max_m=safety.human_noise_max_m)
         self.contact = ContactMonitor(model)
         self._data = model.make_data()
         self._names = tuple(f"human_{i}" for i in range(256))

@@ -15,8 +15,16 @@ margin to the person they are given; with a jittering skeleton that person is of
 real one by about the noise, so the real clearance dipped below the margin by it (the
 FANUC demo: a forearm held at 0.0495 m from the perceived torso was 0.0475 m from the
 true one, Kinect noise of a few millimetres). Two sigmas of the detrended noise cover
-the jitter of a frame in about 98 % of cases along any one direction. The published
-distance (``d(q, E)`` of the state) stays the one to the capsules as perceived.
+a frame's jitter along any one direction in about 98 % of frames (the held estimate
+reads high, about 1.4 sigma for one); an arm passing a torso at the margin for a hundred
+frames still meets the rest now and then (one FANUC demo run in five came 0.8 mm inside
+the margin of the true torso). Three sigmas, capped at 3 cm, made the torso too wide for
+the arm to take the tool back from a hand in front of it (the return gave up). The growth stops
+at ``noise_max_m``: jitter beyond it (a tracker jumping by 6 cm ten times a second reads
+as centimetres of noise) is a broken track, not a person to keep 7 cm more room from, and
+growing by all of it left the arm pushed about 0.2-0.3 m from the person by the track's
+phantom approach velocities, never settling at its goal. The published distance
+(``d(q, E)`` of the state) stays the one to the capsules as perceived.
 """
 
 from __future__ import annotations
@@ -34,9 +42,10 @@ class HumanFeed:
     """``take(inputs, t_capture)`` on new frames, ``state_at(t)`` once per control step."""
 
     def __init__(self, max_age_s: float, estimate: dict | None = None, *,
-                 noise_sigmas: float = 2.0) -> None:
+                 noise_sigmas: float = 2.0, noise_max_m: float = 0.03) -> None:
         self.max_age_s = max_age_s
         self.noise_sigmas = float(noise_sigmas)
+        self.noise_max_m = float(noise_max_m)
         self._options = dict(estimate or {})     # HumanMotionEstimator options
         self.state = HumanState(0, [])
         self._radii = np.zeros(0)                # as perceived, before the noise growth
@@ -74,5 +83,6 @@ class HumanFeed:
             return False
         np.max(est.noise, axis=1, out=s.radii)
         s.radii *= self.noise_sigmas
+        np.minimum(s.radii, self.noise_max_m, out=s.radii)
         s.radii += self._radii
         return True

@@ -145,7 +145,8 @@ class KinovaPipeline(Pipeline):
         self._gripper_request: bool | None = None
         self.tracking = tracking
         self.human = HumanFeed(human_max_age_s, KinovaTick.HUMAN_ESTIMATE,
-                               noise_sigmas=safety.human_noise_sigmas)
+                               noise_sigmas=safety.human_noise_sigmas,
+                               noise_max_m=safety.human_noise_max_m)
         self.contact = ContactMonitor(model)
         self._exempt: np.ndarray | None = None
         self.outputs = TickOutputs(self.nq)

@@ -77,9 +77,9 @@ def _jittering(feed: HumanFeed, sigma: float, frames: int = 10) -> np.ndarray:
 
 def test_jitter_grows_the_filters_person_by_two_sigmas():
     grown = _jittering(HumanFeed(max_age_s=0.2), sigma=0.005)
-    # the largest of six per-axis std estimates (two ends, three axes) from six frames:
-    # on average above the true 5 mm, never far from it
-    assert 2 * 0.005 < np.median(grown) < 2 * 0.0085
+    # the largest of six per-axis std estimates (two ends, three axes) from six frames,
+    # held: on average above the true 5 mm, never far from it
+    assert 2 * 0.005 < np.median(grown) < 2 * 0.0095
     assert (grown > 0.0).all()
 
 
@@ -92,3 +92,28 @@ def test_no_growth_without_jitter_or_when_turned_off():
     np.testing.assert_allclose(feed.state.radii, [0.15, 0.05], atol=1e-9)
     grown = _jittering(HumanFeed(max_age_s=0.2, noise_sigmas=0.0), sigma=0.005)
     np.testing.assert_array_equal(grown, 0.0)
+
+
+def test_the_growth_stops_at_its_cap():
+    grown = _jittering(HumanFeed(max_age_s=0.2, noise_max_m=0.012), sigma=0.02)
+    np.testing.assert_allclose(grown, 0.012, atol=1e-12)
+
+
+def test_noise_rises_at_once_and_falls_only_as_the_hold_decays():
+    """A burst of jitter, then a still person: the growth falls by the decay, not at the
+    next quiet frame (a radius swinging frame to frame pushes the arm about)."""
+    from handover.control.human_motion import HumanMotionEstimator
+    est = HumanMotionEstimator(1, noise_decay_s=1.0)
+    rng = np.random.default_rng(1)
+    seg = np.array([[[1.0, 0.0, 0.0], [1.0, 0.0, 1.0]]])
+    for i in range(12):
+        est.update(i * DT, seg + rng.normal(scale=0.02, size=seg.shape))
+    burst = est.noise.max()
+    assert burst > 0.01
+    for i in range(12, 18):                  # six still, noise-free frames: a clean window
+        est.update(i * DT, seg)
+    held = est.noise.max()
+    assert held > 0.5 * burst                # a clean window alone does not drop it
+    for i in range(18, 18 + 15):             # 0.5 s more: the hold decays, exactly
+        est.update(i * DT, seg)
+    np.testing.assert_allclose(est.noise.max(), held * np.exp(-15 * DT / 1.0), rtol=1e-9)
