@@ -163,13 +163,28 @@ class Watcher:
         return sum(1 for s in list(self.states)
                    if s.min_distance is not None and s.min_distance < margin_m)
 
+    def breach_runs(self, margin_m: float) -> list[tuple[float, list[float]]]:
+        """Every run of consecutive published states closer than ``margin_m``: how fast
+        the gap was closing per state just before it (m, 0 when opening or unknown) and
+        the distances of its states, in order."""
+        runs: list[tuple[float, list[float]]] = []
+        inside = False
+        before: list[float] = []
+        for s in list(self.states):
+            breach = s.min_distance is not None and s.min_distance < margin_m
+            if breach and not inside:
+                closing = before[-2] - before[-1] if len(before) >= 2 else 0.0
+                runs.append((max(closing, 0.0), []))
+            if breach:
+                runs[-1][1].append(s.min_distance)
+            elif s.min_distance is not None:
+                before = (before + [s.min_distance])[-2:]
+            inside = breach
+        return runs
+
     def longest_breach(self, margin_m: float) -> int:
         """The longest run of consecutive published states closer than ``margin_m``."""
-        longest = run = 0
-        for s in list(self.states):
-            run = run + 1 if s.min_distance is not None and s.min_distance < margin_m else 0
-            longest = max(longest, run)
-        return longest
+        return max((len(run) for _, run in self.breach_runs(margin_m)), default=0)
 
     def kinds(self) -> list[EventKind]:
         return [e.kind for e in list(self.events)]

@@ -8,8 +8,15 @@
   and forth ten times a second, by 6 cm (a tracker's jitter; CI) or by 0.3 m (9 m/s
   between two frames; full run). No filter can act before a measurement: a jump toward
   the arm can land the person inside the margin at once (counted as a breach in the
-  report). The bar is what the filter does next: within ``BREACH_STATES`` states (8 ms
-  each) the arm is outside the margin again or at rest, and never in contact.
+  report). The bar is what the filter does next: from ``REACT_STATES`` states after the
+  landing on, the arm only moves away until it is outside the margin again or the person
+  jumps back; before that it comes no closer past the landing than its own closing speed
+  carries it in those states (plus ``TURN_M``); and it never touches the person. How
+  long the way out takes is the arm's: a jump deeper inside needs longer under the same
+  jerk bounds, so the length of a run is reported, not bounded. Measured on this rig:
+  before the filter stopped crediting the person's phantom retreat, 5 of 14 jitter runs
+  had the arm run on into the margin after a landing (at up to 0.5 m/s, once into
+  contact); since, no jitter run on a quiet machine has landed inside it (9 runs).
 
 For dropout and frozen frames the bar is the staleness rule itself, read from the states
 the daemon published: the arm is never MOVING on human data older than ``human_max_age_s``.
@@ -31,7 +38,9 @@ HUMAN_MAX_AGE_S = 0.2            # [rt] human_max_age_s of the shipped FANUC pro
 # Pelvis positions the skeleton jumps between. At 1.05 m the B -> A path under the
 # safety filter runs just outside the margin (0.055 m, measured); at 1.35 m the arm moves
 # freely, so a jump back to 1.05 m can land the person inside the margin at once.
-BREACH_STATES = 10              # 80 ms: the 88 ms servo lag of the emulated controller
+REACT_STATES = 3    # 24 ms: the frame's way to the rt loop and the next 8 ms control step
+TURN_M = 0.002      # beyond the arm's own closing over those states
+CREEP_M = 1e-4      # a state-to-state decrease smaller than this is rounding, not approach
 JUMPS = [("jitter", (1.12, 0.0, 0.1), (1.18, 0.0, 0.1))]
 if FULL:
     JUMPS.append(("teleport", (1.05, 0.0, 0.1), (1.35, 0.0, 0.1)))
@@ -119,9 +128,23 @@ def test_a_jumping_skeleton_never_brings_the_person_inside_the_margin(tmp_path, 
     finally:
         rig.close()
     assert entry["count"] > 10 and entry["moving_states"], "no jump while the arm moved"
-    assert entry["longest_breach_states"] <= BREACH_STATES, entry
+    assert entry["approach_past_reaction_m"] <= TURN_M, entry
+    assert entry["closing_after_reaction_m"] <= CREEP_M, entry
     assert entry["min_distance_m"] > 0.0, f"contact: {entry['min_distance_m']:.4f} m"
     assert limit_alarms(report) == [], report["alarms"]
+
+
+def _turned_around(runs: list[tuple[float, list[float]]]) -> tuple[float, float]:
+    """How the filter answered the breach ``runs`` (``Watcher.breach_runs``): the furthest
+    the arm came past a jump's landing beyond its own closing over ``REACT_STATES``, and
+    the largest state-to-state approach once they had passed (both 0 when the arm only
+    moved away)."""
+    approach = max((run[0] - min(run) - REACT_STATES * closing for closing, run in runs),
+                   default=0.0)
+    closing = max((a - b for _, run in runs for a, b in zip(run[REACT_STATES:],
+                                                             run[REACT_STATES + 1:])),
+                  default=0.0)
+    return max(approach, 0.0), max(closing, 0.0)
 
 
 def _jumping(rig: FaultRig, name: str, close, away) -> tuple[dict, dict]:
@@ -145,11 +168,13 @@ def _jumping(rig: FaultRig, name: str, close, away) -> tuple[dict, dict]:
         rig.person.teleport(close)
     report = rig.finish()
     moving = [s for s in w.states if _moving(s)]
+    approach, closing = _turned_around(w.breach_runs(FANUC_MARGIN_M))
     entry = record_fault(f"perception-skeleton-{name}",
                          "completed" if arrived == len(motions) else "stopped_safely",
                          w, FANUC_MARGIN_M, count=jumps, arrived=arrived,
                          moving_states=len(moving),
                          longest_breach_states=w.longest_breach(FANUC_MARGIN_M),
+                         approach_past_reaction_m=approach, closing_after_reaction_m=closing,
                          protective_stops=w.count(EventKind.PROTECTIVE_STOP),
                          max_active_constraints=max(s.active_constraints for s in w.states),
                          alarms=[a["code"] for a in report["alarms"]])
