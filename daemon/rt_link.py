@@ -16,7 +16,7 @@ import numpy as np
 
 from handover.proto.messages import (Counters, Event, EventKind, Lifecycle, LoopStats, Motion,
                                      RobotState)
-from handover.rt_loop.bridge import Bridge, GripperState, Verb
+from handover.rt_loop.bridge import PACKET_COUNTERS, Bridge, GripperState, Verb
 from handover.rt_loop.bridge import Lifecycle as RtLifecycle
 from handover.rt_loop.bridge import Motion as RtMotion
 
@@ -163,7 +163,8 @@ class RtLink:
                               rejected_commands=int(v["rejected_commands"]),
                               goals_rejected=self.counters.goals_rejected,
                               human_frames_rejected=self.counters.human_frames_rejected,
-                              events_dropped=self.bridge.events.dropped),
+                              events_dropped=self.bridge.events.dropped,
+                              **{name: int(v[name]) for name in PACKET_COUNTERS}),
             gripper=_GRIPPER.get(int(v["gripper"])),
             goal_q=self._goal_q.get(int(v["goal_id"])),
             contact=bool(v["contact"]),

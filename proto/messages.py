@@ -145,7 +145,17 @@ class LoopStats(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
 
 
 class Counters(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
-    """Monotonic counters of the rt loop and of the daemon."""
+    """Monotonic counters of the rt loop and of the daemon.
+
+    The last four are the robot link's own (FANUC Stream Motion, counted by the rt loop's
+    client since it started): ``foreign_packets`` arrived at the Stream Motion socket
+    from an address that is not the robot's (dropped; a spoofing attempt or a
+    misconfigured peer), ``malformed_packets`` came from the robot's address but were
+    short, long, of a wrong type or not finite (dropped), ``missed_statuses`` are status
+    seqs that never arrived, ``stale_statuses`` duplicates and old ones. A user watching
+    the state can see that bad robot traffic arrived while the loop carried on. The
+    Kinova Gen3 (Kortex over TCP) has no such packets: they stay 0.
+    """
 
     ticks: NonNegativeInt = 0
     overruns: NonNegativeInt = 0
@@ -155,6 +165,10 @@ class Counters(msgspec.Struct, frozen=True, kw_only=True, array_like=True):
     goals_rejected: NonNegativeInt = 0
     human_frames_rejected: NonNegativeInt = 0
     events_dropped: NonNegativeInt = 0
+    foreign_packets: NonNegativeInt = 0
+    malformed_packets: NonNegativeInt = 0
+    missed_statuses: NonNegativeInt = 0
+    stale_statuses: NonNegativeInt = 0
 
 
 class RobotState(_Message, tag="state", kw_only=True):

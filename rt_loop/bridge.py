@@ -36,12 +36,14 @@ import numpy as np
 from handover.errors import CommunicationError
 
 __all__ = ["Bridge", "SeqlockSlot", "EventRing", "Event", "Lifecycle", "Motion", "Verb",
-           "GripperState", "EventKind", "TEXT_BYTES", "STATE_TIMING"]
+           "GripperState", "EventKind", "TEXT_BYTES", "STATE_TIMING", "PACKET_COUNTERS"]
 
 _MAGIC = 0x48414E444F564552  # "HANDOVER"
-_LAYOUT_VERSION = 3  # 2: command ``arg`` (the gripper verb), state ``gripper``
+_LAYOUT_VERSION = 4  # 2: command ``arg`` (the gripper verb), state ``gripper``
 # 3: contact mode: goal ``contact``, human ``contact`` (per capsule), state
 #    ``contact`` / ``contact_distance`` / ``body_distance``
+# 4: state ``foreign_packets`` / ``malformed_packets`` / ``missed_statuses`` /
+#    ``stale_statuses`` (the robot link's packet counters)
 _HEADER = struct.Struct("<QIIII4x")  # magic, version, nq, max_human_capsules, ring capacity
 TEXT_BYTES = 96
 
@@ -115,6 +117,9 @@ RT_HEARTBEAT_DTYPE = np.dtype([("ticks", "<i8"), ("t_mono", "<f8"), ("pid", "<i8
                               align=True)
 _STATE_COUNTERS = ("ticks", "overruns", "missed_deadlines", "missed_replies", "torn_reads",
                    "rejected_commands", "events_dropped")
+# the robot link's packet counters (TickOutputs: FANUC Stream Motion; 0 on Kinova)
+PACKET_COUNTERS = ("foreign_packets", "malformed_packets", "missed_statuses",
+                   "stale_statuses")
 STATE_TIMING = ("wake_p50_us", "wake_p99_us", "wake_p999_us", "wake_max_us",
                 "compute_p50_us", "compute_p99_us", "compute_p999_us", "compute_max_us",
                 "reply_p50_us", "reply_p99_us", "reply_p999_us", "reply_max_us")
@@ -128,7 +133,7 @@ def state_dtype(nq: int) -> np.dtype:
               ("command_ack", "<i8"), ("fault_code", "<i8"),
               ("sched_fifo", "<i8"), ("memory_locked", "<i8"), ("gripper", "<i8"),
               ("contact", "<i8"), ("contact_distance", "<f8"), ("body_distance", "<f8")]
-    fields += [(name, "<i8") for name in _STATE_COUNTERS]
+    fields += [(name, "<i8") for name in _STATE_COUNTERS + PACKET_COUNTERS]
     fields += [(name, "<f8") for name in STATE_TIMING]
     return np.dtype(fields, align=True)
 

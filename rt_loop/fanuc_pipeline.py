@@ -170,6 +170,7 @@ class FanucPipeline(Pipeline):
                                dt=self.dt, limits=self.limits)
         self._tick_in = TickInput(self.nq, self.human.state)
         status = client.activate()
+        self._count_packets()
         self.q[:] = status.q
         self.dq[:] = 0.0
         self.ddq[:] = 0.0
@@ -188,6 +189,7 @@ class FanucPipeline(Pipeline):
     def read(self, t: float, period: float) -> Result:
         self.outputs.replied = False
         status = self.client.poll()
+        self._count_packets()
         self._status = status
         if status is None:
             return Result.OK
@@ -273,6 +275,15 @@ class FanucPipeline(Pipeline):
         return Result.OK
 
     # -- parts of the tick --------------------------------------------------------------
+    def _count_packets(self) -> None:
+        """The client's wire counters into the outputs: the published state then shows
+        foreign, malformed, missed and stale robot packets (four stores a tick)."""
+        counters, out = self.client.counters, self.outputs
+        out.foreign_packets = counters.foreign_packets
+        out.malformed_packets = counters.malformed_packets
+        out.missed_statuses = counters.missed_statuses
+        out.stale_statuses = counters.stale_statuses
+
     def _confirm_gripper(self, status) -> None:
         """The gripper state the robot confirms (see the module docstring)."""
         if self._gripper_bit is not None:

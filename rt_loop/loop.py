@@ -19,7 +19,8 @@ import enum
 
 import numpy as np
 
-from handover.rt_loop.bridge import STATE_TIMING, Bridge, EventKind, Lifecycle
+from handover.rt_loop.bridge import (PACKET_COUNTERS, STATE_TIMING, Bridge, EventKind,
+                                     Lifecycle)
 from handover.rt_loop.clock import Clock
 from handover.rt_loop.config import RtConfig
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs
@@ -120,6 +121,8 @@ class RtLoop:
         rec["torn_reads"] = sup.torn_reads
         rec["rejected_commands"] = sup.rejected
         rec["events_dropped"] = b.events.dropped
+        for name in PACKET_COUNTERS:
+            rec[name] = getattr(out, name)
         for name, value in zip(STATE_TIMING, self._figures):
             rec[name] = value
         b.state.end_write()

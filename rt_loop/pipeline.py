@@ -89,6 +89,11 @@ class TickOutputs:
     distance (never a reason to stop), ``body_distance`` the distance over every pair but
     those (the one the margin applies to; the safety filter guards them). Outside contact
     mode ``body_distance`` equals ``min_distance``.
+
+    ``foreign_packets``, ``malformed_packets``, ``missed_statuses``, ``stale_statuses``:
+    the robot link's packet counters since the pipeline started (FANUC Stream Motion:
+    the client's own counts, copied every tick so the published state shows bad robot
+    traffic). A pipeline without such packets (Kinova) leaves them 0.
     """
 
     def __init__(self, nq: int) -> None:
@@ -108,6 +113,10 @@ class TickOutputs:
         self.contact = False
         self.contact_distance = float("inf")
         self.body_distance = float("inf")
+        self.foreign_packets = 0
+        self.malformed_packets = 0
+        self.missed_statuses = 0
+        self.stale_statuses = 0
 
 
 class Pipeline(ABC):

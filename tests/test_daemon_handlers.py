@@ -308,6 +308,17 @@ def test_state_reports_the_q_of_the_goal_the_rt_loop_tracks_from_either_source(r
     assert handlers.link.read_state().goal_q is None
 
 
+def test_state_carries_the_rt_loops_robot_packet_counters(rig):
+    handlers, bridge, _, _ = rig
+    _rt_state(bridge)
+    assert handlers.link.read_state().counters.foreign_packets == 0
+    bridge.state.write(foreign_packets=7, malformed_packets=5, missed_statuses=3,
+                       stale_statuses=2)
+    counters = handlers.link.read_state().counters
+    assert (counters.foreign_packets, counters.malformed_packets, counters.missed_statuses,
+            counters.stale_statuses) == (7, 5, 3, 2)
+
+
 def _human_slot(bridge):
     bridge.human.read()
     n = int(bridge.human.value["n"])

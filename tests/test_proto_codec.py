@@ -88,6 +88,18 @@ def test_contact_fields_are_appended_last_and_default_for_an_older_sender():
     assert codec.GOAL.decode(msgspec.msgpack.encode(raw[:-1])).contact_parts == ()
 
 
+def test_packet_counters_are_appended_to_counters_and_default_for_an_older_sender():
+    state = _state(counters=Counters(ticks=1000, foreign_packets=4, malformed_packets=3,
+                                     missed_statuses=2, stale_statuses=1))
+    wire = msgspec.msgpack.decode(codec.STATE.encode(state))
+    counters_at = RobotState.__struct_fields__.index("counters") + 1   # after the tag
+    assert wire[counters_at][-4:] == [4, 3, 2, 1]
+    wire[counters_at] = wire[counters_at][:-4]          # a daemon before the packet counters
+    older = codec.STATE.decode(msgspec.msgpack.encode(wire))
+    assert older.counters == Counters(ticks=1000)
+    assert older.counters.foreign_packets == older.counters.malformed_packets == 0
+
+
 def test_a_wrong_type_names_the_field_not_its_position_and_is_malformed():
     raw = msgspec.msgpack.decode(codec.GOAL.encode(JointGoal(goal_id=1, t_sent=0.0,
                                                              q=(0.0,) * 6)))

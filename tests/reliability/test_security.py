@@ -14,17 +14,25 @@ packets ignored by the running daemon; the secured Zenoh deployment end to end.
   password would leak; its output must not contain it.
 - Packets from a foreign address at the running rt loop's Stream Motion socket (spoofed
   statuses, garbage, Starts) change nothing: the goal is reached, no state shows the
-  spoofed joints, no alarm, no fault.
+  spoofed joints, no alarm, no fault; and the daemon's published state counts every one
+  of them (``counters.foreign_packets``).
+- Packets spoofed with the robot's own address and port (raw socket, root only):
+  malformed ones (short, long, another type, non-finite joints) and stale statuses are
+  dropped and counted, exactly, in the published state and in ``handover ctl status``,
+  while the goal is reached.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import math
 import re
 import secrets
 import socket
+import struct
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -236,6 +244,7 @@ def test_foreign_packets_at_the_running_rt_loop_change_nothing(fanuc_rig):
     goal = POSES[1] if close_to(status.state.q, POSES[0]) else POSES[0]
     strangers = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3)]
     states = []
+    before = rig.counters()
     sub = rig.client.on_state(states.append)
     try:
         goal_id = rig.client.move(goal).goal_id
@@ -248,6 +257,10 @@ def test_foreign_packets_at_the_running_rt_loop_change_nothing(fanuc_rig):
         for s in strangers:
             s.close()
     assert reached.goal_id == goal_id and reached.motion in (Motion.MOVING, Motion.IDLE)
+    counted = rig.wait_counter("foreign_packets", before.foreign_packets + len(packets))
+    assert counted - before.foreign_packets == len(packets)
+    after = rig.counters()
+    assert after.malformed_packets == before.malformed_packets     # none from the robot
     spoof_q = fanuc_to_urdf(np.deg2rad(spoof_deg[:6]))
     spoofed = [s for s in states if close_to(s.q, spoof_q, 0.05)]
     assert states and not spoofed, spoofed[:2]
@@ -257,3 +270,70 @@ def test_foreign_packets_at_the_running_rt_loop_change_nothing(fanuc_rig):
     assert err.value.code is ErrorCode.OUT_OF_LIMITS
     record("security", "foreign packets at the rt loop", count=len(packets),
            outcome="ignored")
+
+
+def _udp_from(source: tuple[str, int], port: int, payload: bytes) -> bytes:
+    """A UDP datagram (header + payload) that claims to come from ``source``; checksum 0
+    (none, allowed on IPv4)."""
+    return struct.pack("!HHHH", source[1], port, 8 + len(payload), 0) + payload
+
+
+def _raw_udp_socket() -> socket.socket:
+    try:
+        return socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_UDP)
+    except PermissionError:
+        pytest.skip("spoofing the robot's address needs a raw socket (root or CAP_NET_RAW)")
+
+
+def _robot_address_garbage() -> tuple[list[bytes], list[bytes]]:
+    """(malformed datagrams, stale statuses) as the robot's own address might send them."""
+    def status(seq: int, joints_deg) -> bytes:
+        return fanuc_codec.encode_status(fanuc_codec.Status(
+            seq=seq, status=0x0F, time_stamp_ms=0, cartesian=fanuc_codec.ZERO9,
+            joints=tuple(joints_deg) + (0.0,) * 3, current=fanuc_codec.ZERO9))
+    good = status(10**6, (0.0,) * 6)          # never sent whole: cut, padded, retyped
+    wrong_type = struct.pack(">I", 99) + good[4:]
+    non_finite = [status(10**6 + i, (0.0, math.nan, 0.0, math.inf, 0.0, 0.0))
+                  for i in range(20)]
+    malformed = ([b"\x00" * 131, good[:-1], good + b"\x00", wrong_type] * 20) + non_finite
+    stale = [status(1 + i, (10.0,) * 6) for i in range(30)]   # seqs long since answered
+    return malformed, stale
+
+
+def _ctl_status_json(endpoint: str) -> dict:
+    proc = subprocess.run([sys.executable, "-m", "handover.clients.cli.main", "ctl", "--robot",
+                           ROBOT, "--connect", endpoint, "--json", "status"],
+                          capture_output=True, text=True, timeout=30)
+    assert proc.returncode == 0, proc.stderr
+    return json.loads(proc.stdout.splitlines()[0])
+
+
+def test_malformed_and_stale_packets_from_the_robot_address_are_counted_in_the_state(fanuc_rig):
+    rig = fanuc_rig
+    raw = _raw_udp_socket()
+    status = rig.client.status()
+    port = _udp_port_of(status.rt_pid)
+    malformed, stale = _robot_address_garbage()
+    goal = POSES[1] if close_to(status.state.q, POSES[0]) else POSES[0]
+    before = rig.counters()
+    try:
+        goal_id = rig.client.move(goal).goal_id
+        for payload in malformed + stale:
+            raw.sendto(_udp_from(rig.emulator.address, port, payload), ("127.0.0.1", 0))
+            time.sleep(0.002)
+        reached = wait_for(rig.client, lambda s: close_to(s.q, goal), 15, "the goal")
+    finally:
+        raw.close()
+    assert reached.goal_id == goal_id and not rig.bad_events, rig.bad_events
+    rig.wait_counter("stale_statuses", before.stale_statuses + len(stale))
+    after = rig.counters()
+    assert after.malformed_packets - before.malformed_packets == len(malformed)
+    assert after.stale_statuses - before.stale_statuses == len(stale)
+    assert after.foreign_packets == before.foreign_packets       # they carried its address
+    shown = _ctl_status_json(rig.endpoint)["state"]["counters"]
+    assert shown["malformed_packets"] == after.malformed_packets
+    assert shown["stale_statuses"] == after.stale_statuses
+    record("security", "malformed packets with the robot's address", count=len(malformed)
+           + len(stale), outcome="counted_and_ignored",
+           malformed=after.malformed_packets - before.malformed_packets,
+           stale=after.stale_statuses - before.stale_statuses)

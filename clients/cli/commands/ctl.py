@@ -77,7 +77,21 @@ def _state_line(state) -> str:
     q = " ".join(f"{x:+.3f}" for x in state.q)
     return (f"{state.lifecycle.value:>8} {state.motion.value:<15} d_min {d} m  "
             f"constraints {state.active_constraints}  goal {state.goal_id}"
-            f"{' reached' if state.goal_reached else '        '}  q [{q}]")
+            f"{' reached' if state.goal_reached else '        '}  q [{q}]"
+            f"{_bad_packets(state.counters)}")
+
+
+_PACKETS = (("foreign", "foreign_packets"), ("malformed", "malformed_packets"),
+            ("missed", "missed_statuses"), ("stale", "stale_statuses"))
+
+
+def _bad_packets(counters) -> str:
+    """The robot link's bad packets, once there were any: someone watching sees foreign
+    or malformed Stream Motion traffic arrive (nothing is shown while all are 0)."""
+    counts = [(label, getattr(counters, name)) for label, name in _PACKETS]
+    if not any(n for _, n in counts):
+        return ""
+    return "  packets " + " ".join(f"{label} {n}" for label, n in counts)
 
 
 def _watch(client, seconds: float | None) -> int:
