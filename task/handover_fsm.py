@@ -13,6 +13,10 @@ testable without a robot, and the same machine drives both robots.
 
 Cancel and abort work in every phase: cancel brings a held tool back to its place and
 goes home; abort asks for a stop where the robot is and waits for ``reset()``.
+
+A planner that starts (or restarts after a crash) calls ``recover()`` once with what the
+robot reports, before the first ``step``: a tool still in the gripper goes back to its
+place, as after a cancel.
 """
 
 from __future__ import annotations
@@ -201,6 +205,26 @@ class HandoverStateMachine:
         """Leave ABORTED: the robot goes home, holding nothing the planner knows of."""
         if self.phase is Phase.ABORTED:
             self._reset = True
+
+    def recover(self, t: float, holding: bool) -> list[Action]:
+        """Take over the robot as a freshly started planner finds it (once, while IDLE).
+
+        ``holding``: the robot reports the gripper closed on the tool, e.g. when the
+        previous planner died mid-delivery. A request would open the gripper where the
+        arm stands (dropping the tool next to a hand that was not ready), so the tool
+        goes back to its place and the arm home, as after a cancel; the cycle does not
+        count as completed. Which object it was is not kept across restarts: it goes to
+        the default object's place. Where the person's hand is is not known either (it
+        may be at the tool), so the move leaves in contact mode, as after a take that
+        did not happen. Not holding, the machine stays IDLE wherever the arm is: the
+        next cycle's first move starts from anywhere.
+        """
+        if self.phase is not Phase.IDLE or not holding:
+            return []
+        self.holding = True
+        self.object_name = self.config.default_object
+        self._cycle_failed = "recovered after a planner restart"
+        return self._return_tool(t, "restarted holding the tool", contact=True)
 
     @property
     def busy(self) -> bool:

@@ -13,6 +13,12 @@ when the smoothed hand has moved more than ``goal_refresh_m``, g() and f() run a
 the newest frame and a new goal is published. The planner never commands motion except
 through the daemon, whose rt loop keeps every command inside the robot's limits and the
 safety filter; a planner that dies leaves the robot at its last goal.
+
+A planner decides nothing before it has seen the robot: until the first state arrives
+the state machine is not stepped and a handover request is refused as unavailable.
+With that state it recovers (``HandoverStateMachine.recover``): a gripper closed on the
+tool (a planner that died mid-handover) sends the tool back to its place and the arm
+home before any new cycle.
 """
 
 from __future__ import annotations
@@ -159,6 +165,7 @@ class Planner:
         self._tool_track: deque = deque()          # (t, tool point) over PRESENTED_S
         self._seq = {"phase": 0, "adaptation": 0}
         self._history_seen = 0
+        self._recovered = False            # the robot's first state seen and taken over
         self.last_adaptation: task.Adaptation | None = None
         self.errors: deque[str] = deque(maxlen=20)
         self._declared: list = []
@@ -241,6 +248,11 @@ class Planner:
     def _on_handover(self, query) -> None:
         try:
             request = task.decode_task_request("handover", _payload(query))
+            if not self._recovered:       # it only ever turns True: no lock to refuse
+                query.reply_err(codec.encode_reply(ErrorReply(
+                    code=ErrorCode.UNAVAILABLE,
+                    message="the planner has not seen the robot's state yet (is the daemon up?)")))
+                return
             with self._lock:
                 self.fsm.request(request.object)
                 accepted = task.HandoverAccepted(
@@ -303,8 +315,9 @@ class Planner:
         with self._lock:
             frame = self._fresh_frame(now)
             state = self._inputs.state
-            obs = self._observe(now, frame, state)
-            actions = self.fsm.step(obs)
+            if state is None and not self._recovered:
+                return                     # nothing to decide on before the robot is seen
+            actions = self._decide(now, frame, state)
             transitions = self.fsm.history[self._history_seen:]
             self._history_seen = len(self.fsm.history)
             phase = self.fsm.phase
@@ -316,6 +329,19 @@ class Planner:
             self._act(action, frame, state)
         if self._following and phase in (Phase.DELIVER, Phase.RECEIVE) and frame is not None:
             self._refresh_delivery(frame, state)
+
+    def _decide(self, now: float, frame, state: RobotState) -> list:
+        """The state machine's actions for this tick; on the first tick with a robot
+        state, those of taking the robot over as it is (see the module docstring)."""
+        if not self._recovered:
+            self._recovered = True
+            return self.fsm.recover(now, self._holds_tool(state))
+        return self.fsm.step(self._observe(now, frame, state))
+
+    def _holds_tool(self, state: RobotState) -> bool:
+        """The robot reports the gripper at the grasp level (None, unknown after a daemon
+        restart, is not taken as holding)."""
+        return state.gripper is not None and state.gripper == self.config.gripper_closed_output
 
     def _fresh_frame(self, now: float) -> SkeletonFrame | None:
         if now - self._inputs.frame_received > self.config.human_max_age_s:

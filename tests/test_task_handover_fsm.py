@@ -131,6 +131,28 @@ def test_cancel_while_holding_returns_the_tool_first():
     assert m.completed_cycles == 0 and m.history[-1].reason == "home: cancelled"
 
 
+def test_a_machine_started_with_the_tool_in_the_gripper_puts_it_back_first():
+    m, c = machine(), Clock()
+    actions = m.recover(c.t, holding=True)
+    assert m.phase is Phase.RETURN_TOOL and m.holding and m.busy
+    assert actions == [MoveToJoints(DRILL, "return 'drill' to its place", contact=True)]
+    with pytest.raises(RuntimeError, match="already running"):
+        m.request()
+    actions = run_until(m, c, Phase.PLACE, robot_settled=True)
+    assert Gripper(False, "put the tool down") in actions      # opened only at its place
+    run_until(m, c, Phase.IDLE, robot_settled=True)
+    assert m.completed_cycles == 0 and not m.holding
+    assert m.history[-1].reason == "home: recovered after a planner restart"
+    m.request()                                   # and the next cycle runs as ever
+    assert m.step(c.obs())[-1] == MoveToJoints(DRILL, "reach 'drill'")
+
+
+def test_a_machine_started_with_an_open_gripper_stays_idle_where_the_arm_is():
+    m, c = machine(), Clock()
+    assert m.recover(c.t, holding=False) == [] and m.phase is Phase.IDLE
+    assert not m.history and not m.holding
+
+
 def test_cancel_before_grasping_goes_home():
     m, c = machine(), Clock()
     m.request()

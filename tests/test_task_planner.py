@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from conftest import zenoh_client, zenoh_peer
-from handover.clients import Connection, HandoverClient, HandoverFailed
+from handover.clients import Connection, HandoverClient, HandoverFailed, RequestRejected
 from handover.models import LAYOUTS
 from handover.proto import codec, task
 from handover.proto.messages import HumanFrame, Lifecycle, Motion, RobotState
@@ -85,13 +85,19 @@ def test_a_broken_task_section_names_file_line_and_field(tmp_path, section, expe
 
 
 class StandInDaemon:
-    """Goals in, the sender's goal id reported reached after ``motion_s``; gripper/stop RPC."""
+    """Goals in, the sender's goal id reported reached after ``motion_s``; gripper/stop RPC.
 
-    def __init__(self, session, motion_s: float = 0.3) -> None:
+    The state reports the gripper as last commanded, before any command ``gripper``
+    (None: unknown, as a daemon that never drove it), the arm at ``q``."""
+
+    def __init__(self, session, motion_s: float = 0.3, q=(0.0, 0.0, 0.0, 0.0, -1.2, 0.0),
+                 gripper: bool | None = None) -> None:
         self.session = session
         self.motion_s = motion_s
-        self.q = np.array([0.0, 0.0, 0.0, 0.0, -1.2, 0.0])
+        self.initial_gripper = gripper
+        self.q = np.array(q, dtype=float)
         self.goal_id, self.goal_q, self.goal_t = -1, self.q.copy(), 0.0
+        self.goals: list[np.ndarray] = []
         self.gripper: list[bool] = []
         self.stops = 0
         self._stop = threading.Event()
@@ -110,6 +116,7 @@ class StandInDaemon:
         goal = codec.GOAL.decode(sample.payload.to_bytes())
         with self._lock:
             self.goal_id, self.goal_q, self.goal_t = goal.goal_id, np.array(goal.q), time.monotonic()
+            self.goals.append(self.goal_q)
 
     def _on_gripper(self, query) -> None:
         from handover.proto.rpc import GripperRequest  # the daemon's gripper verb
@@ -130,10 +137,12 @@ class StandInDaemon:
                 moving = time.monotonic() - self.goal_t < self.motion_s
                 if not moving:
                     self.q = self.goal_q.copy()
+                gripper = self.gripper[-1] if self.gripper else self.initial_gripper
                 state = RobotState(seq=seq, t=time.monotonic(), lifecycle=Lifecycle.ACTIVE,
                                    motion=Motion.MOVING if moving else Motion.IDLE,
                                    q=tuple(float(x) for x in self.q), dq=(0.0,) * 6, ddq=(0.0,) * 6,
-                                   min_distance=0.3, goal_id=self.goal_id, goal_reached=not moving)
+                                   min_distance=0.3, goal_id=self.goal_id, goal_reached=not moving,
+                                   gripper=gripper)
             self._pub.put(codec.STATE.encode(state))
             seq += 1
             time.sleep(0.02)
@@ -236,7 +245,6 @@ def test_handover_rpc_and_cancel_from_the_client(bus):
 
 def test_bad_requests_are_refused_with_reasons(bus):
     planner, daemon, person, client = bus
-    from handover.clients import RequestRejected
 
     with pytest.raises(RequestRejected, match="unknown object 'hammer'"):
         client.handover("hammer")
@@ -267,3 +275,48 @@ def test_malformed_requests_are_refused_naming_the_field(bus):
         assert isinstance(reply, ErrorReply), (verb, payload, reply)
         assert (reply.code, reply.field) == (code, field), reply
     assert planner.fsm.phase.value == "idle"
+
+
+DELIVERY_Q = (0.3, 0.6, -0.2, 0.3, -1.0, 0.0)   # where a dead planner left the arm
+
+
+def test_a_planner_waits_for_the_robot_then_puts_back_a_tool_left_in_the_gripper(zenoh_endpoint):
+    hub = zenoh_peer(listen=[zenoh_endpoint])
+    planner_session = zenoh_client([zenoh_endpoint])
+    planner = Planner(planner_session, ROBOT, ROBOT_ID, TaskConfig(grasp_s=0.2, release_s=0.2))
+    planner.start()
+    client = HandoverClient(ROBOT, Connection(connect=(zenoh_endpoint,)), timeout_s=2.0)
+    daemon = None
+    try:
+        with pytest.raises(RequestRejected, match="not seen the robot") as refused:
+            client.handover()                     # no robot state yet: nothing decided
+        assert refused.value.code.value == "unavailable"
+        assert planner.fsm.phase.value == "idle" and not planner.fsm.history
+        daemon = StandInDaemon(hub, q=DELIVERY_Q, gripper=True)   # closed on the tool
+        _wait_until(lambda: planner.fsm.history and planner.fsm.phase.value == "idle")
+        phases = [tr.target.value for tr in planner.fsm.history]
+        assert phases == ["return_tool", "place", "home", "idle"]
+        drill = planner.fsm.config.objects["drill"]
+        np.testing.assert_allclose(daemon.goals[0], drill)          # first move: its place
+        np.testing.assert_allclose(daemon.goals[1], planner.fsm.config.home)
+        assert daemon.gripper == [False]          # opened once, at the place, not before
+        assert planner.fsm.completed_cycles == 0 and not planner.fsm.holding
+        handle = client.handover()                # a new cycle starts as ever
+        _wait_phase(planner, "deliver")
+        client.cancel()
+        with pytest.raises(HandoverFailed):
+            handle.wait(timeout_s=20.0)
+    finally:
+        client.close()
+        planner.close()
+        if daemon is not None:
+            daemon.close()
+        planner_session.close()
+        hub.close()
+
+
+def _wait_until(predicate, timeout_s: float = 20.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.02)
