@@ -158,32 +158,50 @@ class Watcher:
         return min((s.min_distance for s in list(self.states)
                     if s.min_distance is not None and s.t >= since), default=math.inf)
 
+    @staticmethod
+    def guarded_distance(state) -> float | None:
+        """The distance the margin applies to: in contact mode (a delivery to the hand)
+        every pair but the tool against the receiving arm, which may touch it
+        (docs/protocol.md, "Contact mode"); otherwise the full minimum distance."""
+        return state.body_distance if state.contact else state.min_distance
+
+    def min_guarded_distance(self) -> float:
+        """Smallest published guarded distance (inf when none was published)."""
+        return min((d for s in list(self.states)
+                    if (d := self.guarded_distance(s)) is not None), default=math.inf)
+
+    def _breached(self, state, margin_m: float) -> bool:
+        d = self.guarded_distance(state)
+        return d is not None and d < margin_m
+
     def breaches(self, margin_m: float) -> int:
-        """How many published states had the person closer than ``margin_m``."""
-        return sum(1 for s in list(self.states)
-                   if s.min_distance is not None and s.min_distance < margin_m)
+        """How many published states had the person closer than ``margin_m`` (guarded
+        distance: a take's tool in the receiving hand is not a breach)."""
+        return sum(1 for s in list(self.states) if self._breached(s, margin_m))
 
     def breach_runs(self, margin_m: float) -> list[tuple[float, list[float]]]:
-        """Every run of consecutive published states closer than ``margin_m``: how fast
-        the gap was closing per state just before it (m, 0 when opening or unknown) and
-        the distances of its states, in order."""
+        """Every run of consecutive published states closer than ``margin_m`` (guarded
+        distance): how fast the gap was closing per state just before it (m, 0 when
+        opening or unknown) and the distances of its states, in order."""
         runs: list[tuple[float, list[float]]] = []
         inside = False
         before: list[float] = []
         for s in list(self.states):
-            breach = s.min_distance is not None and s.min_distance < margin_m
+            d = self.guarded_distance(s)
+            breach = d is not None and d < margin_m
             if breach and not inside:
                 closing = before[-2] - before[-1] if len(before) >= 2 else 0.0
                 runs.append((max(closing, 0.0), []))
             if breach:
-                runs[-1][1].append(s.min_distance)
-            elif s.min_distance is not None:
-                before = (before + [s.min_distance])[-2:]
+                runs[-1][1].append(d)
+            elif d is not None:
+                before = (before + [d])[-2:]
             inside = breach
         return runs
 
     def longest_breach(self, margin_m: float) -> int:
-        """The longest run of consecutive published states closer than ``margin_m``."""
+        """The longest run of consecutive published states closer than ``margin_m``
+        (guarded distance)."""
         return max((len(run) for _, run in self.breach_runs(margin_m)), default=0)
 
     def kinds(self) -> list[EventKind]:
