@@ -23,6 +23,8 @@ e.g. from ``HumanMotionEstimator.state_at``).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from handover.control.integrator import integrate_accel
@@ -40,15 +42,20 @@ __all__ = ["HumanState", "TickInput", "TickOutput", "FanucTick", "KinovaTick"]
 
 
 class HumanState:
-    """Human capsules at the tick time: segments (M, 2, 3), radii (M,), endpoint v and a."""
+    """Human capsules at the tick time: segments (M, 2, 3), radii (M,), endpoint v and a.
 
-    __slots__ = ("segments", "radii", "velocity", "acceleration")
+    ``growth`` (M,): how much of each radius the caller added to the person as perceived
+    (``rt_loop.human_feed``: the measured jitter); the filter keeps its margin to the
+    grown person, the tick reports the distance to the perceived one."""
+
+    __slots__ = ("segments", "radii", "velocity", "acceleration", "growth")
 
     def __init__(self, m: int, radii) -> None:
         self.segments = np.zeros((m, 2, 3))
         self.radii = np.array(radii, dtype=float)
         self.velocity = np.zeros((m, 2, 3))
         self.acceleration = np.zeros((m, 2, 3))
+        self.growth = np.zeros(m)
 
     def __len__(self) -> int:
         return len(self.radii)
@@ -112,7 +119,8 @@ class _Tick:
         self.s_out = SafetyOutput(self.n, k_pairs)
 
     def _distance(self, inp: TickInput, ddq: np.ndarray) -> float:
-        """d(q, E) and the kinematics of the k closest pairs; the minimum distance.
+        """d(q, E) and the kinematics of the k closest pairs; the minimum distance to the
+        person as perceived (the pairs' distances plus their capsule's ``growth``).
 
         One Pinocchio pass (placements, J, J') serves the pair query and the pair
         kinematics; the caller has checked that the state is finite."""
@@ -121,7 +129,11 @@ class _Tick:
         self.query.run(_as_float(h.segments), _as_float(h.radii), self.closest, inp.contact)
         self.kin.fill_updated(self.closest, _as_float(h.radii), _as_float(h.velocity),
                               _as_float(h.acceleration), inp.q, inp.dq, ddq, self.pairs)
-        return self.closest.min_distance
+        c = self.closest
+        if c.count == 0 or not math.isfinite(c.min_distance):
+            return c.min_distance
+        growth = h.growth
+        return min(float(c.distance[i] + growth[c.human_capsule[i]]) for i in range(c.count))
 
     def _filter(self, safety_filter, inp: TickInput, ddq, u_ref, lo, hi, out: TickOutput) -> None:
         """Run the safety filter on u_ref inside [lo, hi] and the fixed rows (``s_in.row_lo``/

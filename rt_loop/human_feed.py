@@ -81,8 +81,8 @@ class HumanFeed:
             return False
         if not est.state_at(t, s.segments, s.velocity, s.acceleration):
             return False
-        np.max(est.noise, axis=1, out=s.radii)
-        s.radii *= self.noise_sigmas
-        np.minimum(s.radii, self.noise_max_m, out=s.radii)
-        s.radii += self._radii
+        np.max(est.noise, axis=1, out=s.growth)
+        s.growth *= self.noise_sigmas
+        np.minimum(s.growth, self.noise_max_m, out=s.growth)
+        np.add(self._radii, s.growth, out=s.radii)
         return True

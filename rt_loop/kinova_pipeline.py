@@ -267,7 +267,8 @@ class KinovaPipeline(Pipeline):
         out.active_constraints = rep.active_constraints
         state = self.human.state
         if self._exempt is not None and len(state) == len(self._exempt):
-            self.contact.measure(rep.q, state.segments, state.radii,
+            # to the person as perceived: the filter's growth is not the person's body
+            self.contact.measure(rep.q, state.segments, state.radii - state.growth,
                                  self._exempt, out)
         else:
             self.contact.outside(out)

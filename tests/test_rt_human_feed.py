@@ -117,3 +117,25 @@ def test_noise_rises_at_once_and_falls_only_as_the_hold_decays():
     for i in range(18, 18 + 15):             # 0.5 s more: the hold decays, exactly
         est.update(i * DT, seg)
     np.testing.assert_allclose(est.noise.max(), held * np.exp(-15 * DT / 1.0), rtol=1e-9)
+
+
+def test_the_tick_reports_the_distance_to_the_person_as_perceived():
+    """The filter keeps its margin to the grown person; the distance it reports (and the
+    state publishes) is to the perceived one, so the states of control and monitor ticks
+    tell one story."""
+    from handover.control.pipeline import FanucTick, TickInput, TickOutput
+    from handover.models import load_robot
+    robot = load_robot("fanuc_lrmate200id7l")
+    feed = HumanFeed(max_age_s=0.2)
+    _jittering(feed, sigma=0.005)
+    state = feed.state
+    assert (state.growth > 0.005).all()
+    tick = FanucTick(robot)
+    inp, out = TickInput(robot.nq, state), TickOutput(robot.nq)
+    tick.step(inp, out)
+    grown = tick.closest.min_distance
+    assert out.min_distance > grown + 0.005        # reported without the growth
+    state.growth[:] = 0.0
+    state.radii[:] = [0.15, 0.05]
+    tick.step(inp, out)
+    assert out.min_distance == tick.closest.min_distance

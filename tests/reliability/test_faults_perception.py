@@ -16,7 +16,8 @@
   jerk bounds, so the length of a run is reported, not bounded. Measured on this rig:
   before the filter stopped crediting the person's phantom retreat, 5 of 14 jitter runs
   had the arm run on into the margin after a landing (at up to 0.5 m/s, once into
-  contact); since, no jitter run on a quiet machine has landed inside it (9 runs).
+  contact); with the current filter, none of 6 runs on a quiet machine landed inside it
+  (at load average 5, with the controller faulting on late commands, one came to 4 mm).
 
 For dropout and frozen frames the bar is the staleness rule itself, read from the states
 the daemon published: the arm is never MOVING on human data older than ``human_max_age_s``.
