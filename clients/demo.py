@@ -15,10 +15,9 @@ derived scenario, both into the output directory. It waits for each process to b
 message of the robot with ``LiveRecorder`` while the person plays the scenario, and ends
 when the planner's state machine is back in IDLE with a completed cycle, when the
 handover cannot complete any more (aborted, a process died, the person's timeline ended),
-or at the deadline. Children run in their own sessions and get SIGTERM if the demo dies
-(``PR_SET_PDEATHSIG``); on every way out they are stopped in the reverse order of their
-start: the person, the planner, the daemon (which brings the robot to rest and ends its
-session), the stand-in (which then writes its report).
+or at the deadline. Bring-up and shutdown are ``handover.clients.system``'s (shared with
+``handover bench soak``): on every way out the processes are stopped in the reverse order
+of their start.
 
 Outputs in ``--out``: ``summary.json``, ``demo.mcap``, ``profile.png``, ``capsules.png``,
 the derived inputs and one log per process.
@@ -27,53 +26,25 @@ the derived inputs and one log per process.
 from __future__ import annotations
 
 import contextlib
-import ctypes
 import json
 import math
-import re
-import selectors
 import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-import numpy as np
-
-from handover.errors import CommunicationError, ConfigError, HandoverError, ValidationError
+from handover.clients.system import (ROBOTS, Child, System, default_scenario,
+                                     derived_profile, free_tcp_port, home_of, set_key)
+from handover.errors import HandoverError, ValidationError
 
 __all__ = ["DemoOptions", "DemoResult", "run_demo", "ROBOTS", "default_scenario"]
 
-_PR_SET_PDEATHSIG = 1
 _STATUS_EVERY_S = 0.25
 # A sample of the state stream holds until the next one, at most this long (a gap in the
 # samples is not counted as time below the margin or in contact mode).
 _SAMPLE_HOLD_S = 0.1
-
-
-@dataclass(frozen=True)
-class DemoRobot:
-    """What one ``--robot`` choice runs: the shipped profile and the default scenario."""
-
-    profile: str
-    scenario: str
-
-
-ROBOTS = {
-    "fanuc": DemoRobot(profile="fanuc_lrmate200id7l", scenario="fanuc_tool_handover.toml"),
-    "kinova": DemoRobot(profile="kinova_gen3_7dof", scenario="kinova_workpiece_handover.toml"),
-}
-
-
-def default_scenario(robot: str) -> Path:
-    """The scenario shipped for ``robot`` (package data under handover/deploy/scenarios)."""
-    import handover.deploy
-
-    return Path(handover.deploy.__file__).resolve().parent / "scenarios" / ROBOTS[robot].scenario
 
 
 @dataclass(frozen=True)
@@ -106,137 +77,6 @@ class DemoResult:
     files: list[Path] = field(default_factory=list)
 
 
-# ----------------------------------------------------------------------------- processes
-def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the demo process goes away, however it goes."""
-    libc = ctypes.CDLL(None, use_errno=True)
-    libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-
-
-class Child:
-    """One ``handover`` sub-command in its own process group, its output in a log file."""
-
-    def __init__(self, name: str, args: list[str], log_dir: Path, *, pipe_stdout: bool = False):
-        self.name = name
-        self.log_path = log_dir / f"{name}.log"
-        self._log = self.log_path.open("w", encoding="utf-8")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "handover", *args], stdin=subprocess.DEVNULL,
-            stdout=subprocess.PIPE if pipe_stdout else self._log, stderr=self._log,
-            start_new_session=True, preexec_fn=_die_with_parent)
-        self.exit_code: int | None = None
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def read_line(self, timeout_s: float) -> str:
-        """The child's next stdout line (``pipe_stdout``); '' on timeout or exit."""
-        with selectors.DefaultSelector() as sel:
-            sel.register(self.proc.stdout, selectors.EVENT_READ)
-            if not sel.select(timeout_s):
-                return ""
-        line = self.proc.stdout.readline().decode("utf-8", "replace")
-        self._log.write(line)
-        self._log.flush()
-        return line
-
-    def stop(self, timeout_s: float) -> int:
-        """SIGTERM, then SIGKILL after ``timeout_s``; the exit code (-N: killed by N)."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.exit_code = self.proc.returncode
-        if self.proc.stdout is not None:
-            self.proc.stdout.close()
-        self._log.close()
-        return self.exit_code
-
-    def tail(self, lines: int = 8) -> str:
-        try:
-            return "\n".join(self.log_path.read_text(errors="replace").splitlines()[-lines:])
-        except OSError:
-            return ""
-
-
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _wait(predicate, timeout_s: float, what: str, children: list[Child]) -> None:
-    """Poll ``predicate`` until true; fail naming ``what`` (and a child that died)."""
-    deadline = time.monotonic() + timeout_s
-    while not predicate():
-        for child in children:
-            if not child.alive():
-                raise CommunicationError(f"{child.name} exited with {child.proc.returncode} "
-                                         f"while waiting for {what}:\n{child.tail()}")
-        if time.monotonic() > deadline:
-            raise CommunicationError(f"{what} not ready after {timeout_s:.0f} s")
-        time.sleep(0.05)
-
-
-def _port_open(port: int) -> bool:
-    try:
-        with socket.create_connection(("127.0.0.1", port), timeout=0.2):
-            return True
-    except OSError:
-        return False
-
-
-# ----------------------------------------------------------------------------- inputs
-def _set_key(text: str, section: str | None, key: str, value: str) -> str:
-    """``key = value`` in ``[section]`` (None: the top level) of a TOML text: the line
-    replaced if present, else added at the start of the section."""
-    headers = list(re.finditer(r"^\[.*\]\s*(#.*)?$", text, flags=re.M))
-    if section is None:
-        start, end = 0, headers[0].start() if headers else len(text)
-    else:
-        match = next((m for m in headers if m.group(0).split("]")[0] == f"[{section}"), None)
-        if match is None:
-            raise ConfigError(f"no [{section}] section to set {key} in", field=section)
-        following = [m.start() for m in headers if m.start() > match.start()]
-        start, end = match.end() + 1, following[0] if following else len(text)
-    body, n = re.subn(rf"^{re.escape(key)}\s*=.*$", f"{key} = {value}", text[start:end],
-                      count=1, flags=re.M)
-    if n == 0:
-        body = f"{key} = {value}\n{body}"
-    return text[:start] + body + text[end:]
-
-
-def _derived_profile(robot: str, address: tuple[str, int], out: Path) -> Path:
-    """The shipped profile aimed at the stand-in, its Zenoh config file made absolute."""
-    from handover.daemon.profile import profile_path
-
-    shipped = profile_path(ROBOTS[robot].profile)
-    text = shipped.read_text(encoding="utf-8")
-    section = "fanuc" if robot == "fanuc" else "kortex"
-    text = _set_key(text, section, "address", json.dumps(address[0]))
-    text = _set_key(text, section, "port", str(address[1]))
-    if robot == "kinova":
-        text = _set_key(text, "kortex", "backend", '"fake-remote"')
-    # A simulated robot on a desktop: the rt loop keeps the shipped SCHED_FIFO priority
-    # where the user may have it (the daemon runs with --allow-non-rt: refused, it runs at
-    # normal priority and says so), unpinned and with memory not locked: pinned to one of
-    # two cores it would crowd out the stand-in, the planner and the person. At normal
-    # priority the planner's f() solves and the perception process pre-empted the 1 kHz
-    # loop for up to 29 ms, and the emulated controller stopped on a buffer underflow.
-    text = _set_key(text, "rt", "lock_memory", "false")
-    text = re.sub(r"^cpu\s*=.*$", "# cpu: not pinned for the demo", text, count=1, flags=re.M)
-    config = re.search(r'^config_file\s*=\s*"([^"]*)"', text, flags=re.M)
-    if config and config.group(1):
-        text = _set_key(text, "zenoh", "config_file",
-                        json.dumps(str((shipped.parent / config.group(1)).resolve())))
-    path = out / f"{ROBOTS[robot].profile}.toml"
-    path.write_text(text, encoding="utf-8")
-    return path
-
-
 def _derived_scenario(options: DemoOptions, out: Path) -> Path:
     """The scenario to play: the given or default one, with the lighting / sensor chosen."""
     source = Path(options.scenario) if options.scenario else default_scenario(options.robot)
@@ -244,9 +84,9 @@ def _derived_scenario(options: DemoOptions, out: Path) -> Path:
         return source
     text = source.read_text(encoding="utf-8")
     if options.lighting is not None:
-        text = _set_key(text, None, "lighting", json.dumps(options.lighting))
+        text = set_key(text, None, "lighting", json.dumps(options.lighting))
     if options.sensor is not None:
-        text = _set_key(text, None, "sensor", json.dumps(options.sensor))
+        text = set_key(text, None, "sensor", json.dumps(options.sensor))
     path = out / "scenario.toml"
     path.write_text(text, encoding="utf-8")
     return path
@@ -324,69 +164,26 @@ class Watch:
 
 
 # ----------------------------------------------------------------------------- the run
-class _Run:
-    """The processes of one demo, started in order and stopped in reverse."""
+class _Run(System):
+    """The processes of one demo, watched and recorded while the person plays."""
 
     def __init__(self, options: DemoOptions, status: TextIO | None) -> None:
+        super().__init__(options.robot, Path(options.out))
         self.o = options
-        self.out = Path(options.out)
         self.status = status
-        self.children: list[Child] = []
-        self.session = None
-        self.recorder = None
         self.watch: Watch | None = None
-        self.report_path = self.out / "emulator-report.json"
         self._printed_phase: str | None = None
 
-    def start(self, name: str, args: list[str], **kw) -> Child:
-        child = Child(name, args, self.out, **kw)
-        self.children.append(child)
-        return child
-
-    # -- bring-up ----------------------------------------------------------------------
-    def start_robot(self, home) -> tuple[str, int]:
-        """The stand-in, its arm at ``home`` (rad, URDF) as the planner expects at start."""
-        if self.o.robot == "fanuc":
-            from handover.daemon.profile import profile_path
-            from handover.models.fanuc_coupling import urdf_to_fanuc
-            ready = self.out / "emulator.ready"
-            ready.unlink(missing_ok=True)
-            joints = ",".join(f"{v:.6f}" for v in np.degrees(urdf_to_fanuc(np.asarray(home))))
-            self.start("emulator", [
-                "sim-robot", "fanuc", "--address", "127.0.0.1:0", "--ready-file", str(ready),
-                "--report", str(self.report_path), "--initial-joints-deg", joints,
-                "--profile", str(profile_path(ROBOTS["fanuc"].profile))])
-            _wait(lambda: ready.exists(), 30, "the FANUC emulator", self.children)
-            host, port = ready.read_text().strip().rsplit(":", 1)
-            return host, int(port)
-        child = self.start("fake-gen3", ["sim-robot", "kinova", "--port", "0", "--q0-deg",
-                                         *(f"{v:.6f}" for v in np.degrees(home))],
-                           pipe_stdout=True)
-        line = child.read_line(30.0)
-        match = re.search(r"listening on ([\d.]+):(\d+)", line)
-        if match is None:
-            raise CommunicationError(f"the fake Gen3 did not start: {line!r}\n{child.tail()}")
-        return match.group(1), int(match.group(2))
-
-    def start_daemon(self, profile: Path, endpoint: str, port: int) -> None:
-        daemon = self.start("daemon", ["daemon", "--profile", str(profile), "--allow-non-rt",
-                                       "--zenoh-listen", endpoint, "--ready-timeout", "40"])
-        _wait(lambda: _port_open(port), 60, "the daemon's Zenoh endpoint", [daemon])
-
-    def open_session(self, endpoint: str, robot_name: str) -> None:
-        from handover.clients.connection import Connection, open_client_session
-        self.session = open_client_session(Connection(connect=(endpoint,)))
+    def watch_robot(self, endpoint: str, robot_name: str) -> None:
+        """Open the session, subscribe the ``Watch``, wait for the daemon's token."""
+        self.open_session(endpoint)
         self.watch = Watch(self.session, robot_name, time.monotonic())
+        self.closers.append(self.watch.close)
         self.wait_alive(robot_name, "daemon", 30)
 
-    def wait_alive(self, robot_name: str, process: str, timeout_s: float) -> None:
-        from handover.proto.keys import RobotKeys
-        key = RobotKeys(robot_name).alive(process)
-
-        def alive() -> bool:
-            return any(r.ok is not None
-                       for r in self.session.liveliness().get(key, timeout=0.5))
-        _wait(alive, timeout_s, f"the {process} ('{key}')", self.children)
+    def record(self, recorder) -> None:
+        """Close ``recorder`` first when the session closes."""
+        self.closers.append(recorder.close)
 
     # -- the handover --------------------------------------------------------------------
     def follow(self, person: Child, deadline: float) -> str:
@@ -424,27 +221,6 @@ class _Run:
             self._printed_phase = watch.phase
             self.status.write(line + "\n")
         self.status.flush()
-
-    # -- shutdown ------------------------------------------------------------------------
-    def stop_all(self) -> dict[str, int]:
-        """Stop every child, last started first (the daemon brings the robot to rest)."""
-        codes = {}
-        budgets = {"daemon": 20.0, "emulator": 10.0}
-        for child in reversed(self.children):
-            if child.name == "daemon" and self.watch is not None:
-                self._close_zenoh()
-            codes[child.name] = child.stop(budgets.get(child.name, 5.0))
-        self._close_zenoh()
-        return codes
-
-    def _close_zenoh(self) -> None:
-        if self.recorder is not None:
-            self.recorder.close()
-            self.recorder = None
-        if self.watch is not None:
-            self.watch.close()
-        if self.session is not None and not self.session.is_closed():
-            self.session.close()
 
 
 def run_demo(options: DemoOptions, status: TextIO | None = None) -> DemoResult:
@@ -493,19 +269,19 @@ def _play(run: _Run, options: DemoOptions, t_start: float) -> str:
         raise ValidationError(f"--scenario {scenario_path} is for {scenario.robot}, "
                               f"not for --robot {options.robot} ({robot_id})",
                               field="scenario", value=str(scenario_path))
-    address = run.start_robot(_home(robot_id))
-    profile_file = _derived_profile(options.robot, address, out)
+    address = run.start_robot(home_of(robot_id))
+    profile_file = derived_profile(options.robot, address, out)
     name = load_profile(profile_file).robot.key_name
-    port = _free_tcp_port()
+    port = free_tcp_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     _say(status, f"{options.robot}: stand-in at {address[0]}:{address[1]}, daemon on {endpoint}")
     run.start_daemon(profile_file, endpoint, port)
-    run.open_session(endpoint, name)
+    run.watch_robot(endpoint, name)
     run.start("planner", ["planner", "--profile", str(profile_file), "--connect", endpoint])
     run.wait_alive(name, "planner", 60)
-    run.recorder = LiveRecorder(run.session, name, out / "demo.mcap",
-                                metadata={"scenario": scenario.name or scenario_path.name,
-                                          "robot_id": robot_id})
+    run.record(LiveRecorder(run.session, name, out / "demo.mcap",
+                            metadata={"scenario": scenario.name or scenario_path.name,
+                                      "robot_id": robot_id}))
     _say(status, f"playing '{scenario.name or scenario_path.name}' "
                  f"({scenario.sensor}, {scenario.lighting})")
     person = run.start("perception", ["perception", "--source", "sim", "--scenario",
@@ -530,18 +306,6 @@ def _signals_held():
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-
-
-def _home(robot_id: str):
-    """Where the planner's cycle starts and ends: [task] home, [robot] home or its default."""
-    from handover.daemon.profile import load_profile
-    from handover.task.planner import default_home
-
-    profile = load_profile(robot_id)
-    return np.asarray(profile.task.home or profile.robot.home or default_home(robot_id),
-                      dtype=float)
-
-
 def _say(status: TextIO | None, text: str) -> None:
     if status is not None:
         status.write(text + "\n")
