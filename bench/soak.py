@@ -1,56 +1,66 @@
-"""``handover bench soak``: the FANUC system running motion cycles for minutes, watched.
+"""``handover bench soak``: the FANUC system doing handover after handover for minutes, watched.
 
-Real processes, as deployed on one host: ``handover sim-robot fanuc`` (the controller),
-``handover daemon`` (with its rt process), ``handover perception --source sim`` (a person
-standing 1.2 m in front of the robot, with the sensor's noise), and this process as the
-client over Zenoh, sending goal A, waiting for arrival, then goal B, and so on.
+Real processes, as deployed on one host and as ``handover demo`` runs them (the same
+bring-up, ``handover.clients.system``): ``handover sim-robot fanuc`` (the Stream Motion
+emulator), ``handover daemon`` (with its rt process), ``handover planner`` and
+``handover perception --source sim``, a person who asks for the drill, takes it, hands it
+back and asks again: the shipped FANUC scenario with its handover block repeated
+(``_soak_scenario``). This process watches over Zenoh.
+
+``--mode goals`` is the older, narrower run: no planner, a person standing 1.2 m in front
+of the robot, and this process sending joint goal A, waiting for arrival, then goal B,
+and so on.
 
 Reported, for the whole run:
 
-- ``cycles``: goals reached, and goals that did not arrive in time;
+- ``handovers`` (handovers mode): cycles completed and failed, each failure with its
+  outcome (the planner's reason, or the person's "gave up"), cycle durations (median,
+  max) and what ended the run (``_soak_cycles``);
+- ``cycles`` (goals mode): goals reached, and goals that did not arrive in time;
 - ``missed_status_replies``: the rt loop's count of statuses it answered late (catch-up
   commands), and the controller's own view: interpolated cycles, underflows, statuses
   never answered;
 - ``alarms``: the controller's alarm log, and ALARM / FAULT / RT_LOOP_LOST events;
-- ``memory``: resident set size (RSS) of the daemon and of the rt process, sampled every
-  ``--sample-s``; first, last, maximum and the least-squares growth rate after the first
-  sample (kB per minute);
+- ``memory``: resident set size (RSS) of the daemon, of the rt process and of the
+  planner, sampled every ``--sample-s``; first, last, maximum and the least-squares
+  growth rate after the first sample (kB per minute);
 - ``wake_latency``: the rt loop's own wake-latency figures (p50, p99, max since start) at
   each sample and at the end;
 - ``distance``: the smallest robot-human distance published, how many published states
-  were closer than the profile's safety margin, protective stops.
+  were closer than the profile's safety margin, both also outside contact mode (in
+  contact mode the tool may touch the receiving hand), protective stops.
 
-A goal the daemon refuses (the robot faulted, e.g. on a controller alarm) ends the
-cycling; ``cycles.ended_by`` says why.
-
-Handovers through the planner are not cycled yet: the repository has no ``handover
-planner`` command; when it exists, the same loop can call ``HandoverClient.handover``.
-Not part of CI (a short smoke run is); the default is one minute.
+The run lasts ``--minutes`` (the cycle running at the end is waited for) or exactly
+``--handovers N`` cycles. It ends early when the planner aborts (it then waits for a
+reset), when a cycle does not end within ``--cycle-timeout-s`` (the person is then out of
+step), or when a process exits. Not part of CI (a short smoke run is).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import re
-import signal
-import socket
-import subprocess
-import sys
+import statistics
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
+from handover.bench._soak_cycles import CycleLog, PersonLog
+from handover.bench._soak_scenario import HandoverTimeline, repeated_handovers
+from handover.clients.system import (ROBOTS, System, default_scenario, derived_profile,
+                                     free_tcp_port, home_of)
+from handover.task.scenario import load_scenario
+
 __all__ = ["run"]
 
-_CONFIG = Path(__file__).resolve().parents[1] / "deploy" / "config"
 _ROBOT = "fanuc"
 _GOALS = ((0.3, 0.2, -0.1, 0.2, -0.6, 0.4), (-0.3, 0.1, 0.1, -0.2, -0.4, -0.4))
 _ARRIVAL_TOLERANCE_RAD = 0.02
-_PERSON = """name = "soak"
+_PROGRESS_EVERY_S = 15.0
+_STANDING_PERSON = """name = "soak"
 robot = "fanuc_lrmate200id7l"
 sensor = "kinect_v2"
 lighting = "bright"
@@ -69,22 +79,22 @@ duration_s = {seconds:.0f}
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="handover bench soak")
-    p.add_argument("--minutes", type=float, default=1.0, help="how long to cycle (default 1)")
+    p.add_argument("--mode", choices=("handovers", "goals"), default="handovers",
+                   help="handovers through the planner (default), or joint goals A <-> B")
+    p.add_argument("--minutes", type=float, default=1.0, help="how long to run (default 1)")
     p.add_argument("--seconds", type=float, default=None,
                    help="run length in seconds instead (smoke tests)")
+    p.add_argument("--handovers", type=int, default=None, metavar="N",
+                   help="run exactly N handover cycles instead of a time")
     p.add_argument("--sample-s", type=float, default=5.0,
                    help="memory and timing sample interval (default 5 s)")
     p.add_argument("--arrival-timeout-s", type=float, default=15.0,
-                   help="a goal not reached within this counts as missed")
+                   help="goals mode: a goal not reached within this counts as missed")
+    p.add_argument("--cycle-timeout-s", type=float, default=120.0,
+                   help="handovers mode: a cycle not ended within this fails and ends the run")
     # `handover bench soak --json` hands its --json on with the options: accept it here.
     p.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
     return p
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _rss_kb(pid: int | None) -> int | None:
@@ -115,105 +125,6 @@ def _growth_kb_per_min(samples: list[tuple[float, int]]) -> float | None:
     return 60.0 * sum((t - mt) * (k - mk) for t, k in pts) / var
 
 
-class _System:
-    """The emulator, the daemon and the simulated person, each its own process."""
-
-    def __init__(self, tmp: Path, seconds: float) -> None:
-        self.tmp = tmp
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.logs: dict[str, object] = {}
-        ready, self.report_path = tmp / "emulator.addr", tmp / "emulator.json"
-        self._start("emulator", "sim-robot", "fanuc", "--address", "127.0.0.1:0",
-                    "--ready-file", str(ready), "--report", str(self.report_path),
-                    "--initial-joints-deg", "0,0,0,0,-90,0")
-        deadline = time.monotonic() + 30
-        while not ready.exists():
-            if self.procs["emulator"].poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError("the FANUC emulator did not start")
-            time.sleep(0.05)
-        host, port = ready.read_text().strip().rsplit(":", 1)
-        self.endpoint = f"tcp/127.0.0.1:{_free_port()}"
-        profile = self._profile(host, int(port))
-        from handover.daemon.profile import load_profile
-        self.margin_m = load_profile(profile).safety.margin_m
-        self._start("daemon", "daemon", "--profile", str(profile), "--allow-non-rt",
-                    "--zenoh-listen", self.endpoint, "--ready-timeout", "30")
-        scenario = tmp / "person.toml"
-        scenario.write_text(_PERSON.format(seconds=seconds + 120))
-        self.person_args = ("perception", "--source", "sim", "--scenario", str(scenario),
-                            "--robot", _ROBOT, "--no-react", "--connect", self.endpoint)
-
-    def _profile(self, host: str, port: int) -> Path:
-        """The shipped FANUC profile pointed at the emulator, without locked memory (an
-        mlockall of the whole interpreter outlasts the controller's buffer on a small
-        machine) and without its Zenoh file (endpoints come from the command line)."""
-        text = (_CONFIG / "fanuc_lrmate200id7l.toml").read_text()
-        for pattern, new in ((r'^address = "[^"]*"', f'address = "{host}"'),
-                             (r"^port = \d+", f"port = {port}"),
-                             (r"^lock_memory = true", "lock_memory = false"),
-                             (r'^config_file = "[^"]*"', 'config_file = ""')):
-            text, n = re.subn(pattern, new, text, count=1, flags=re.M)
-            if n != 1:
-                raise RuntimeError(f"{pattern!r} not found in the shipped FANUC profile")
-        path = self.tmp / "fanuc.toml"
-        path.write_text(text)
-        return path
-
-    def _start(self, name: str, *args: str) -> None:
-        log = (self.tmp / f"{name}.log").open("w")
-        self.logs[name] = log
-        self.procs[name] = subprocess.Popen(
-            [sys.executable, "-m", "handover.clients.cli.main", *args],
-            stdout=log, stderr=subprocess.STDOUT)
-
-    def start_person(self) -> None:
-        self._start("person", *self.person_args)
-
-    def pid(self, name: str) -> int | None:
-        proc = self.procs.get(name)
-        return proc.pid if proc is not None and proc.poll() is None else None
-
-    def stop(self) -> dict | None:
-        """SIGTERM in order (person, daemon, emulator); the emulator's report."""
-        for name in ("person", "daemon", "emulator"):
-            proc = self.procs.get(name)
-            if proc is None or proc.poll() is not None:
-                continue
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-        for log in self.logs.values():
-            log.close()
-        if self.report_path.exists():
-            return json.loads(self.report_path.read_text())
-        return None
-
-
-def _connect(endpoint: str, deadline_s: float):
-    """A client of the daemon once it is up (its liveliness token visible)."""
-    from handover.clients import Connection, HandoverClient
-    from handover.errors import CommunicationError
-
-    deadline = time.monotonic() + deadline_s
-    while True:
-        try:
-            client = HandoverClient(_ROBOT, Connection(connect=(endpoint,)), timeout_s=5.0)
-        except CommunicationError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.5)
-            continue
-        while time.monotonic() < deadline:
-            if client.is_alive("daemon"):
-                return client
-            time.sleep(0.2)
-        client.close()
-        raise RuntimeError(f"the daemon at {endpoint} did not come up in {deadline_s:g} s")
-
-
 class _Observer:
     """What the state and event streams said (Zenoh callback threads)."""
 
@@ -223,6 +134,8 @@ class _Observer:
         self.margin_m = margin_m
         self.min_distance = math.inf
         self.below_margin = 0
+        self.min_outside_contact = math.inf
+        self.below_margin_outside_contact = 0
         self.events: dict[str, int] = {}
         self.bad_events: list[str] = []
         self._subs = [client.on_state(self._state), client.on_event(self._event)]
@@ -233,6 +146,9 @@ class _Observer:
             if state.min_distance is not None:
                 self.min_distance = min(self.min_distance, state.min_distance)
                 self.below_margin += state.min_distance < self.margin_m
+                if not state.contact:   # contact mode lets the tool reach the receiving hand
+                    self.min_outside_contact = min(self.min_outside_contact, state.min_distance)
+                    self.below_margin_outside_contact += state.min_distance < self.margin_m
 
     def _event(self, event) -> None:
         with self.lock:
@@ -250,13 +166,42 @@ class _Observer:
             sub.close()
 
 
-def _sample(system: _System, rt_pid: int | None, observer: _Observer, t0: float) -> dict:
-    state = observer.last
-    stats = state.stats if state is not None else None
-    return {"t_s": round(time.monotonic() - t0, 2),
-            "daemon_rss_kb": _rss_kb(system.pid("daemon")), "rt_rss_kb": _rss_kb(rt_pid),
-            "wake_p99_us": stats.wake_p99_us if stats else None,
-            "wake_max_us": stats.wake_max_us if stats else None}
+@dataclass
+class _Soak:
+    """One run's system and watchers, as the loops of both modes use them."""
+
+    system: System
+    client: object
+    observer: _Observer
+    rt_pid: int | None
+    t0: float
+    sample_s: float
+    progress: TextIO | None
+
+    def __post_init__(self) -> None:
+        self.samples = [self.sample()]
+        self._next_sample = self.t0 + self.sample_s
+
+    def sample(self) -> dict:
+        stats = self.observer.last.stats if self.observer.last is not None else None
+        pid = self.system.pid
+        return {"t_s": round(time.monotonic() - self.t0, 2),
+                "daemon_rss_kb": _rss_kb(pid("daemon")), "rt_rss_kb": _rss_kb(self.rt_pid),
+                "planner_rss_kb": _rss_kb(pid("planner")),
+                "wake_p99_us": stats.wake_p99_us if stats else None,
+                "wake_max_us": stats.wake_max_us if stats else None}
+
+    def sample_if_due(self) -> None:
+        if time.monotonic() >= self._next_sample:
+            self.samples.append(self.sample())
+            self._next_sample += self.sample_s
+
+    def elapsed(self) -> float:
+        return time.monotonic() - self.t0
+
+    def say(self, text: str) -> None:
+        if self.progress is not None:
+            print(f"soak: {self.elapsed():.0f} s, {text}", file=self.progress, flush=True)
 
 
 def _memory(samples: list[dict], key: str) -> dict:
@@ -267,41 +212,151 @@ def _memory(samples: list[dict], key: str) -> dict:
             "growth_kb_per_min": _growth_kb_per_min(series)}
 
 
-def _cycle(client, observer: _Observer, seconds: float, sample_s: float, timeout_s: float,
-           system: _System, rt_pid: int | None, progress: TextIO | None) -> dict:
-    """Goal A, arrival, goal B, arrival, ... for ``seconds``; counts and samples."""
+def _cycle_goals(soak: _Soak, seconds: float, timeout_s: float) -> dict:
+    """Goal A, arrival, goal B, arrival, ... for ``seconds``; counts."""
     from handover.clients import RequestRejected
 
-    t0 = time.monotonic()
     ended_by = "time"
-    reached = missed = 0
-    samples = [_sample(system, rt_pid, observer, t0)]
-    next_sample = t0 + sample_s
-    index = 0
-    while time.monotonic() - t0 < seconds:
+    reached = missed = index = 0
+    while soak.elapsed() < seconds:
         goal = _GOALS[index % 2]
         index += 1
         try:
-            goal_id = client.move(goal, speed_scale=1.0).goal_id
+            goal_id = soak.client.move(goal, speed_scale=1.0).goal_id
         except RequestRejected as exc:
             ended_by = f"goal refused: {exc}"
             break
         deadline = time.monotonic() + timeout_s
-        while not observer.arrived(goal_id, goal) and time.monotonic() < deadline:
+        while not soak.observer.arrived(goal_id, goal) and time.monotonic() < deadline:
             time.sleep(0.02)
-            if time.monotonic() >= next_sample:
-                samples.append(_sample(system, rt_pid, observer, t0))
-                next_sample += sample_s
-        if observer.arrived(goal_id, goal):
+            soak.sample_if_due()
+        if soak.observer.arrived(goal_id, goal):
             reached += 1
         else:
             missed += 1
-        if progress and index % 10 == 0:
-            print(f"soak: {time.monotonic() - t0:.0f} s, {reached} goals reached, "
-                  f"{missed} missed", file=progress)
-    samples.append(_sample(system, rt_pid, observer, t0))
-    return {"seconds": round(time.monotonic() - t0, 1), "reached": reached, "missed": missed,
-            "ended_by": ended_by, "samples": samples}
+        if index % 10 == 0:
+            soak.say(f"{reached} goals reached, {missed} missed")
+    return {"seconds": round(soak.elapsed(), 1), "reached": reached, "missed": missed,
+            "ended_by": ended_by}
+
+
+def _cycle_handovers(soak: _Soak, cycles: CycleLog, person: PersonLog, *,
+                     seconds: float | None, count: int | None, timeout_s: float) -> dict:
+    """Watch handover after handover until the time (or ``count``) is done; the figures."""
+    seen, last_say = 0, soak.t0
+    while True:
+        ended = cycles.ended()
+        if len(ended) > seen:
+            seen = _judge(cycles, person, soak)
+        ended_by = _end_of_run(soak, cycles, seen, seconds=seconds, count=count,
+                               timeout_s=timeout_s)
+        if ended_by is not None:
+            break
+        if time.monotonic() - last_say >= _PROGRESS_EVERY_S:
+            last_say = time.monotonic()
+            soak.say(f"{_tally(cycles.ended())}, phase {cycles.phase}")
+        soak.sample_if_due()
+        time.sleep(0.05)
+    return _handover_figures(cycles.ended(), ended_by, soak.elapsed())
+
+
+def _judge(cycles: CycleLog, person: PersonLog, soak: _Soak) -> int:
+    """Apply the person's verdict to the cycle that just ended; say so; the count seen."""
+    for verdict in person.gave_up():
+        cycles.fail_last(verdict)
+    ended = cycles.ended()
+    soak.say(f"{_tally(ended)} (last: {ended[-1].outcome}, {ended[-1].duration_s:.1f} s)")
+    return len(ended)
+
+
+def _end_of_run(soak: _Soak, cycles: CycleLog, seen: int, *, seconds: float | None,
+                count: int | None, timeout_s: float) -> str | None:
+    """Why the run ends now, or None to go on."""
+    if cycles.aborted:
+        return "the planner aborted"
+    if count is not None and seen >= count:
+        return f"{count} handovers"
+    running = cycles.running_since()
+    if count is None and running is None and soak.elapsed() >= seconds:
+        return "time"
+    now = time.monotonic()
+    if running is not None and now - running > timeout_s:
+        cycles.end_running(f"failed: not ended within {timeout_s:.0f} s (phase {cycles.phase})")
+        return f"a cycle did not end within {timeout_s:.0f} s"
+    if running is None and now - max(_last_end(cycles, soak), soak.t0) > timeout_s:
+        return f"no handover started within {timeout_s:.0f} s"
+    for child in soak.system.children:
+        if not child.alive():
+            return f"{child.name} exited with {child.proc.returncode}"
+    return None
+
+
+def _last_end(cycles: CycleLog, soak: _Soak) -> float:
+    ended = cycles.ended()
+    return soak.t0 + (ended[-1].started_s + ended[-1].duration_s if ended else 0.0)
+
+
+def _tally(ended: list) -> str:
+    done = sum(c.completed for c in ended)
+    return f"{done} handovers completed, {len(ended) - done} failed"
+
+
+def _handover_figures(ended: list, ended_by: str, elapsed_s: float) -> dict:
+    done = [c.duration_s for c in ended if c.completed]
+    return {"completed": len(done), "failed": len(ended) - len(done),
+            "failures": [{"cycle": i + 1, "outcome": c.outcome, "started_s": c.started_s,
+                          "duration_s": c.duration_s}
+                         for i, c in enumerate(ended) if not c.completed],
+            "duration_s": {"median": statistics.median(done) if done else None,
+                           "max": max(done) if done else None,
+                           "all": [c.duration_s for c in ended]},
+            "ended_by": ended_by, "seconds": round(elapsed_s, 1)}
+
+
+# ----------------------------------------------------------------------------- bring-up
+def _person_scenario(args: argparse.Namespace, seconds: float, out: Path) -> Path:
+    """The person's scenario: handovers enough for the run, or standing still (goals)."""
+    path = out / "person.toml"
+    if args.mode == "goals":
+        path.write_text(_STANDING_PERSON.format(seconds=seconds + 120))
+        return path
+    source = default_scenario(_ROBOT)
+    count = args.handovers
+    if count is None:
+        block_s = HandoverTimeline(load_scenario(source)).block_s()
+        count = math.ceil(seconds / block_s) + 1
+    path.write_text(repeated_handovers(source, count), encoding="utf-8")
+    return path
+
+
+def _bring_up(system: System, args: argparse.Namespace, seconds: float) -> tuple[str, str, float]:
+    """Emulator, daemon and (handovers mode) planner up; endpoint, robot name, margin."""
+    from handover.daemon.profile import load_profile
+
+    robot_id = ROBOTS[_ROBOT].profile
+    address = system.start_robot(home_of(robot_id))
+    profile = derived_profile(_ROBOT, address, system.out)
+    loaded = load_profile(profile)
+    port = free_tcp_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    system.start_daemon(profile, endpoint, port)
+    system.open_session(endpoint)
+    name = loaded.robot.key_name
+    system.wait_alive(name, "daemon", 30)
+    if args.mode == "handovers":
+        system.start("planner", ["planner", "--profile", str(profile), "--connect", endpoint])
+        system.wait_alive(name, "planner", 60)
+    return endpoint, name, loaded.safety.margin_m
+
+
+def _start_person(system: System, args: argparse.Namespace, seconds: float, endpoint: str,
+                  name: str) -> PersonLog:
+    scenario = _person_scenario(args, seconds, system.out)
+    react = ["--no-react"] if args.mode == "goals" else []
+    person = system.start("perception", ["perception", "--source", "sim", "--scenario",
+                                         str(scenario), "--robot", name, *react,
+                                         "--connect", endpoint])
+    return PersonLog(person.log_path)
 
 
 def run(argv: list[str], progress: TextIO | None = None) -> dict:
@@ -312,36 +367,71 @@ def run(argv: list[str], progress: TextIO | None = None) -> dict:
     seconds = args.seconds if args.seconds is not None else args.minutes * 60.0
     if not (math.isfinite(seconds) and seconds > 0):
         raise SystemExit(f"handover bench soak: run length {seconds} s must be > 0")
+    if args.handovers is not None and (args.handovers < 1 or args.mode != "handovers"):
+        raise SystemExit("handover bench soak: --handovers N needs N >= 1 and --mode handovers")
     with tempfile.TemporaryDirectory(prefix="handover-soak-") as tmp:
-        system = _System(Path(tmp), seconds)
-        client = observer = None
-        report = None
+        system = System(_ROBOT, Path(tmp))
         try:
-            client = _connect(system.endpoint, 60.0)
-            system.start_person()
-            observer = _Observer(client, system.margin_m)
-            rt_pid = client.status().rt_pid
-            if progress:
-                print(f"soak: cycling A <-> B for {seconds:.0f} s (daemon "
-                      f"{system.pid('daemon')}, rt {rt_pid})", file=progress)
-            cycles = _cycle(client, observer, seconds, args.sample_s,
-                            args.arrival_timeout_s, system, rt_pid, progress)
-            final = client.status().state
+            figures = _run_system(system, args, seconds, progress)
         finally:
-            if observer is not None:
-                observer.close()
-            if client is not None:
-                client.close()
-            report = system.stop()
-    return _figures(cycles, final, observer, report)
+            system.stop_all()
+        report = _emulator_report(system)
+    return _figures(figures, report)
 
 
-def _figures(cycles: dict, final, observer: _Observer, report: dict | None) -> dict:
+def _run_system(system: System, args: argparse.Namespace, seconds: float,
+                progress: TextIO | None) -> dict:
+    from handover.clients import HandoverClient
+
+    endpoint, name, margin = _bring_up(system, args, seconds)
+    client = HandoverClient(name, session=system.session, timeout_s=5.0)
+    system.closers.append(client.close)
+    observer = _Observer(client, margin)
+    system.closers.append(observer.close)
+    cycles = CycleLog(time.monotonic()) if args.mode == "handovers" else None
+    if cycles is not None:
+        cycles.follow(system.session, name)
+        system.closers.append(cycles.close)
+    person = _start_person(system, args, seconds, endpoint, name)
+    rt_pid = client.status().rt_pid
+    soak = _Soak(system, client, observer, rt_pid, time.monotonic(), args.sample_s, progress)
+    soak.say(f"{args.mode} for {_length(args, seconds)} (daemon {system.pid('daemon')}, "
+             f"rt {rt_pid}, planner {system.pid('planner')})")
+    if cycles is None:
+        goals, handovers = _cycle_goals(soak, seconds, args.arrival_timeout_s), None
+    else:
+        goals = None
+        cycles.t0 = soak.t0
+        handovers = _cycle_handovers(soak, cycles, person, seconds=seconds,
+                                     count=args.handovers, timeout_s=args.cycle_timeout_s)
+    soak.samples.append(soak.sample())
+    return {"mode": args.mode, "goals": goals, "handovers": handovers, "soak": soak,
+            "final": client.status().state}
+
+
+def _length(args: argparse.Namespace, seconds: float) -> str:
+    return f"{args.handovers} handovers" if args.handovers else f"{seconds:.0f} s"
+
+
+def _emulator_report(system: System) -> dict | None:
+    import json
+    try:
+        return json.loads(system.report_path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _figures(run: dict, report: dict | None) -> dict:
     counters = report["counters"] if report else {}
-    samples = cycles.pop("samples")
+    soak, final = run["soak"], run["final"]
+    observer, samples = soak.observer, soak.samples
+    memory = {"daemon": _memory(samples, "daemon_rss_kb"), "rt": _memory(samples, "rt_rss_kb")}
+    if run["mode"] == "handovers":
+        memory["planner"] = _memory(samples, "planner_rss_kb")
     return {
-        "cycles": cycles,
-        "handovers": {"run": 0, "why": "no `handover planner` command in this build"},
+        "mode": run["mode"],
+        "handovers": run["handovers"] or {"run": 0, "why": "--mode goals"},
+        "cycles": run["goals"],
         "missed_status_replies": {
             "rt_late_replies": final.counters.missed_replies,
             "rt_overruns": final.counters.overruns,
@@ -352,14 +442,16 @@ def _figures(cycles: dict, final, observer: _Observer, report: dict | None) -> d
         },
         "alarms": {"controller": [a["code"] for a in report["alarms"]] if report else None,
                    "events": observer.bad_events},
-        "memory": {"daemon": _memory(samples, "daemon_rss_kb"),
-                   "rt": _memory(samples, "rt_rss_kb")},
+        "memory": memory,
         "wake_latency": {"final_p50_us": final.stats.wake_p50_us,
                          "final_p99_us": final.stats.wake_p99_us,
                          "final_max_us": final.stats.wake_max_us,
                          "p99_us_by_sample": [s["wake_p99_us"] for s in samples]},
         "distance": {"min_m": observer.min_distance, "margin_m": observer.margin_m,
                      "states_below_margin": observer.below_margin,
+                     "min_outside_contact_m": observer.min_outside_contact,
+                     "states_below_margin_outside_contact":
+                         observer.below_margin_outside_contact,
                      "protective_stops": observer.events.get("protective_stop", 0)},
         "reply_latency": report.get("reply_latency") if report else None,
         "samples": samples,
