@@ -39,6 +39,7 @@ step), or when a process exits. Not part of CI (a short smoke run is).
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import statistics
 import tempfile
@@ -329,7 +330,7 @@ def _person_scenario(args: argparse.Namespace, seconds: float, out: Path) -> Pat
     return path
 
 
-def _bring_up(system: System, args: argparse.Namespace, seconds: float) -> tuple[str, str, float]:
+def _bring_up(system: System, args: argparse.Namespace) -> tuple[str, str, float]:
     """Emulator, daemon and (handovers mode) planner up; endpoint, robot name, margin."""
     from handover.daemon.profile import load_profile
 
@@ -383,7 +384,7 @@ def _run_system(system: System, args: argparse.Namespace, seconds: float,
                 progress: TextIO | None) -> dict:
     from handover.clients import HandoverClient
 
-    endpoint, name, margin = _bring_up(system, args, seconds)
+    endpoint, name, margin = _bring_up(system, args)
     client = HandoverClient(name, session=system.session, timeout_s=5.0)
     system.closers.append(client.close)
     observer = _Observer(client, margin)
@@ -414,7 +415,7 @@ def _length(args: argparse.Namespace, seconds: float) -> str:
 
 
 def _emulator_report(system: System) -> dict | None:
-    import json
+    """The emulator's --report (counters, alarm log), written when it stopped."""
     try:
         return json.loads(system.report_path.read_text())
     except (OSError, ValueError):
