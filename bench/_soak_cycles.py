@@ -9,8 +9,10 @@ reset, so the soak stops there. Durations are the planner's own timestamps.
 
 The planner cannot see a person who gave up (a release into a hand that never closed
 still ends in HOME): the simulated person says so on its log, one JSON line per
-reaction; a "gave up" since the previous cycle ended fails the cycle that just ended,
-as ``handover demo`` judges its one cycle.
+reaction, which the soak reads as it grows. A "gave up" while a cycle runs fails that
+cycle, as ``handover demo`` judges its one cycle. One between cycles is a handover the
+person wanted and no cycle ran for (a request the planner never took): a failure of its
+own, with no duration.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ class Cycle:
     """One handover cycle: when it started (s into the soak), how long, how it ended."""
 
     started_s: float
-    duration_s: float
+    duration_s: float | None      # None: the person's, no cycle ran
     outcome: str
 
     @property
@@ -49,6 +51,7 @@ class CycleLog:
         self.phase = "idle"
         self.aborted = False
         self._started: tuple[float, float] | None = None   # (planner t, local monotonic)
+        self._verdict: str | None = None      # the person's, for the running cycle
         self._counted = 0
         self._sub = None
 
@@ -86,6 +89,9 @@ class CycleLog:
             return
         t_start, local = self._started
         self._started = None
+        if outcome == "completed" and self._verdict is not None:
+            outcome = self._verdict
+        self._verdict = None
         self.cycles.append(Cycle(round(local - self.t0, 2), round(t - t_start, 2), outcome))
 
     def running_since(self) -> float | None:
@@ -104,11 +110,15 @@ class CycleLog:
                 t_start, local = self._started
                 self._end(t_start + time.monotonic() - local, outcome)
 
-    def fail_last(self, outcome: str) -> None:
-        """Mark the newest ended cycle failed (the person's verdict)."""
+    def person_gave_up(self, verdict: str) -> None:
+        """The person gave up: the running cycle fails, or, between cycles, the handover
+        the person wanted is a failure of its own."""
         with self.lock:
-            if self.cycles and self.cycles[-1].completed:
-                self.cycles[-1].outcome = outcome
+            if self._started is not None:
+                self._verdict = self._verdict or verdict
+            else:
+                self.cycles.append(Cycle(round(time.monotonic() - self.t0, 2), None,
+                                         f"{verdict} (no cycle ran)"))
 
     def close(self) -> None:
         sub, self._sub = self._sub, None

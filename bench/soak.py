@@ -246,9 +246,12 @@ def _cycle_handovers(soak: _Soak, cycles: CycleLog, person: PersonLog, *,
     """Watch handover after handover until the time (or ``count``) is done; the figures."""
     seen, last_say = 0, soak.t0
     while True:
+        for verdict in person.gave_up():
+            cycles.person_gave_up(verdict)
         ended = cycles.ended()
         if len(ended) > seen:
-            seen = _judge(cycles, person, soak)
+            seen = len(ended)
+            soak.say(f"{_tally(ended)} (last: {_describe(ended[-1])})")
         ended_by = _end_of_run(soak, cycles, seen, seconds=seconds, count=count,
                                timeout_s=timeout_s)
         if ended_by is not None:
@@ -261,13 +264,10 @@ def _cycle_handovers(soak: _Soak, cycles: CycleLog, person: PersonLog, *,
     return _handover_figures(cycles.ended(), ended_by, soak.elapsed())
 
 
-def _judge(cycles: CycleLog, person: PersonLog, soak: _Soak) -> int:
-    """Apply the person's verdict to the cycle that just ended; say so; the count seen."""
-    for verdict in person.gave_up():
-        cycles.fail_last(verdict)
-    ended = cycles.ended()
-    soak.say(f"{_tally(ended)} (last: {ended[-1].outcome}, {ended[-1].duration_s:.1f} s)")
-    return len(ended)
+def _describe(cycle) -> str:
+    if cycle.duration_s is None:
+        return cycle.outcome
+    return f"{cycle.outcome}, {cycle.duration_s:.1f} s"
 
 
 def _end_of_run(soak: _Soak, cycles: CycleLog, seen: int, *, seconds: float | None,
@@ -294,7 +294,7 @@ def _end_of_run(soak: _Soak, cycles: CycleLog, seen: int, *, seconds: float | No
 
 def _last_end(cycles: CycleLog, soak: _Soak) -> float:
     ended = cycles.ended()
-    return soak.t0 + (ended[-1].started_s + ended[-1].duration_s if ended else 0.0)
+    return soak.t0 + (ended[-1].started_s + (ended[-1].duration_s or 0.0) if ended else 0.0)
 
 
 def _tally(ended: list) -> str:
@@ -310,7 +310,7 @@ def _handover_figures(ended: list, ended_by: str, elapsed_s: float) -> dict:
                          for i, c in enumerate(ended) if not c.completed],
             "duration_s": {"median": statistics.median(done) if done else None,
                            "max": max(done) if done else None,
-                           "all": [c.duration_s for c in ended]},
+                           "all": [c.duration_s for c in ended if c.duration_s is not None]},
             "ended_by": ended_by, "seconds": round(elapsed_s, 1)}
 
 

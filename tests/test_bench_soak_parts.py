@@ -92,7 +92,20 @@ def test_the_persons_gave_up_fails_the_cycle_that_just_ended(tmp_path):
                         "'drill' in 30.0 s"]
     assert person.gave_up() == []                      # read once
     log = CycleLog(t0=0.0)
+    _play(log, _change(1.0, "idle", "reach_object"))
+    log.person_gave_up(verdicts[0])                    # while the cycle runs
+    _play(log, _change(30.0, "home", "idle", "home: handover complete", cycle=1))
+    assert log.ended()[0].outcome == verdicts[0] and log.ended()[0].duration_s == 29.0
+
+
+def test_a_person_giving_up_between_cycles_is_a_failure_of_its_own():
+    log = CycleLog(t0=0.0)
     _play(log, _change(1.0, "idle", "reach_object"),
           _change(30.0, "home", "idle", "home: handover complete", cycle=1))
-    log.fail_last(verdicts[0])
-    assert log.ended()[0].outcome == verdicts[0]
+    log.person_gave_up("failed: the person's take gave up: no tool")
+    _play(log, _change(60.0, "idle", "reach_object"),
+          _change(80.0, "home", "idle", "home: handover complete", cycle=2))
+    outcomes = [(c.outcome, c.duration_s) for c in log.ended()]
+    assert outcomes == [("completed", 29.0),
+                        ("failed: the person's take gave up: no tool (no cycle ran)", None),
+                        ("completed", 20.0)]
