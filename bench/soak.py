@@ -61,6 +61,8 @@ _ROBOT = "fanuc"
 _GOALS = ((0.3, 0.2, -0.1, 0.2, -0.6, 0.4), (-0.3, 0.1, 0.1, -0.2, -0.4, -0.4))
 _ARRIVAL_TOLERANCE_RAD = 0.02
 _PROGRESS_EVERY_S = 15.0
+# The person's wait for the robot to go home before asking again (_soak_scenario).
+_REST_BETWEEN_HANDOVERS_S = 20.0
 _STANDING_PERSON = """name = "soak"
 robot = "fanuc_lrmate200id7l"
 sensor = "kinect_v2"
@@ -324,9 +326,10 @@ def _person_scenario(args: argparse.Namespace, seconds: float, out: Path) -> Pat
     source = default_scenario(_ROBOT)
     count = args.handovers
     if count is None:
-        block_s = HandoverTimeline(load_scenario(source)).block_s()
+        block_s = HandoverTimeline(load_scenario(source), _REST_BETWEEN_HANDOVERS_S).block_s()
         count = math.ceil(seconds / block_s) + 1
-    path.write_text(repeated_handovers(source, count), encoding="utf-8")
+    path.write_text(repeated_handovers(source, count, _REST_BETWEEN_HANDOVERS_S),
+                    encoding="utf-8")
     return path
 
 

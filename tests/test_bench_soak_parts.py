@@ -32,6 +32,19 @@ def test_the_repeated_scenario_is_the_shipped_one_with_its_block_n_times():
     assert parts.block_s() == pytest.approx(sum(a.duration_s for a in parts.block))
 
 
+def test_the_person_rests_at_least_rest_s_between_handovers():
+    source = default_scenario("fanuc")
+    shipped = HandoverTimeline(load_scenario(source))
+    assert shipped.block[-1].duration_s == 12.0
+    repeated = parse_scenario(repeated_handovers(source, 2, rest_s=20.0))
+    stands = [a.duration_s for a in repeated.timeline
+              if a.__struct_config__.tag == "stand"]
+    assert stands == [1.0, 2.5, 3.0, 20.0, 2.5, 3.0, 20.0]
+    longer = HandoverTimeline(load_scenario(source), rest_s=5.0)   # never shortened
+    assert longer.block == shipped.block
+    assert HandoverTimeline(load_scenario(source), 20.0).block_s() == shipped.block_s() + 8.0
+
+
 def test_a_scenario_without_a_handover_block_is_refused(tmp_path):
     path = tmp_path / "stand.toml"
     path.write_text('robot = "fanuc_lrmate200id7l"\n[[timeline]]\naction = "stand"\n')
