@@ -11,9 +11,10 @@ lower bound of one cycle.
 
 Only the wait for the robot to put the tool away and go home is a fixed time (a stand),
 and the planner takes no request before it is back in IDLE: a palm raised and lowered
-while it is still going home is not seen. The shipped 12 s covers a typical return; the
-first 3-minute soak had one slower and lost the next handover, so the soak's person
-stands at least ``rest_s`` before asking again, as a person waits for a busy robot.
+while it is still going home is not seen. The shipped 12 s covers a typical return; in
+the first 3-minute soak a 32 s cycle was followed by a take the person gave up on (most
+likely that lost request), so the soak's person stands at least ``rest_s`` before
+asking again, as a person waits for a busy robot.
 """
 
 from __future__ import annotations
