@@ -16,6 +16,7 @@ from handover.adapters.kortex.backend import (
     ArmState, DeadmanTripped, KortexDisconnected, KortexEmergencyStopped,
     KortexInvalidParameter, KortexTimeout,
 )
+from handover.adapters.kortex.fake import Gen3Params
 from handover.adapters.kortex.fake_server import RemoteFakeBackend
 
 pytestmark = pytest.mark.integration
@@ -157,6 +158,42 @@ def test_disconnect_refuses_for_a_while_and_the_arm_keeps_moving(arm):
     wait_for(lambda: arm.deadman.trips == 1)
     wait_for(lambda: arm.refresh_feedback().dq[4] == 0.0)
     arm.stop()
+
+
+def test_a_disconnect_drops_every_client_and_both_reconnect_after_the_window(server, arm):
+    _, port = server
+    arm.close()
+    # the link that drives the arm: its deadman must not trip before the link is cut
+    mover = RemoteFakeBackend("127.0.0.1", port, call_timeout_s=0.2, deadman_timeout_s=0.5)
+    injector = RemoteFakeBackend("127.0.0.1", port, call_timeout_s=0.2)
+    connect_retrying(mover)
+    connect_retrying(injector)
+    try:
+        wait_for(lambda: moving_while_sending(mover, [0, 0, 0, 0, 0.3, 0, 0]))
+        q_cut = injector.refresh_feedback().q
+        injector.inject(disconnect_s=1.0)
+        with pytest.raises(KortexDisconnected):
+            mover.refresh_feedback()          # cut too, though it never asked for it
+        with pytest.raises(KortexDisconnected):
+            injector.refresh_feedback()
+        with pytest.raises(KortexDisconnected):
+            injector.connect()                # refused while the window is open
+        # the arm still runs the last speeds: the mover's deadman cannot reach it
+        wait_for(lambda: mover.deadman.stall_errors >= 1)
+        assert mover.deadman.trips == 0
+        connect_retrying(mover, attempts=500)
+        connect_retrying(injector, attempts=500)
+        wait_for(lambda: mover.deadman.trips == 1)
+        wait_for(lambda: np.all(injector.refresh_feedback().dq == 0.0))
+        q = mover.refresh_feedback().q
+        params = Gen3Params()
+        assert np.all(q >= params.q_lower) and np.all(q <= params.q_upper)
+        travel = (q[4] - q_cut[4]) % (2 * np.pi)          # joint_5 is continuous
+        assert 0.1 < travel < np.pi            # it did move on while the link was down
+    finally:
+        mover.stop()
+        mover.close()
+        injector.close()
 
 
 def test_sigterm_ends_the_server_cleanly(server):

@@ -7,7 +7,12 @@ on 127.0.0.1. One request, one reply, matched by ``id`` so a reply that arrives 
 caller timed out is recognised and dropped.
 
 Test hooks travel on the same link (``Inject``): latency, dropped replies (the client sees a
-timeout), and a disconnect that also refuses reconnection for a while.
+timeout), and a disconnect: every live connection is dropped (the daemon's link too, as a
+network loss or an arm-side session drop would) and new ones are refused for a while.
+Meanwhile the fake arm keeps executing the last joint speeds, as the Gen3 does when its
+client falls silent (kortex.md "Safety"; whether the arm stops when its session is lost is
+unconfirmed, so the fake assumes the worst): it comes to rest only when a client's Stop or
+deadman reaches it again; a bounded joint that meets its limit meanwhile stays there.
 """
 
 from __future__ import annotations
@@ -75,7 +80,7 @@ class SendGripper(_Req, tag="gripper"):
 
 class Inject(_Req, tag="inject"):
     """Test hook: ``latency_s`` on every following call, drop the next ``drop_replies``
-    replies, or close this connection and refuse new ones for ``disconnect_s``."""
+    replies, or drop every live connection and refuse new ones for ``disconnect_s``."""
 
     latency_s: float | None = None
     drop_replies: int = 0
@@ -151,8 +156,48 @@ def _raise_error(err: ErrorMsg) -> None:
 
 # --- server ----------------------------------------------------------------------------
 
+class _Links:
+    """The server's live connections, and the window in which new ones are refused.
+
+    A disconnect must reach every client, not only the one that asked for it: each
+    connection thread is blocked reading its own socket, and only ``shutdown`` (not
+    ``close``) from another thread wakes that read. Admission and the sweep share one
+    lock, so a connection accepted as the window opens is either swept or refused.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._live: set[socket.socket] = set()
+        self._refuse_until = float("-inf")
+
+    def admit(self, sock: socket.socket) -> bool:
+        """Track ``sock``; False (do not serve it) while the refusal window is open."""
+        with self._lock:
+            if time.monotonic() < self._refuse_until:
+                return False
+            self._live.add(sock)
+            return True
+
+    def release(self, sock: socket.socket) -> None:
+        with self._lock:
+            self._live.discard(sock)
+
+    def drop_all(self, refuse_s: float, sparing: socket.socket) -> None:
+        """Shut every live connection but ``sparing`` down and refuse new ones for
+        ``refuse_s``. ``sparing`` is the one that asked: its owner closes it afterwards,
+        so its client cannot see its own link drop (and call again on another) before
+        every other link is down."""
+        with self._lock:
+            self._refuse_until = time.monotonic() + refuse_s
+            for sock in self._live - {sparing}:
+                try:
+                    sock.shutdown(socket.SHUT_RDWR)
+                except OSError:           # already closed by its peer
+                    pass
+
+
 class FakeGen3Server:
-    """Serves one ``FakeGen3`` (real monotonic time) to any number of sequential clients."""
+    """Serves one ``FakeGen3`` (real monotonic time) to any number of clients at once."""
 
     def __init__(self, fake: FakeGen3 | None = None, host: str = "127.0.0.1",
                  port: int = 0) -> None:
@@ -160,7 +205,7 @@ class FakeGen3Server:
         self._lock = threading.Lock()
         self._latency_s = 0.0
         self._drop_replies = 0
-        self._refuse_until = 0.0
+        self._links = _Links()
         self.requests = 0
         outer = self
 
@@ -191,7 +236,7 @@ class FakeGen3Server:
                 self.fake.stop()
 
     def _serve_connection(self, sock: socket.socket) -> None:
-        if time.monotonic() < self._refuse_until:
+        if not self._links.admit(sock):
             sock.close()
             return
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -200,34 +245,37 @@ class FakeGen3Server:
         try:
             while True:
                 req = decoder.decode(_recv_frame(sock))
-                reply, disconnect = self._handle(req)
+                reply, disconnect_s = self._handle(req)
                 if reply is not None:
                     _send_frame(sock, encoder.encode(reply))
-                if disconnect:
+                if disconnect_s > 0:
+                    self._links.drop_all(disconnect_s, sparing=sock)
                     return
         except (ConnectionError, OSError, msgspec.DecodeError):
             return
         finally:
+            self._links.release(sock)
             sock.close()
 
-    def _handle(self, req) -> tuple[Reply | None, bool]:
+    def _handle(self, req) -> tuple[Reply | None, float]:
+        """The reply to ``req`` (None: dropped) and how long to refuse links after it
+        (> 0: drop every link, this one included)."""
         self.requests += 1
         if isinstance(req, Inject):
             if req.latency_s is not None:
                 self._latency_s = max(0.0, req.latency_s)
             self._drop_replies += max(0, req.drop_replies)
             if req.disconnect_s > 0:
-                self._refuse_until = time.monotonic() + req.disconnect_s
-                return None, True
-            return Reply(id=req.id), False
+                return None, req.disconnect_s
+            return Reply(id=req.id), 0.0
         if self._latency_s:
             time.sleep(self._latency_s)
         with self._lock:
             reply = self._apply(req)
         if self._drop_replies:
             self._drop_replies -= 1
-            return None, False
-        return reply, False
+            return None, 0.0
+        return reply, 0.0
 
     def _apply(self, req) -> Reply:
         fake = self.fake
@@ -332,7 +380,8 @@ class RemoteFakeBackend(Backend):
 
     def inject(self, *, latency_s: float | None = None, drop_replies: int = 0,
                disconnect_s: float = 0.0) -> None:
-        """Test hook (see ``Inject``); a disconnect drops this client's socket."""
+        """Test hook (see ``Inject``); a disconnect drops this client's socket as well as
+        every other client's."""
         try:
             self._call(Inject, latency_s=latency_s, drop_replies=drop_replies,
                        disconnect_s=disconnect_s)
