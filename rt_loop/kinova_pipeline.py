@@ -11,6 +11,13 @@ round trip -> ``KinovaTick``: PD -> d(q, E) -> SSA on the acceleration -> joint 
   measured position, so only the damping acts and the arm comes to rest where it is;
 - ESTOP: the arm's own emergency stop (it halts and latches a fault); ``reset`` clears it.
 
+A lost Kortex link (``CycleResult.LINK_LOST``) is one ERROR, so the supervisor latches
+FAULT with the reason; after that the pipeline holds quietly, calling nothing, with the
+arm's state unknown (never ``at_rest``): an ERROR every tick would end the loop, and the
+daemon with it, within its error budget, leaving nobody to stop the arm once it can be
+reached again. ``reset`` then opens a new link, whose first command is a Stop; it is
+refused (False) while the arm cannot be reached.
+
 Contact mode (``inputs.contact``, a delivery to the hand): SSA leaves out the pairs with
 the goal's contact capsules (``TickInput.contact``) and keeps the whole robot off the
 rest of the body; ``ContactMonitor`` measures every pair at the measured position after
@@ -151,6 +158,7 @@ class KinovaPipeline(Pipeline):
         self._exempt: np.ndarray | None = None
         self.outputs = TickOutputs(self.nq)
         self._estopped = False
+        self._link_reported = False
         self._activated = False
         self._finished = False
         self._result = CycleResult.OK
@@ -181,6 +189,9 @@ class KinovaPipeline(Pipeline):
 
     def reset(self) -> bool:
         try:
+            if not self.path.link_up:
+                self.path.reconnect()
+                self._link_reported = False
             self.backend.clear_faults()
         except (KortexCommunicationError, KortexRobotError):
             return False
@@ -192,6 +203,8 @@ class KinovaPipeline(Pipeline):
         out = self.outputs
         out.replied = False
         self._result = self.path.read()
+        if self._result == CycleResult.LINK_LOST:
+            return self._link_lost()
         if self._result == CycleResult.FAULT and self._estopped:
             return Result.OK                 # our own e-stop: the latched fault is expected
         if self._result in (CycleResult.FAULT, CycleResult.ERROR):
@@ -209,9 +222,9 @@ class KinovaPipeline(Pipeline):
         if inputs.gripper_new:
             self._gripper_request = inputs.gripper_close
         if inputs.mode == Mode.ESTOP:
-            if not self._estopped:
+            if not self._estopped and self.path.link_up:
                 self.backend.emergency_stop()
-                self._estopped = True
+            self._estopped = True           # over a lost link: reset's Stop, once it can
             self._publish()
             return Result.OK
         if self._result not in (CycleResult.OK, CycleResult.OVERRUN):
@@ -228,11 +241,13 @@ class KinovaPipeline(Pipeline):
 
     def write(self, t: float, period: float) -> Result:
         out = self.outputs
-        if self._estopped:
+        if self._estopped or self._result == CycleResult.LINK_LOST:
             return Result.OK
         result = self.path.write()
         self._publish()
         rep = self.path.report
+        if result == CycleResult.LINK_LOST:
+            return self._link_lost()
         if result == CycleResult.ERROR:
             out.fault_code = int(result)
             out.fault_text = rep.error_text
@@ -243,6 +258,17 @@ class KinovaPipeline(Pipeline):
         out.status_to_command_s = rep.cycle_s
         out.missed_replies = self.path.overruns
         return Result.OK
+
+    def _link_lost(self) -> Result:
+        """ERROR on the tick the link is lost (the supervisor latches FAULT with the
+        reason), OK on every tick after it until ``reset`` reconnects."""
+        self._publish()
+        if self._link_reported:
+            return Result.OK
+        self._link_reported = True
+        self.outputs.fault_code = int(CycleResult.LINK_LOST)
+        self.outputs.fault_text = self.path.report.error_text
+        return Result.ERROR
 
     def _send_gripper(self) -> bool:
         close, self._gripper_request = self._gripper_request, None
@@ -272,7 +298,8 @@ class KinovaPipeline(Pipeline):
                                  self._exempt, out)
         else:
             self.contact.outside(out)
-        out.at_rest = bool(np.max(np.abs(rep.dq_measured)) < _REST_SPEED
+        out.at_rest = bool(self.path.link_up
+                           and np.max(np.abs(rep.dq_measured)) < _REST_SPEED
                            and (self._estopped or np.max(np.abs(rep.dq_command)) < _REST_SPEED))
         error = rep.q - self._goal_q
         c = self._continuous

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from handover.adapters.kortex.backend import (
-    CONTINUOUS_JOINTS, GEN3_HARD_SPEED_LIMIT, KortexRobotInFault,
+    CONTINUOUS_JOINTS, GEN3_HARD_SPEED_LIMIT, KortexRobotInFault, KortexTimeout,
 )
 from handover.adapters.kortex.config import KortexConfig
 from handover.adapters.kortex.control_path import CycleResult, KinovaControlPath, gen3_limits
@@ -184,6 +184,40 @@ def test_a_failed_command_stops_the_arm_and_is_reported(robot):
     assert arm.stops == stops + 1 and path.errors == 1
     clock.advance(PERIOD)
     assert path.cycle(goal).result == CycleResult.OK
+
+
+def test_a_lost_link_calls_nothing_more_until_reconnect_which_stops_the_arm(robot):
+    path, arm, clock = make_path(robot)
+    goal = HOME + np.radians([30, 0, 0, 0, 0, 0, 0])
+    run_cycles(path, clock, goal, 15)
+    arm.inject_disconnect()
+    rep = path.cycle(goal)
+    assert rep.result == CycleResult.LINK_LOST and "KortexDisconnected" in rep.error_text
+    calls = len(arm.calls)
+    for _ in range(30):
+        assert path.cycle(goal).result == CycleResult.LINK_LOST
+        clock.advance(PERIOD)
+    assert len(arm.calls) == calls               # not one call through the dead link
+    arm.advance()
+    assert abs(arm.dq[0]) > 0.05                 # meanwhile the arm ran its last speeds
+    stops = arm.stops
+    path.reconnect()
+    assert arm.stops == stops + 1 and path.link_up
+    rep = run_cycles(path, clock, goal, 150)
+    assert rep.result == CycleResult.OK
+    assert np.abs(joint_error(rep.q, goal)).max() < 0.02
+
+
+def test_a_reconnect_that_cannot_reach_the_arm_leaves_the_link_lost(robot):
+    path, arm, clock = make_path(robot)
+    arm.inject_disconnect()
+    assert path.cycle(HOME).result == CycleResult.LINK_LOST
+    arm.inject_timeouts(1, calls=("connect",))
+    with pytest.raises(KortexTimeout):
+        path.reconnect()
+    assert not path.link_up and path.cycle(HOME).result == CycleResult.LINK_LOST
+    path.deactivate()                            # only closes: no Stop can get through
+    assert not arm.connected and arm.calls[-1] == "connect"
 
 
 def test_a_slow_round_trip_is_an_overrun(robot):

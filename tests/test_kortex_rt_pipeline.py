@@ -1,8 +1,12 @@
-"""The Kinova rt pipeline on the fake Gen3 in simulated time: what the goal asks of the PD.
+"""The Kinova rt pipeline on the fake Gen3 in simulated time: what the goal asks of the PD,
+and a lost link.
 
 The daemon caps a goal with contact parts (a delivery to the hand) by
 ``safety.contact_speed_scale``; the pipeline must hand that scale to the PD, or the arm
 arrives at the hand at full speed.
+
+A lost link must be one fault, not an error every tick (the rt loop ends after a few),
+and ``reset`` must bring up a new link that stops the arm before anything else.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from handover.adapters.kortex.fake import FakeGen3, ManualClock
 from handover.daemon.profile import load_profile
 from handover.models import load_robot
 from handover.rt_loop.kinova_pipeline import KinovaPipeline
-from handover.rt_loop.pipeline import Mode, TickInputs
+from handover.rt_loop.pipeline import Mode, Result, TickInputs
 
 START = np.array([0.0, 0.35, 0.0, 2.0, 0.0, 0.8, 1.57])
 GOAL = START + np.array([0.8, 0.0, 0.0, -0.6, 0.0, 0.0, 0.0])
@@ -33,8 +37,8 @@ def model(profile):
                       tool=profile.robot.tool)
 
 
-def _run(profile, model, speed_scale: float, seconds: float = 12.0):
-    """Track GOAL at ``speed_scale``; (peak commanded joint speed per joint, reached)."""
+def _make(profile, model, speed_scale: float = 1.0):
+    """A pipeline on a fake Gen3 in simulated time, tracking GOAL with a person far away."""
     clock = ManualClock()
     arm = FakeGen3(START, clock=clock, sleep=clock.sleep)
     config = msgspec.structs.replace(profile.kortex, backend="fake")
@@ -49,19 +53,33 @@ def _run(profile, model, speed_scale: float, seconds: float = 12.0):
     inputs.human_n = 1
     inputs.human_segments[0] = FAR_AWAY
     inputs.human_radii[0] = 0.15
+    return pipeline, arm, clock, inputs
+
+
+def _tick(pipeline, clock, inputs, period) -> list[Result]:
+    """One period, stage by stage as the rt loop runs them (a failed stage ends it)."""
+    t = clock()
+    inputs.human_new = True                  # the person seen afresh every cycle
+    inputs.human_t_capture = t
+    results = [pipeline.read(t, period)]
+    if results[-1] == Result.OK:
+        results.append(pipeline.update(t, period, inputs))
+    if results[-1] == Result.OK:
+        results.append(pipeline.write(t, period))
+    clock.advance(period)
+    return results
+
+
+def _run(profile, model, speed_scale: float, seconds: float = 12.0):
+    """Track GOAL at ``speed_scale``; (peak commanded joint speed per joint, reached)."""
+    pipeline, arm, clock, inputs = _make(profile, model, speed_scale)
     period = profile.rt.period
     peak = np.zeros(model.nq)
     reached = False
-    for k in range(int(seconds / period)):
-        t = clock()
-        inputs.human_new = True                  # the person seen afresh every cycle
-        inputs.human_t_capture = t
-        pipeline.read(t, period)
-        pipeline.update(t, period, inputs)
-        pipeline.write(t, period)
+    for _ in range(int(seconds / period)):
+        _tick(pipeline, clock, inputs, period)
         peak = np.maximum(peak, np.abs(pipeline.path.report.dq_command))
         reached = reached or pipeline.outputs.goal_reached
-        clock.advance((k + 1) * period - clock())
     pipeline.finish()
     return peak, reached, pipeline.path.limits.v_max
 
@@ -77,3 +95,50 @@ def test_a_full_speed_goal_goes_faster_than_the_contact_cap(profile, model):
     peak, reached, v_max = _run(profile, model, 1.0)
     assert reached
     assert peak[0] > 0.3 * v_max[0] * 1.5
+
+
+def test_a_lost_link_faults_once_holds_quietly_and_a_reset_reconnects(profile, model):
+    pipeline, arm, clock, inputs = _make(profile, model)
+    period = profile.rt.period
+    for _ in range(15):
+        _tick(pipeline, clock, inputs, period)
+    arm.inject_disconnect()
+    assert _tick(pipeline, clock, inputs, period) == [Result.ERROR]
+    assert "KortexDisconnected" in pipeline.outputs.fault_text
+    inputs.mode = Mode.HOLD                  # what the supervisor does on the FAULT
+    calls = len(arm.calls)
+    for _ in range(30):
+        assert _tick(pipeline, clock, inputs, period) == [Result.OK] * 3
+        assert not pipeline.outputs.at_rest  # unknown: the arm may run its last speeds
+    assert len(arm.calls) == calls
+    arm.inject_timeouts(1, calls=("connect",))
+    assert not pipeline.reset()              # the arm cannot be reached yet
+    stops = arm.stops
+    assert pipeline.reset()
+    assert arm.stops == stops + 1
+    for _ in range(90):                      # the PD damps out what the Stop left
+        _tick(pipeline, clock, inputs, period)
+    assert pipeline.outputs.at_rest and not pipeline.outputs.goal_reached
+    inputs.mode = Mode.TRACK                 # a new goal after the reset
+    reached = False
+    for _ in range(int(12.0 / period)):
+        _tick(pipeline, clock, inputs, period)
+        reached = reached or pipeline.outputs.goal_reached
+    assert reached
+    pipeline.finish()
+
+
+def test_an_estop_over_a_lost_link_waits_for_the_reset(profile, model):
+    pipeline, arm, clock, inputs = _make(profile, model)
+    period = profile.rt.period
+    for _ in range(15):
+        _tick(pipeline, clock, inputs, period)
+    arm.inject_disconnect()
+    _tick(pipeline, clock, inputs, period)
+    inputs.mode = Mode.ESTOP
+    calls = len(arm.calls)
+    for _ in range(5):
+        assert _tick(pipeline, clock, inputs, period) == [Result.OK] * 3
+    assert len(arm.calls) == calls
+    assert pipeline.reset() and arm.calls[-3:] == ["stop", "refresh_feedback", "clear_faults"]
+    pipeline.finish()

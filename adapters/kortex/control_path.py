@@ -19,7 +19,10 @@ this class adds only what the arm's interface needs around it:
   a cycle longer than the period is an overrun: flagged in the report and counted;
 - expected outcomes are ``CycleResult`` values: a faulted arm gets no command (FAULT); a
   failed or refused call ends in a best-effort ``stop()`` (ERROR). The backend's deadman
-  covers a loop that stops calling ``cycle`` at all.
+  covers a loop that stops calling ``cycle`` at all;
+- a lost link (``KortexDisconnected``) is LINK_LOST, and stays so without another call to
+  the backend until ``reconnect()``: every call would fail the same way, and the arm may
+  still run its last speeds, so the first thing a new link does is ``stop()``.
 """
 
 from __future__ import annotations
@@ -32,7 +35,8 @@ import numpy as np
 
 from handover.adapters.kortex.backend import (
     CONTINUOUS_JOINTS, GEN3_HARD_SPEED_LIMIT, N_JOINTS, Backend, Feedback,
-    KortexCommunicationError, KortexRobotError, KortexRobotInFault, validate_joint_speeds,
+    KortexCommunicationError, KortexDisconnected, KortexRobotError, KortexRobotInFault,
+    validate_joint_speeds,
 )
 from handover.adapters.kortex.config import KortexConfig
 from handover.control.joint_bounds import JointLimits
@@ -49,6 +53,7 @@ class CycleResult(enum.IntEnum):
     OVERRUN = 1      # command sent, but the cycle took longer than the period
     FAULT = 2        # the arm reports a fault: nothing sent
     ERROR = 3        # a call failed or was refused: stop() attempted, error_text says why
+    LINK_LOST = 4    # the link is gone: nothing reaches the arm until reconnect()
 
 
 class CycleReport:
@@ -127,6 +132,7 @@ class KinovaControlPath:
         self.overruns = 0
         self.errors = 0
         self.active = False
+        self.link_up = False
 
     @property
     def human(self) -> HumanState:
@@ -157,17 +163,30 @@ class KinovaControlPath:
         if fb.in_fault:
             raise KortexRobotInFault(f"the arm is in fault ({fb.fault_summary()}); clear the "
                                      "faults before activating")
-        self._q_prev = None
-        self._take_feedback(fb)
-        self._seed(fb)
+        self.link_up = True
+        self._restart_from(fb)
         self.active = True
         return fb
 
+    def reconnect(self) -> Feedback:
+        """After LINK_LOST: drop the dead link, open a new one, stop the arm (its last
+        speeds may still be running) and re-seed the state from its feedback. Raises
+        what the backend raises while the arm cannot be reached; call it again later."""
+        self.backend.close()
+        self.backend.connect()
+        self.backend.stop()
+        fb = self.backend.refresh_feedback()
+        self.link_up = True
+        self._restart_from(fb)
+        return fb
+
     def deactivate(self) -> None:
-        """Stop the arm (speeds persist otherwise) and close the backend."""
-        self.active = False
+        """Stop the arm (speeds persist otherwise) and close the backend; over a lost
+        link only close it, since no Stop can get through."""
+        link_up, self.active, self.link_up = self.link_up, False, False
         try:
-            self.backend.stop()
+            if link_up:
+                self.backend.stop()
         finally:
             self.backend.close()
 
@@ -188,6 +207,9 @@ class KinovaControlPath:
         rep.overrun = False
         rep.feedback_s = rep.compute_s = rep.command_s = 0.0
         self._pending = False
+        if not self.link_up:
+            rep.result = CycleResult.LINK_LOST
+            return rep.result
         self._t0 = t0 = self._clock()
         try:
             fb = self.backend.refresh_feedback()
@@ -244,6 +266,13 @@ class KinovaControlPath:
 
     # --- internals -----------------------------------------------------------------------
 
+    def _restart_from(self, fb: Feedback) -> None:
+        """Positions and velocity state from ``fb`` alone (a new link: the continuous
+        joints may have turned any distance since the last feedback)."""
+        self._q_prev = None
+        self._take_feedback(fb)
+        self._seed(fb)
+
     def _seed(self, fb: Feedback) -> None:
         """Velocity state from the measurement (after activation, a fault or an error)."""
         self._v_cmd[:] = np.clip(fb.dq, -self.limits.v_max, self.limits.v_max)
@@ -274,6 +303,9 @@ class KinovaControlPath:
     def _fail(self, exc: Exception) -> None:
         rep = self.report
         rep.result = CycleResult.ERROR
+        if isinstance(exc, KortexDisconnected):
+            rep.result = CycleResult.LINK_LOST
+            self.link_up = False
         rep.error_text = f"{type(exc).__name__}: {exc}"
         self.errors += 1
         try:
