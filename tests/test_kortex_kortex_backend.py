@@ -372,6 +372,25 @@ def test_deadman_sends_zeros_and_stop_when_the_loop_stalls(backend, arm, clock):
     assert arm.speeds_deg_s[0] == pytest.approx(np.degrees(0.2))
 
 
+def test_a_deadman_that_cannot_reach_the_arm_logs_the_stall_once(backend, arm, clock,
+                                                                 caplog):
+    backend.send_joint_speeds([0.2] * 7)
+    clock.advance(0.2)
+    for _ in range(5):                          # the link is down: every attempt fails
+        arm.fail["SendJointSpeedsCommand"] = OSError("link down")
+        arm.fail["Stop"] = OSError("link down")
+        assert not backend.deadman.check()
+    assert backend.deadman.stall_errors == 5
+    stalls = [r for r in caplog.records if "kortex deadman" in r.getMessage()]
+    assert len(stalls) == 1
+    assert backend.deadman.check()              # the link is back: the stop gets through
+    backend.stop()
+    backend.send_joint_speeds([0.2] * 7)
+    clock.advance(0.2)
+    assert backend.deadman.check()              # a new stall is logged again
+    assert len([r for r in caplog.records if "kortex deadman" in r.getMessage()]) == 2
+
+
 def test_deadman_stays_quiet_when_the_arm_is_not_commanded_to_move(backend, arm, clock):
     backend.send_joint_speeds([0.0] * 7)
     clock.advance(5.0)

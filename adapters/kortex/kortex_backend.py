@@ -109,6 +109,7 @@ class KortexBackend(Backend):
         self._link: _Link | None = None
         self._io = threading.Lock()
         self._deadman = Deadman(config.deadman_timeout_s, self._stop_from_deadman, clock=clock)
+        self._stall_logged = False
         self.router_errors = 0
         self.last_router_error = ""
 
@@ -291,6 +292,9 @@ class KortexBackend(Backend):
             log.error("kortex Stop after a failed command also failed: %s", exc)
 
     def _stop_from_deadman(self) -> None:
+        """Zero speeds and Stop. The deadman retries every quarter timeout until they get
+        through (over a lost link, until the link is replaced), so the stall is logged
+        once, not on every attempt."""
         link = self._link
         if link is None:
             return
@@ -300,12 +304,15 @@ class KortexBackend(Backend):
             js.joint_identifier = i
             js.value = 0.0
             js.duration = 0
-        log.error("kortex deadman: no command for %.0f ms while moving; stopping the arm",
-                  self._deadman.timeout_s * 1e3)
+        if not self._stall_logged:
+            log.error("kortex deadman: no command for %.0f ms while moving; stopping the "
+                      "arm", self._deadman.timeout_s * 1e3)
+            self._stall_logged = True
         try:
             self._guarded(link.base.SendJointSpeedsCommand, zeros)
         finally:
             self._guarded(link.base.Stop)
+        self._stall_logged = False
 
     def _on_router_error(self, exc) -> None:
         """RouterClient's transport-fault callback (runs on the API's thread)."""
