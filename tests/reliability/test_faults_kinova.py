@@ -1,9 +1,10 @@
 """Kortex faults under the daemon: the Gen3 stand-in (``handover sim-robot kinova``, its own
-process) stops answering mid-motion; the daemon's rt loop must stop the arm and, after a
-reset, drive it again.
+process) stops answering, or drops the link, mid-motion; the daemon's rt loop must stop the
+arm and, after a reset, drive it again.
 
-The fault travels on the fake's own test hook (``RemoteFakeBackend.inject``): the next
-replies are dropped, so the rt loop's Kortex calls time out (``call_timeout_ms``).
+The faults travel on the fake's own test hook (``RemoteFakeBackend.inject``): dropped
+replies, so the rt loop's Kortex calls time out (``call_timeout_ms``); or a disconnect,
+which cuts every link to the fake (the daemon's as well) and refuses new ones for a while.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import time
 import pytest
 
 from daemon_support import DaemonProcess, write_profile
+from handover.adapters.kortex.backend import KortexCommunicationError
 from handover.adapters.kortex.fake_server import RemoteFakeBackend
 from handover.proto.messages import Motion
 from reliability.faults_support import PersonFeed, Watcher, record_fault, wait_state
@@ -66,6 +68,29 @@ class KinovaRig:
     def faults(self) -> list[str]:
         return [e.text for e in self.watcher.events if e.kind.value == "fault"]
 
+    def wait_event(self, predicate, timeout_s: float, what: str):
+        """The first event so far or within ``timeout_s`` for which ``predicate`` holds."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for event in list(self.watcher.events):
+                if predicate(event):
+                    return event
+            time.sleep(0.02)
+        raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}; "
+                             f"events: {[e.text for e in self.watcher.events][-5:]}")
+
+    def wait_link_back(self, timeout_s: float = 20.0) -> None:
+        """Until the fake takes connections again (the hook's own link reconnects)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self.hook.connect()
+                return
+            except KortexCommunicationError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.05)
+
     def close(self) -> None:
         self.watcher.stop()
         self.hook.close()
@@ -104,6 +129,42 @@ def test_kortex_timeouts_mid_motion_stop_the_arm_and_a_reset_recovers(rig):
     entry = record_fault("kinova-kortex-timeouts", "stopped_and_recovered", w,
                          GEN3_MARGIN_M, count=3, stopped_q=list(stopped.q),
                          fault_texts=rig.faults())
+    print(entry)
+    assert reached.motion in (Motion.MOVING, Motion.IDLE)
+    assert entry["distance_breaches"] == 0
+
+
+def test_kortex_disconnect_mid_motion_stops_the_arm_and_a_reset_reconnects(rig):
+    w = rig.watcher
+    rig.move_and_wait(OTHER)
+    assert not rig.faults(), rig.faults()
+    goal_id = rig.client.move(GOAL, speed_scale=1.0).goal_id
+    wait_state(w, lambda s: s.goal_id == goal_id and s.motion is Motion.MOVING
+               and max(map(abs, s.dq)) > 0.05, 10, "motion under way")
+    # 2 s: the reset below must land inside the window even on a loaded machine
+    rig.hook.inject(disconnect_s=2.0)
+    cut = wait_state(w, lambda s: s.motion is Motion.FAULT, 10, "a fault on the lost link")
+    fault = rig.wait_event(lambda e: e.kind.value == "fault", 10, "the fault event")
+    assert "KortexDisconnected" in fault.text and "lost" in fault.text, fault.text
+    refused = rig.client.reset().counter      # the fake still refuses links: so must reset
+    rig.wait_event(lambda e: f"reset (command {refused}) refused" in e.text, 10,
+                   "the refused reset")
+    assert rig.daemon.proc.poll() is None
+    assert rig.client.status().state.motion is Motion.FAULT
+    rig.wait_link_back()
+    accepted = rig.client.reset().counter
+    rig.wait_event(lambda e: e.text == f"reset (command {accepted}): motion enabled", 10,
+                   "the reset on the new link")
+    stopped = wait_state(w, lambda s: s.motion is Motion.IDLE and max(map(abs, s.dq)) < 1e-3,
+                         10, "the arm at rest after the reconnect")
+    assert not close_to(stopped.q, GOAL, 0.03)
+    reached = rig.move_and_wait(GOAL)
+    # joint travel from the last state before the fault to the rest after the reset: the
+    # arm ran its last speeds while no link could reach it (the fake assumes the worst)
+    drift = max(abs(a - b) for a, b in zip(stopped.q, cut.q))
+    entry = record_fault("kinova-kortex-disconnect", "stopped_and_recovered", w,
+                         GEN3_MARGIN_M, count=1, stopped_q=list(stopped.q),
+                         drift_while_unreachable_rad=drift, fault_texts=rig.faults())
     print(entry)
     assert reached.motion in (Motion.MOVING, Motion.IDLE)
     assert entry["distance_breaches"] == 0
