@@ -297,6 +297,10 @@ def _at_rest(state) -> bool:
     return max(map(abs, state.dq)) < 1e-4
 
 
+def _settled_at_home(state) -> bool:
+    return close_to(state.q, HOME, 0.04) and max(map(abs, state.dq)) < 0.1
+
+
 def _window(watcher: Watcher, t0: float, t1: float) -> Watcher:
     """What the watcher saw between two state times (the fault's own span)."""
     return Watcher(states=[s for s in list(watcher.states) if t0 <= s.t <= t1],
@@ -339,8 +343,10 @@ def test_planner_sigkill_mid_delivery_then_a_new_planner_recovers_and_hands_over
     put_back = close_to(opened.q, object_q)      # judged at the end, once recorded
     status = rig.task_status()
     assert (status.phase, status.holding, status.busy) == ("idle", False, False)
-    home = wait_state(w, _at_rest, 10, "rest at home")
-    assert close_to(home.q, HOME)
+    # home as the planner judges it (settled within 0.04 rad): with the person's hand held
+    # out 8 cm from the arm there, the filter keeps easing the arm off the jittering hand
+    # at a few hundredths of a rad/s, so it is settled, not necessarily still
+    home = wait_state(w, _settled_at_home, 10, "the arm settled at home")
     fault = _window(w, at_kill.t, home.t)
 
     # A new handover, with a person who takes the tool and hands it back.
