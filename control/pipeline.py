@@ -130,9 +130,9 @@ class _Tick:
         self.kin.fill_updated(self.closest, _as_float(h.radii), _as_float(h.velocity),
                               _as_float(h.acceleration), inp.q, inp.dq, ddq, self.pairs)
         c = self.closest
-        if c.count == 0 or not math.isfinite(c.min_distance):
-            return c.min_distance
         growth = h.growth
+        if c.count == 0 or not math.isfinite(c.min_distance) or not growth.any():
+            return c.min_distance
         return min(float(c.distance[i] + growth[c.human_capsule[i]]) for i in range(c.count))
 
     def _filter(self, safety_filter, inp: TickInput, ddq, u_ref, lo, hi, out: TickOutput) -> None:
