@@ -15,6 +15,7 @@ from handover.daemon.goals import GoalChecker, check_contact_parts, contact_spee
 from handover.daemon.human_hold import KeypointHold
 from handover.daemon.profile import RobotProfile
 from handover.daemon.rt_link import RtLink
+from handover.daemon.track_gate import TrackGate
 from handover.errors import ValidationError
 from handover.proto import codec
 from handover.proto.checks import ProtocolError, check_human_frame
@@ -60,6 +61,8 @@ class Handlers:
         safety = profile.safety
         self.keypoint_hold = KeypointHold(safety.keypoint_hold_s, safety.human_speed_mps,
                                           safety.human_min_confidence)
+        self.track_gate = TrackGate(safety.track_max_speed_mps, safety.track_jump_tolerance_m,
+                                    safety.track_settle_s, safety.human_min_confidence)
         self.recent_errors: list[str] = []
         self.rpc_refused: dict[str, int] = {}
 
@@ -204,6 +207,9 @@ class Handlers:
         the rt loop's human data then ages and a protective stop follows, which is the
         safe outcome of bad perception.
 
+        A skeleton that jumped as a whole (``TrackGate``: faster than a person moves) is
+        refused with the frames that follow until the track has been continuous for a
+        while: the robot stops rather than follow a tracker that switched people.
         Keypoints missed for a moment are held (``KeypointHold``: last detection, radius
         grown by the distance a body point can have moved since), so a single dropout no
         longer covers a whole limb with a sphere of its full length.
@@ -213,6 +219,8 @@ class Handlers:
             now = time.monotonic()
             age = check_human_frame(frame, now=now, received=_or(received, now),
                                     max_age_s=self.profile.rt.human_max_age_s)
+            self.track_gate.check(frame.layout, frame.keypoints, frame.confidence,
+                                  frame.t_capture, frame.source, frame.seq)
             held = self.keypoint_hold.fill(frame.layout, frame.keypoints, frame.confidence,
                                            frame.t_capture, now - age, frame.source)
             try:

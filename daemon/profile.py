@@ -88,6 +88,11 @@ class SafetyConfig(_Section):
     ``human_noise_sigmas``: the safety filter sees every human capsule grown by this many
     standard deviations of its measured jitter, up to ``human_noise_max_m``
     (rt_loop/human_feed.py; 0 turns it off).
+    ``track_max_speed_mps``, ``track_jump_tolerance_m``, ``track_settle_s``: a frame in
+    which the skeleton as a whole (the median keypoint displacement) moved further than
+    that speed times the capture interval plus the tolerance is a jumped track, refused
+    together with the frames of the following ``track_settle_s`` (daemon/track_gate.py;
+    0 turns the gate off).
     Defaults are the closed-loop suite's (docs/control.md): k1 2.0 s, k2 0.6 s^2, eta
     0.5 m^2/s, 3 constraints (at most 8: each adds a QP row every 8 ms tick). The lab's
     (Stream_Motion_Controller: k1 0.1, k2 0.001) give the jerk almost no gain in phi', so
@@ -106,6 +111,9 @@ class SafetyConfig(_Section):
     contact_speed_scale: Fraction = 0.3
     human_noise_sigmas: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 2.0
     human_noise_max_m: Annotated[float, msgspec.Meta(ge=0.0, le=0.2)] = 0.03
+    track_max_speed_mps: Annotated[float, msgspec.Meta(ge=1.6, le=10.0)] = 3.0
+    track_jump_tolerance_m: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.15
+    track_settle_s: Annotated[float, msgspec.Meta(ge=0.0, le=2.0)] = 0.3
 
 
 class TrackingConfig(_Section):

@@ -372,3 +372,28 @@ def test_a_part_missed_for_a_frame_is_held_grown_and_refused_after_hold_s(rig):
     assert np.all(grown[1:] == 0.0)
     assert handlers.link.counters.human_frames_rejected == 1
     assert "head not detected, nor in the last 0.3 s" in handlers.recent_errors[-1]
+
+
+def test_a_skeleton_that_jumped_as_a_whole_is_refused_until_its_track_settles(rig):
+    """A tracker that switched people (every keypoint 0.3 m off between two frames at
+    30 Hz) is not followed: refused, counted, said why; followed again once continuous."""
+    handlers, bridge, _, _ = rig
+    settle_s = handlers.profile.safety.track_settle_s
+    sender = time.monotonic() + HOURS_AHEAD
+    still = _frame().keypoints
+    jumped = tuple((x + 0.3, y, z) for x, y, z in still)
+    accepted = []
+    for seq in range(20):
+        t = sender + seq / 30
+        version = bridge.human.version
+        handlers.handle_human(codec.HUMAN.encode(_frame(
+            seq=seq, t_capture=t, t_sent=t + 0.005, keypoints=still if seq < 5 else jumped)))
+        bridge.human.read()
+        accepted.append(bridge.human.version > version)
+    refused = [seq for seq, ok in enumerate(accepted) if not ok]
+    # settle_s of frames at 30 Hz from the jump on (the last one lands on the boundary)
+    assert refused == list(range(5, 5 + len(refused)))
+    assert len(refused) in (round(settle_s * 30), round(settle_s * 30) + 1)
+    assert handlers.link.counters.human_frames_rejected == len(refused)
+    assert "human frame 5: the skeleton jumped as a whole in this frame, 0.300 m in 33 ms" \
+        in handlers.recent_errors[len(handlers.recent_errors) - len(refused)]

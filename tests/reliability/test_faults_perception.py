@@ -4,20 +4,27 @@
   the motion resumes and completes;
 - frozen frames (the same frame, same capture time, sent on and on) count as stale: the
   daemon refuses them once older than the staleness bound, and the arm stops the same way;
-- a skeleton jumping while the arm passes beside the person: every keypoint teleported back
-  and forth ten times a second, by 6 cm (a tracker's jitter; CI) or by 0.3 m (9 m/s
-  between two frames; full run). No filter can act before a measurement: a jump toward
-  the arm can land the person inside the margin at once (counted as a breach in the
-  report). The bar is what the filter does next: from ``REACT_STATES`` states after the
-  landing on, the arm only moves away until it is outside the margin again or the person
-  jumps back; before that it comes no closer past the landing than its own closing speed
-  carries it in those states (plus ``TURN_M``); and it never touches the person. How
-  long the way out takes is the arm's: a jump deeper inside needs longer under the same
-  jerk bounds, so the length of a run is reported, not bounded. Measured on this rig:
-  before the filter stopped crediting the person's phantom retreat, 5 of 14 jitter runs
-  had the arm run on into the margin after a landing (at up to 0.5 m/s, once into
-  contact); with the current filter, none of 6 runs on a quiet machine landed inside it
-  (at load average 5, with the controller faulting on late commands, one came to 4 mm).
+- a skeleton jittering while the arm passes beside the person: every keypoint moved back and
+  forth ten times a second by 6 cm (a tracker's jitter, 1.8 m/s between two frames: a
+  person can move so). No filter can act before a measurement: a jump toward the arm can
+  land the person inside the margin at once (counted as a breach in the report). The bar
+  is what the filter does next: from ``REACT_STATES`` states after the landing on, the arm
+  only moves away until it is outside the margin again or the person jumps back; before
+  that it comes no closer past the landing than its own closing speed carries it in those
+  states (plus ``TURN_M``); and it never touches the person. How long the way out takes is
+  the arm's: a jump deeper inside needs longer under the same jerk bounds, so the length of
+  a run is reported, not bounded. Measured on this rig: before the filter stopped
+  crediting the person's phantom retreat, 5 of 14 jitter runs had the arm run on into the
+  margin after a landing (at up to 0.5 m/s, once into contact); with the current filter,
+  none of 6 runs on a quiet machine landed inside it (at load average 5, with the
+  controller faulting on late commands, one came to 4 mm);
+- a skeleton teleporting: every keypoint 0.3 m back and forth ten times a second (9 m/s
+  between two frames: no person moves so, a tracker switching people does). The daemon's
+  track gate (daemon/track_gate.py) refuses those frames, the human data ages and the arm
+  comes to a protective stop on the last person it believed, with no state inside the
+  margin; once the track is continuous again the same goal resumes to its end. Before
+  the gate, the same jumps in a 9-goal run put 55 states inside the margin, down to
+  -0.054 m.
 
 For dropout and frozen frames the bar is the staleness rule itself, read from the states
 the daemon published: the arm is never MOVING on human data older than ``human_max_age_s``.
@@ -42,9 +49,9 @@ HUMAN_MAX_AGE_S = 0.2            # [rt] human_max_age_s of the shipped FANUC pro
 REACT_STATES = 3    # 24 ms: the frame's way to the rt loop and the next 8 ms control step
 TURN_M = 0.002      # beyond the arm's own closing over those states
 CREEP_M = 1e-4      # a state-to-state decrease smaller than this is rounding, not approach
-JUMPS = [("jitter", (1.12, 0.0, 0.1), (1.18, 0.0, 0.1))]
-if FULL:
-    JUMPS.append(("teleport", (1.05, 0.0, 0.1), (1.35, 0.0, 0.1)))
+JITTER = ((1.12, 0.0, 0.1), (1.18, 0.0, 0.1))
+TELEPORT = ((1.05, 0.0, 0.1), (1.35, 0.0, 0.1))
+TELEPORT_S = 2.0    # of jumps, while the arm is on its way
 
 
 def _moving(state) -> bool:
@@ -120,12 +127,11 @@ def test_frozen_frames_count_as_stale(rig):
     assert report["alarms"] == [], report["alarms"]
 
 
-@pytest.mark.parametrize("name,close,away", JUMPS, ids=[j[0] for j in JUMPS])
-def test_a_jumping_skeleton_never_brings_the_person_inside_the_margin(tmp_path, name,
-                                                                       close, away):
+def test_a_jittering_skeleton_never_brings_the_person_inside_the_margin(tmp_path):
+    close, away = JITTER
     rig = FaultRig(tmp_path, pelvis=close)
     try:
-        entry, report = _jumping(rig, name, close, away)
+        entry, report = _jumping(rig, "jitter", close, away)
     finally:
         rig.close()
     assert entry["count"] > 10 and entry["moving_states"], "no jump while the arm moved"
@@ -181,3 +187,39 @@ def _jumping(rig: FaultRig, name: str, close, away) -> tuple[dict, dict]:
                          alarms=[a["code"] for a in report["alarms"]])
     print(entry)
     return entry, report
+
+
+def test_a_teleporting_skeleton_is_refused_and_the_arm_stops_until_the_track_holds(tmp_path):
+    close, away = TELEPORT
+    rig = FaultRig(tmp_path, pelvis=close)
+    try:
+        rig.move_and_wait(GOAL_A)
+        w, first = rig.watcher, len(rig.watcher.states)
+        rejected_before = rig.client.status().state.counters.human_frames_rejected
+        goal_id = rig.client.move(GOAL_B, speed_scale=1.0).goal_id
+        wait_state(w, lambda s: s.goal_id == goal_id and _moving(s), 5, "motion under way")
+        jumps, deadline = 0, time.monotonic() + TELEPORT_S
+        while time.monotonic() < deadline:
+            jumps += 1
+            rig.person.teleport(away if jumps % 2 else close)
+            time.sleep(0.1)
+        held = rig.client.status().state
+        rig.person.teleport(close)               # continuous again, where it was believed
+        arrived = wait_state(w, lambda s: s.goal_id == goal_id and max(
+            abs(a - b) for a, b in zip(s.q, GOAL_B)) < 0.02, 15, "arrival after the track held")
+        rejected = rig.client.status().state.counters.human_frames_rejected - rejected_before
+        states = w.states[first:]
+        entry = record_fault("perception-skeleton-teleport", "stopped_and_resumed", w,
+                             FANUC_MARGIN_M, count=jumps, frames_refused=rejected,
+                             stale_moving_states=_moving_on_stale_data(states),
+                             protective_stops=w.count(EventKind.PROTECTIVE_STOP),
+                             lost_state=int(arrived.goal_id != goal_id))
+        print(entry)
+        report = rig.finish()
+    finally:
+        rig.close()
+    assert held.motion is Motion.PROTECTIVE_STOP and _at_rest(held), held
+    assert rejected >= 0.8 * 30 * TELEPORT_S, f"{rejected} frames refused in {TELEPORT_S} s"
+    assert entry["stale_moving_states"] == 0, "the arm tracked on stale human data"
+    assert entry["distance_breaches"] == 0, entry
+    assert report["alarms"] == [], report["alarms"]
