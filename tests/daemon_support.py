@@ -54,9 +54,13 @@ def stand_in_profile(tmp_path: Path, robot_id: str, host: str, port: int,
         # mlockall of the whole interpreter takes longer than the FANUC controller's
         # command buffer on a small VM; a test run needs no locked memory
         r"^lock_memory = true": "lock_memory = false",
-        # at normal priority and unpinned: on 2 cores, rt loops at SCHED_FIFO 80 pinned to
-        # one CPU (the deployment) starve the stand-ins and the test runner beside them
-        r"^priority = \d+": "priority = 0",
+        # unpinned, as handover demo runs it: on 2 cores, rt loops pinned to one CPU (the
+        # deployment) starve the stand-ins and the test runner beside them. The shipped
+        # SCHED_FIFO priority stays where the test runs as root (else the daemon runs at
+        # normal priority, --allow-non-rt): at normal priority, another test's processes
+        # pre-empted the 1 kHz loop for several 8 ms periods on a loaded CI machine and the
+        # emulated controller stopped on a buffer underflow (MOTN-603) in the fuzz rig and
+        # the daemon-SIGKILL test.
         r"^cpu = \d+": "# cpu: not pinned in tests",
         **(extra or {})})
 

@@ -202,13 +202,11 @@ class HandoverRig:
         self.children: list[Child] = []
         home_deg = ",".join(f"{v:.6f}" for v in np.degrees(urdf_to_fanuc(HOME)))
         self.emulator = EmulatorProcess(tmp_path, "--initial-joints-deg", home_deg)
-        # The shipped SCHED_FIFO priority, unpinned, as handover demo runs it: at normal
-        # priority the planner's f() solves and the simulated person pre-empt the 1 kHz
-        # loop for several 8 ms periods on 2 cores, and the controller stops on a buffer
-        # underflow (MOTN-603: 4 of 6 runs at load 3-6). Without the right to it (not
-        # root, no LimitRTPRIO) the daemon runs at normal priority (--allow-non-rt).
-        self.profile, self.endpoint = fanuc_profile(tmp_path, self.emulator,
-                                                    {r"^priority = \d+": "priority = 80"})
+        # The shipped SCHED_FIFO priority, unpinned (daemon_support.stand_in_profile): at
+        # normal priority the planner's f() solves and the simulated person pre-empted the
+        # 1 kHz loop for several 8 ms periods on 2 cores, and the controller stopped on a
+        # buffer underflow (MOTN-603: 4 of 6 runs at load 3-6).
+        self.profile, self.endpoint = fanuc_profile(tmp_path, self.emulator)
         self.daemon = DaemonProcess(self.profile, self.endpoint, FANUC,
                                     tmp_path / "daemon.log")
         self.client = self.daemon.client(timeout_s=5.0)
