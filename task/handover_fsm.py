@@ -163,7 +163,7 @@ class _Timers:
     palm_down_seen: bool = False       # the gesture was seen *not* held since entering
     near_since: float | None = None
     tool_rest: tuple[float, np.ndarray] | None = None   # since when and where the tool rests
-    hands: list = field(default_factory=list)   # (t, hand-to-tool distance) since then
+    hands: list = field(default_factory=list)   # (t, hand, tool) over the take window
 
 
 @dataclass
@@ -402,7 +402,7 @@ class HandoverStateMachine:
 
     def _tool_resting(self, obs: Observation) -> bool:
         """Whether the tool has stayed within ``take_still_m`` of where it came to rest
-        (False on the tick it moved, which restarts the rest and the hand's record)."""
+        (False on the tick it moved, which restarts the rest and the hold)."""
         timers = self._timers
         if obs.tool_point is None:
             timers.tool_rest = None
@@ -413,23 +413,32 @@ class HandoverStateMachine:
         if rest is not None and np.linalg.norm(tool - rest[1]) <= self.config.take_still_m:
             return True
         timers.tool_rest = (obs.t, tool)
-        timers.hands.clear()
         return False
 
     def _hand_came_to(self, obs: Observation) -> bool:
-        """Whether the hand came ``take_approach_m`` closer to the resting tool within the
-        window; distances are averaged over three frames so that keypoint noise alone
-        does not make an approach."""
+        """Whether the hand came ``take_approach_m`` closer to the tool where the tool is
+        now, within the window. Every recorded hand position is measured to the tool's
+        *current* point, and only the frames in which the tool already was within
+        ``take_still_m`` of that point count: the robot's own approach to a still hand
+        makes no approach (the hand did not move), nor does a hand reaching out toward a
+        tool still on its way (the tool was elsewhere then). A tool that the safety
+        filter nudges by a centimetre and back while the hand closes on it keeps the
+        approach: clearing the record whenever the tool's rest restarted lost it with
+        the hand already at the tool, and the take was then never seen (docs/task.md,
+        "The take"). Distances are averaged over three frames so that keypoint noise
+        alone does not make an approach."""
         hands = self._timers.hands
-        d = self._hand_tool_distance(obs)
-        if d is not None:
-            hands.append((obs.t, d))
+        if obs.hand is not None and obs.tool_point is not None:
+            hands.append((obs.t, np.asarray(obs.hand, float), np.asarray(obs.tool_point, float)))
         while hands and obs.t - hands[0][0] > self.config.take_window_s:
             hands.pop(0)
-        if d is None or not hands:
+        if obs.hand is None or obs.tool_point is None or not hands:
             return False
-        k = min(3, len(hands))
-        smooth = np.convolve([h for _, h in hands], np.full(k, 1.0 / k), mode="valid")
+        tool = np.asarray(obs.tool_point, float)
+        here = [float(np.linalg.norm(hand - tool)) for _, hand, seen in hands
+                if np.linalg.norm(seen - tool) <= self.config.take_still_m]
+        k = min(3, len(here))
+        smooth = np.convolve(here, np.full(k, 1.0 / k), mode="valid")
         return float(smooth.max() - smooth[-1]) >= self.config.take_approach_m
 
     def _hand_tool_distance(self, obs: Observation) -> float | None:

@@ -230,6 +230,60 @@ def test_a_tool_that_moves_during_the_hold_is_not_taken_yet():
     assert m.phase is Phase.WAIT_TAKE
 
 
+def _presented_then_nudged(m, nudge_mm):
+    """WAIT_TAKE at 30 Hz, as measured in a soak run that ended 'nobody took the tool':
+    the tool rests, the hand closes on it from 0.10 m, and while the hand holds it the
+    safety filter nudges the resting arm (a constraint active for a few ticks, then the
+    tracking pulls it back): the tool swings ``nudge_mm`` off and back to 2 mm from where
+    it rested. The hand stays 1.0 s at the tool, as the simulated person's does."""
+    c = Clock()
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    direction = np.array([0.0, 0.6, 0.8])
+    off = np.array([1.0, 0.0, 0.0])
+    dt = 1.0 / 30
+    for _ in range(30):                                   # presented, the hand 0.10 m off
+        m.step(c.obs(dt, robot_settled=True, tool_point=TOOL, hand=TOOL + 0.10 * direction))
+    for k in range(1, 7):                                 # the hand closes on the tool
+        m.step(c.obs(dt, robot_settled=True, tool_point=TOOL,
+                     hand=TOOL + (0.10 - 0.015 * k) * direction))
+    swing = [0.003, 0.006, 0.009, 0.0105, 0.012, 0.011, 0.008, 0.005, 0.003, 0.002]
+    held = []
+    for k in range(30):                                   # held 1.0 s, the arm nudged
+        x = swing[k] * nudge_mm / 12.0 if k < len(swing) else 0.002
+        held += m.step(c.obs(dt, robot_settled=True, tool_point=TOOL + x * off,
+                             hand=TOOL + 0.01 * direction))
+        if m.phase is not Phase.WAIT_TAKE:
+            break
+    return held
+
+
+def test_a_take_survives_the_filter_nudging_the_tool_while_the_hand_holds_it():
+    """The nudge used to restart the tool's rest and with it the hand's record, with the
+    hand already at the tool: no approach was left to see, the take never fired, and the
+    robot took the tool back 20 s later from a person holding it."""
+    m = machine()
+    m.request()
+    held = _presented_then_nudged(m, 12)
+    assert Gripper(False, "release to the hand") in held and m.phase is Phase.RELEASE
+    m2 = machine()                                       # no nudge: the same take
+    m2.request()
+    assert Gripper(False, "release to the hand") in _presented_then_nudged(m2, 0)
+
+
+def test_a_tool_moved_off_a_still_hand_is_not_taken_until_the_hand_closes_in_again():
+    m, c = machine(take_timeout_s=5.0), Clock()
+    m.request()
+    run_until(m, c, Phase.WAIT_TAKE, robot_settled=True)
+    dt = 1.0 / 30
+    for k in range(10):                                   # presented, the hand comes close
+        m.step(c.obs(dt, robot_settled=True, tool_point=TOOL, hand=TOOL + 0.1 - 0.009 * k))
+    for _ in range(30):                                   # the tool moves 3 cm off and rests
+        m.step(c.obs(dt, robot_settled=True, tool_point=TOOL + [0.0, 0.0, 0.03], hand=TOOL + 0.019))
+        assert m.phase is Phase.WAIT_TAKE
+    run_until(m, c, Phase.RELEASE, robot_settled=True, tool_point=TOOL + [0.0, 0.0, 0.03],
+              hand=TOOL + [0.0, 0.0, 0.025])
+
+
 def test_a_request_survives_short_dropouts_but_not_a_lowered_hand():
     m, c = machine(intention_hold_s=0.5), Clock()
     for raised in (True, None, True, None, True, True):   # None: keypoints not detected
