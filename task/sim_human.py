@@ -176,25 +176,55 @@ _ARM_KEYPOINTS = ("elbow", "wrist", "hand", "handtip")
 
 def body_points(pose: Pose) -> dict[str, np.ndarray]:
     """Base-frame positions of every body point of ``pose`` (internal names)."""
+    pts = _trunk_points(pose, _TRUNK)
+    for side in ("right", "left"):
+        pts.update(_arm_of(pose, side, shoulder=pts[f"shoulder_{side[0]}"]))
+    return pts
+
+
+def _trunk_points(pose: Pose, names) -> dict[str, np.ndarray]:
+    """Base-frame positions of the trunk and head points ``names`` of ``pose``, the trunk
+    rotated about the hips by the lean (``body_points`` without the arms)."""
     h = pose.height
     f, r = pose.axes()
     up = np.array([0.0, 0.0, 1.0])
     origin = np.array([pose.xy[0], pose.xy[1], pose.floor_z])
-    pts = {name: origin + up * (zf * h) + f * (ff * h) + r * (rf * h)
-           for name, (zf, ff, rf) in _TRUNK.items()}
-    hip = pts["spine_base"]
-    trunk = pts["spine_shoulder"][2] - hip[2]
+
+    def placed(name: str) -> np.ndarray:
+        zf, ff, rf = _TRUNK[name]
+        return origin + up * (zf * h) + f * (ff * h) + r * (rf * h)
+
+    pts = {name: placed(name) for name in names}
+    leaning = [name for name in pts if name in _LEANS_WITH_TRUNK]
+    if not leaning:
+        return pts
+    hip = placed("spine_base")
+    trunk = placed("spine_shoulder")[2] - hip[2]
     angle = math.asin(min(pose.lean_m / trunk, 0.95))
     c, s = math.cos(angle), math.sin(angle)
-    for name in _LEANS_WITH_TRUNK:          # rotate the trunk about the hips, toward f
+    for name in leaning:                    # rotate the trunk about the hips, toward f
         d = pts[name] - hip
         along, vert = d @ f, d[2]
         pts[name] = hip + (d - f * along - up * vert) + f * (along * c + vert * s) \
             + up * (vert * c - along * s)
-    for side, sign in (("right", 1.0), ("left", -1.0)):
-        pts.update(_arm_points(pts[f"shoulder_{side[0]}"], pose.arm(side), side[0], h, f,
-                               r * sign))
     return pts
+
+
+def _shoulder(pose: Pose, side: str) -> np.ndarray:
+    """The shoulder of ``side`` as ``body_points`` places it, without the rest of the body."""
+    name = f"shoulder_{side[0]}"
+    return _trunk_points(pose, (name,))[name]
+
+
+def _arm_of(pose: Pose, side: str, arm: Arm | None = None,
+            shoulder: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """The points of ``arm`` (default: the pose's own) on the ``side`` of ``pose``, as
+    ``body_points`` places them, without the rest of the body."""
+    arm = pose.arm(side) if arm is None else arm
+    shoulder = _shoulder(pose, side) if shoulder is None else shoulder
+    f, r = pose.axes()
+    return _arm_points(shoulder, arm, side[0], pose.height, f,
+                       r * (1.0 if side == "right" else -1.0))
 
 
 def _arm_points(shoulder: np.ndarray, arm: Arm, tag: str, h: float, forward: np.ndarray,
@@ -401,7 +431,7 @@ def _lean_to_reach(pose: Pose, side: str, point: np.ndarray) -> Pose:
     resting a forearm on a table bends forward as far as it takes."""
     reach = 0.97 * (_UPPER_ARM + _FOREARM) * pose.height
     while pose.lean_m < 0.5:
-        shoulder = body_points(pose)[f"shoulder_{side[0]}"]
+        shoulder = _shoulder(pose, side)
         if np.linalg.norm(point - shoulder) <= reach:
             break
         pose = replace(pose, lean_m=min(pose.lean_m + 0.01, 0.5))
@@ -435,25 +465,37 @@ def _hand_on(pose: Pose, side: str, point: np.ndarray, layout: str) -> Pose:
 
 def _place_grasp(pose: Pose, side: str, point: np.ndarray, layout: str) -> tuple[Pose, float]:
     """The wrist that puts the grasp point on ``point`` (fixed point: the forearm's
-    direction depends on the wrist) and how far from ``point`` it stays (m)."""
+    direction depends on the wrist) and how far from ``point`` it stays (m).
+
+    Only the arm is placed on each iteration: ``_hand_on`` tries up to eleven leans of
+    nine iterations each, and placing the whole body every time (about 0.8 ms) made the
+    person's reaction to a presented tool take 35-60 ms of CPU inside the frame loop: on
+    the loaded 2-core VM the frames around the take then went out 100-300 ms late, the
+    daemon's person went stale (a protective stop) and the safety filter pushed the arm
+    about while the hand closed on the tool."""
     tag = side[0]
-    shoulder = body_points(pose)[f"shoulder_{tag}"]
+    shoulder = _shoulder(pose, side)
     away = (point - shoulder) / max(float(np.linalg.norm(point - shoulder)), 1e-9)
+    forward, right = pose.axes()
+    outward = right * (1.0 if side == "right" else -1.0)
+
+    def grasp_error(wrist: np.ndarray) -> np.ndarray:
+        arm = _arm_points(shoulder, Arm(tuple(wrist)), tag, pose.height, forward, outward)
+        return point - _grasp_point(arm, tag, layout)
+
     wrist = point - away * 0.10
-    trial = pose.with_arm(side, Arm(tuple(wrist)))
-    error = point - _grasp_point(body_points(trial), tag, layout)
+    error = grasp_error(wrist)
     for _ in range(8):
         if np.linalg.norm(error) < 1e-4:
             break
         wrist = wrist + error
-        trial = pose.with_arm(side, Arm(tuple(wrist)))
-        error = point - _grasp_point(body_points(trial), tag, layout)
-    return trial, float(np.linalg.norm(error))
+        error = grasp_error(wrist)
+    return pose.with_arm(side, Arm(tuple(wrist))), float(np.linalg.norm(error))
 
 
 def _hand_distance(pose: Pose, side: str, point: np.ndarray) -> float:
     """Distance from ``point`` to the hand (the segment wrist -> hand tip)."""
-    pts = body_points(pose)
+    pts = _arm_of(pose, side)
     a, b = pts[f"wrist_{side[0]}"], pts[f"handtip_{side[0]}"]
     ab = b - a
     s = min(max(float((point - a) @ ab / (ab @ ab)), 0.0), 1.0)
@@ -532,7 +574,7 @@ class _Timeline:
             case sc.Stand():
                 pose = replace(pose, lean_m=0.0, right=Arm(), left=Arm())
             case sc.Request():
-                shoulder = body_points(pose)[f"shoulder_{hand[0]}"]
+                shoulder = _shoulder(pose, hand)
                 wrist = shoulder + f * 0.25 + np.array([0.0, 0.0, 0.12])
                 pose = pose.with_arm(hand, Arm(tuple(wrist), (0.0, 0.0, 1.0)))
             case sc.Reach(target=target):
@@ -570,7 +612,7 @@ class _Timeline:
         target = action.target
         if target is None:  # in front, below the shoulder: far enough to read as offered
             f, _ = pose.axes()
-            shoulder = body_points(pose)[f"shoulder_{side[0]}"]
+            shoulder = _shoulder(pose, side)
             target = tuple(shoulder + f * 0.40 - np.array([0.0, 0.0, 0.15]))
         return pose.with_arm(side, Arm(tuple(target)))
 
@@ -667,8 +709,9 @@ class _Timeline:
                                            f"{action.timeout_s} s"))
             return True
         on_tool = _hand_on(wait.pose, wait.side, np.asarray(tool, float), self.scn.layout)
-        move = float(np.linalg.norm(body_points(on_tool)[f"wrist_{wait.side[0]}"]
-                                    - body_points(wait.pose)[f"wrist_{wait.side[0]}"]))
+        wrist = f"wrist_{wait.side[0]}"
+        move = float(np.linalg.norm(_arm_of(on_tool, wait.side)[wrist]
+                                    - _arm_of(wait.pose, wait.side)[wrist]))
         move_s = max(MIN_MOVE_S, 1.5 * move / HAND_SPEED_MPS)
         self._append(move_s, on_tool, action, blend_s=move_s)
         self._held = action.object

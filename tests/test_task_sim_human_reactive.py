@@ -72,6 +72,34 @@ def test_take_waits_for_the_tool_then_closes_the_hand_on_it(sensor):
     assert not hand_offered(_truth_frame(person, event.t + 1.9))      # brought in
 
 
+def test_the_reaction_to_the_tool_does_not_stall_the_camera(monkeypatch):
+    """The person decides to take the tool inside the frame loop (``frame(t)`` resolves
+    the timeline), so that decision must cost about one frame. Placing the whole body for
+    every trial wrist (eleven leans, nine iterations each) cost 35-60 ms of CPU at the
+    reacting frame: on the loaded 2-core VM the frames around every take went out
+    100-300 ms late, the daemon's person went stale (a protective stop) and the safety
+    filter pushed the arm about while the hand closed on the tool. The result is the
+    same; only the arm is placed per trial now."""
+    from handover.task import sim_human
+
+    calls = []
+    whole_body = sim_human.body_points
+    monkeypatch.setattr(sim_human, "body_points", lambda pose: calls.append(1) or whole_body(pose))
+    tool_at = np.array([0.61, 0.24, 0.245])
+    person = SimulatedPerson(_scenario(sc.Reach(target=(0.7, 0.28, 0.25), duration_s=1.0),
+                                       sc.Take(object="drill", duration_s=1.0),
+                                       sc.Stand(duration_s=1.0)),
+                             tool=lambda t: FAR if t < 2.0 else tool_at)
+    per_frame = []
+    for frame in person.frames(end_s=6.0):
+        per_frame.append((frame.capture_time, len(calls)))
+        calls.clear()
+    (event,) = person.events
+    assert "holding 'drill'" in event.outcome
+    # every frame, the reacting one included, places the body only to draw it (truth())
+    assert max(n for _, n in per_frame) <= 2, [f for f in per_frame if f[1] > 2]
+
+
 def test_take_ignores_a_tool_that_was_there_before_the_person_asked():
     """The gripper idling next to the offered hand is not a tool being handed over."""
     tool_at = np.array([0.55, -0.12, 0.30])
