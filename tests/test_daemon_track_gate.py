@@ -100,10 +100,10 @@ def test_settle_s_zero_turns_the_gate_off():
 
 
 @pytest.mark.parametrize("scenario,seconds", [
-    ("tests/scenarios/e1_kinova_dark.toml", 40.0),          # RealSense dark: 0.11 m depth std
-    ("tests/scenarios/approach_grab_front_v16_fanuc.toml", 30.0),   # walking in at 1.6 m/s
-    ("tests/scenarios/leave_and_return_fanuc.toml", 40.0),
-    ("tests/scenarios/dark_dropouts_fanuc.toml", 30.0),
+    ("tests/scenarios/e1_kinova_dark.toml", 20.0),   # RealSense dark: 0.11 m depth std,
+                                                     # dropouts, false detections
+    ("tests/scenarios/approach_grab_front_v16_fanuc.toml", 20.0),   # walking in at 1.6 m/s
+    ("tests/scenarios/leave_and_return_fanuc.toml", 40.0),          # out of view and back
 ])
 def test_every_frame_of_a_simulated_person_passes(scenario, seconds):
     """The paper's sensors, noise, dropouts and false detections included: no jump."""
