@@ -25,10 +25,11 @@ The rule, per frame, against the previous frame of the same stream (refused or n
 
 Defaults: 3.0 m/s for the body as a whole (ISO 13855 uses 1.6 m/s walking and 2.0 m/s for
 a hand; the median moves with the trunk, not with a swinging hand) and 0.15 m for the
-noise. Measured on the simulated sensors (task/sim_human.py, the paper's Table 1): the
-largest frame-to-frame shift beside the motion is 0.18 m for the noisiest one, RealSense +
-OpenPose in the dark (depth std 0.107 m per keypoint; 10 seeds x 60 s at rest), 0.09 m for
-a person walking in at 1.6 m/s seen by the Kinect. The bound at 30 Hz is 0.25 m.
+noise. Measured on the simulated sensors (task/sim_human.py, the paper's Table 1), the
+largest frame-to-frame shift of the median: 0.18 m for the noisiest one, RealSense +
+OpenPose in the dark (depth std 0.107 m per keypoint; 10 seeds x 60 s of a person
+standing and reaching), 0.09 m, motion included, for a person walking in at 1.6 m/s seen
+by the Kinect. The bound at 30 Hz is 0.25 m.
 
 A frame of another ``source`` or layout, or captured before the previous one, starts a new
 stream (as ``KeypointHold`` does): nothing to compare with, so it is judged from the next.

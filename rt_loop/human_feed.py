@@ -21,11 +21,11 @@ frames still meets the rest now and then (one FANUC demo run in five came 0.8 mm
 the margin of the true torso). Three sigmas, capped at 3 cm, made the torso too wide for
 the arm to take the tool back from a hand in front of it (the return gave up).
 
-The growth stops at ``noise_max_m``: jitter beyond it (a tracker jumping by 6 cm ten times a second reads
-as centimetres of noise) is a broken track, not a person to keep 7 cm more room from, and
-growing by all of it left the arm pushed about 0.2-0.3 m from the person by the track's
-phantom approach velocities, never settling at its goal. The published distance
-(``d(q, E)`` of the state) stays the one to the capsules as perceived.
+The growth stops at ``noise_max_m``: jitter beyond it (a tracker jumping by 6 cm ten
+times a second reads as centimetres of noise) is a broken track, not a person to keep 7 cm
+more room from, and growing by all of it left the arm pushed about 0.2-0.3 m from the
+person by the track's phantom approach velocities, never settling at its goal. The
+published distance (``d(q, E)`` of the state) stays the one to the capsules as perceived.
 """
 
 from __future__ import annotations
