@@ -168,7 +168,8 @@ class RobotToolPoint:
     limits (with 0.05 rad of slack for the robot's own tracking error); a state that fails
     is counted in ``refused`` and ignored. The forward kinematics runs on call (30 Hz), not
     per state sample. Callable as a ``sim_human.ToolSource`` (the time argument is unused:
-    the newest state is the robot now).
+    the newest state is the robot now); ``gripper`` is the matching
+    ``sim_human.GripperSource``.
     """
 
     def __init__(self, session, robot: str, robot_id: str, *, tool: str = "default",
@@ -181,6 +182,7 @@ class RobotToolPoint:
         self._max_age_s = max_age_s
         self._lock = threading.Lock()
         self._q: np.ndarray | None = None
+        self._gripper: bool | None = None
         self._received = -math.inf
         self.states = 0
         self.refused = 0
@@ -198,7 +200,7 @@ class RobotToolPoint:
                 self.refused += 1
             return
         with self._lock:
-            self._q, self._received = q, time.monotonic()
+            self._q, self._gripper, self._received = q, state.gripper, time.monotonic()
             self.states += 1
 
     def __call__(self, t: float | None = None) -> np.ndarray | None:
@@ -208,6 +210,13 @@ class RobotToolPoint:
             return None
         self._data.update(q)
         return self._data.frame_position(self.model.ee_frame).copy()
+
+    def gripper(self, t: float | None = None) -> bool | None:
+        """The gripper the newest state within ``max_age_s`` reports: True closed, False
+        open, None when unknown, moving, or no state is fresh."""
+        with self._lock:
+            closed, received = self._gripper, self._received
+        return None if time.monotonic() - received > self._max_age_s else closed
 
     def close(self) -> None:
         try:

@@ -132,9 +132,10 @@ class HandBack(_Action, tag="hand_back", kw_only=True):
     shoulder), then lower the empty hand.
 
     With a robot to watch (``wait_for_robot``, the default), the hand stays out until the
-    robot's tool has been within ``release_radius_m`` of the hand, slower than 5 cm/s, for
-    ``release_hold_s`` (the gripper closing on the object), at most ``timeout_s``.
-    Without one: ``duration_s``."""
+    robot's gripper, open before, has been closing on the object for ``release_hold_s``
+    with the tool within ``release_radius_m`` of the hand, at most ``timeout_s`` (with no
+    gripper state to watch: the tool slower than 5 cm/s there instead). Without a robot:
+    ``duration_s``."""
     object: str
     target: Vec3 | None = None
     wait_for_robot: bool = True

@@ -16,8 +16,9 @@ still keypoint should converge to, which is what the E1 test compares g() agains
 Given the robot's tool point (``tool``: a callable of time, e.g. the perception process's
 ``RobotToolPoint``), the person reacts: a ``take`` waits until the robot has brought the
 tool to the hand and it rests there, then closes the hand on it where the planner looks
-for the grasp; a ``hand_back`` is held out until the robot's gripper has stopped at the
-hand long enough to close. The timeline is then resolved as time goes on (``_Timeline``);
+for the grasp; a ``hand_back`` is held out until the robot's gripper closes on the object
+at the hand (``gripper``: the gripper state the robot reports) or, without a gripper
+source, until the tool has stopped at the hand long enough to close. The timeline is then resolved as time goes on (``_Timeline``);
 without ``tool`` it is fixed when the person is made, and every call is pure.
 """
 
@@ -34,10 +35,14 @@ from handover.task import scenario as sc
 from handover.task.skeleton import SkeletonFrame, keypoint_names, wrist_name
 
 __all__ = ["SimulatedPerson", "Pose", "SensorModel", "sensor_model", "TABLE1_STD_M",
-           "camera_rotation", "TRANSITION_S", "ToolSource", "PersonEvent", "HAND_SPEED_MPS"]
+           "camera_rotation", "TRANSITION_S", "ToolSource", "GripperSource", "PersonEvent",
+           "HAND_SPEED_MPS"]
 
 # The robot's tool point (base frame, m) at scenario time t, None while unknown.
 ToolSource = Callable[[float], "np.ndarray | None"]
+# The robot's gripper at scenario time t: True closed, False open, None while unknown or
+# moving between the two (the state ``proto.RobotState.gripper`` reports).
+GripperSource = Callable[[float], "bool | None"]
 
 # Paper Table 1: std of the detected right wrist over 10 frames, camera axes X/Y/Z, in m.
 TABLE1_STD_M = {
@@ -299,10 +304,16 @@ class SimulatedPerson:
     until the robot has taken the object; the timeline then only resolves as time goes
     on, so ``truth`` and ``frame`` must be asked in time order. Without it the timeline
     is fixed and every call is pure.
+
+    ``gripper`` tells the person what the robot's gripper does, as a hand holding an object
+    out feels it: the object is let go when the gripper, open before, closes on it at the
+    hand. Without it the person lets go when the tool has rested at the hand long enough to
+    close (a guess that a nudge of the resting arm can defeat).
     """
 
     def __init__(self, scenario: sc.Scenario, *, seed: int | None = None,
-                 tool: ToolSource | None = None) -> None:
+                 tool: ToolSource | None = None,
+                 gripper: GripperSource | None = None) -> None:
         self.scenario = scenario
         self.layout = scenario.layout
         self.sensor = sensor_model(scenario.sensor, scenario.lighting, scenario.noise)
@@ -312,7 +323,7 @@ class SimulatedPerson:
         self._internal = [_LAYOUT_MAP[self.layout][n] for n in self._names]
         self._arm_idx = np.array([i for i, n in enumerate(self._internal)
                                   if n.rsplit("_", 1)[0] in _ARM_KEYPOINTS])
-        self._timeline = _Timeline(scenario, tool)
+        self._timeline = _Timeline(scenario, tool, gripper)
 
     @property
     def duration(self) -> float | None:
@@ -512,6 +523,7 @@ class _Wait:
     side: str
     asked_t: float = 0.0                 # take: the tool must arrive after this
     near_since: float | None = None
+    gripper_opened: bool = False         # hand_back: the gripper was seen open meanwhile
 
 
 class _Timeline:
@@ -522,8 +534,9 @@ class _Timeline:
     it when the robot has done its part (or the wait timed out) and resolves on.
     """
 
-    def __init__(self, scn: sc.Scenario, tool: ToolSource | None) -> None:
-        self.scn, self.tool = scn, tool
+    def __init__(self, scn: sc.Scenario, tool: ToolSource | None,
+                 gripper: GripperSource | None = None) -> None:
+        self.scn, self.tool, self.gripper = scn, tool, gripper
         p = scn.person
         self.segments: list[_Segment] = []
         self.events: list[PersonEvent] = []
@@ -723,9 +736,10 @@ class _Timeline:
 
     def _handed_back(self, t: float, tool: np.ndarray | None, timed_out: bool) -> bool:
         wait, action = self._wait, self._wait.action
-        near = (tool is not None
-                and self._tool_within(t, SLOW_WINDOW_S, SLOW_MPS * SLOW_WINDOW_S)
-                and _hand_distance(wait.pose, wait.side, tool) <= action.release_radius_m)
+        near = self._gripping(t, tool) if self.gripper is not None else (
+            tool is not None
+            and self._tool_within(t, SLOW_WINDOW_S, SLOW_MPS * SLOW_WINDOW_S)
+            and _hand_distance(wait.pose, wait.side, tool) <= action.release_radius_m)
         wait.near_since = (wait.near_since if wait.near_since is not None else t) if near \
             else None
         taken = near and t - wait.near_since >= action.release_hold_s
@@ -740,3 +754,12 @@ class _Timeline:
                                            f"'{action.object}' in {action.timeout_s} s"))
         self._append(TRANSITION_S, self._pose.with_arm(wait.side, Arm()), action)
         return True
+
+    def _gripping(self, t: float, tool: np.ndarray | None) -> bool:
+        """The gripper, seen open during this wait, is closing (or closed) on the object at
+        the hand: its state no longer open and the tool within ``release_radius_m``."""
+        wait = self._wait
+        state = self.gripper(t)
+        wait.gripper_opened |= state is False
+        return (wait.gripper_opened and state is not False and tool is not None
+                and _hand_distance(wait.pose, wait.side, tool) <= wait.action.release_radius_m)

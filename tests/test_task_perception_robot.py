@@ -23,11 +23,12 @@ ROBOT_ID = "fanuc_lrmate200id7l"
 HOME = (0.0, 0.0, 0.0, 0.0, -1.2, 0.0)
 
 
-def _state(seq: int, q) -> bytes:
+def _state(seq: int, q, gripper: bool | None = None) -> bytes:
     q = tuple(float(x) for x in q)
     zeros = (0.0,) * len(q)
     return STATE.encode(RobotState(seq=seq, t=time.monotonic(), lifecycle=Lifecycle.ACTIVE,
-                                   motion=Motion.IDLE, q=q, dq=zeros, ddq=zeros))
+                                   motion=Motion.IDLE, q=q, dq=zeros, ddq=zeros,
+                                   gripper=gripper))
 
 
 def _wait_for(predicate, timeout_s: float = 5.0) -> bool:
@@ -51,17 +52,20 @@ def test_tool_point_follows_the_published_state_and_refuses_bad_joints():
     tool = None
     try:
         tool = RobotToolPoint(b, "cell", ROBOT_ID, max_age_s=0.3)
-        assert tool() is None                                # nothing heard yet
+        assert tool() is None and tool.gripper() is None     # nothing heard yet
         pub = a.declare_publisher(keys.state)
         q = (0.3, 0.2, -0.1, 0.0, -1.0, 0.4)
-        assert _wait_for(lambda: (pub.put(_state(0, q)), tool.states > 0)[1])
+        assert _wait_for(lambda: (pub.put(_state(0, q, gripper=False)), tool.states > 0)[1])
         np.testing.assert_allclose(tool(), _tool_at(q), atol=1e-9)
-        pub.put(_state(1, q[:5]))                            # five joints for a six-axis arm
-        pub.put(_state(2, (9.0,) + q[1:]))                   # J1 far outside its limits
+        assert tool.gripper() is False
+        pub.put(_state(1, q, gripper=True))
+        assert _wait_for(lambda: tool.gripper() is True)
+        pub.put(_state(2, q[:5]))                            # five joints for a six-axis arm
+        pub.put(_state(3, (9.0,) + q[1:]))                   # J1 far outside its limits
         assert _wait_for(lambda: tool.refused == 2)
         np.testing.assert_allclose(tool(), _tool_at(q), atol=1e-9)   # the good one stays
         time.sleep(0.4)
-        assert tool() is None                                # stale: the robot is unknown
+        assert tool() is None and tool.gripper() is None     # stale: the robot is unknown
     finally:
         if tool is not None:
             tool.close()
@@ -126,12 +130,13 @@ def test_the_sim_person_takes_the_tool_from_a_published_robot_and_hands_it_back(
         pub = session.declare_publisher(keys.state)
 
         def robot() -> None:
-            """At home until the person asked, at the hand to deliver, then to take back."""
+            """At home until the person asked, at the hand to deliver, then to take back:
+            the gripper open until it closes at the hand at 5.5 s."""
             seq = 0
             while not stop.wait(1 / 30):
                 t = time.monotonic() - first_frame[0] if first_frame else -1.0
                 q = HOME if t < 0.6 else q_deliver if t < 4.5 else q_receive
-                pub.put(_state(seq, q))
+                pub.put(_state(seq, q, gripper=t >= 5.5))
                 seq += 1
         thread = threading.Thread(target=robot, daemon=True)
         thread.start()
@@ -150,8 +155,9 @@ def test_the_sim_person_takes_the_tool_from_a_published_robot_and_hands_it_back(
     assert [e["person"] for e in events] == ["take", "hand_back"], proc.stderr
     assert "holding 'drill'" in events[0]["outcome"]
     assert "'drill' taken back" in events[1]["outcome"]
-    # it took the tool once it had rested 0.8 s, and gave it back when the robot came
+    # it took the tool once it had rested 0.8 s, and let go once the gripper at the hand
+    # had closed on it for release_hold_s (0.4 s)
     assert 2.0 <= events[0]["t"] < 3.0
-    assert 4.5 < events[1]["t"] < 6.0
+    assert 5.8 < events[1]["t"] < 6.5
     stats = lines[-1]
     assert stats["robot_states"] > 100 and stats["robot_states_refused"] == 0

@@ -11,7 +11,8 @@ import pytest
 from handover.models import load_robot
 from handover.task import scenario as sc
 from handover.task.handover_fsm import (
-    FollowHand, HandoverConfig, HandoverStateMachine, MoveToJoints, Observation, Phase,
+    FollowHand, Gripper, HandoverConfig, HandoverStateMachine, MoveToJoints, Observation,
+    Phase,
 )
 from handover.task.lighting import GoalUnavailable, LightingParams, adapt_goal
 from handover.task.planner import hand_end, hand_offered, palm_raised
@@ -164,11 +165,11 @@ def test_without_a_tool_source_the_timeline_is_fixed():
     np.testing.assert_allclose(person.hand_position(1.0), early)
 
 
-def _hand_back_person(tool, **kw):
+def _hand_back_person(tool, gripper=None, **kw):
     s = _scenario(sc.Take(object="drill", wait_for_tool=False, duration_s=0.5),
                   sc.HandBack(object="drill", target=(0.62, -0.05, 0.15), **kw),
                   sc.Stand(duration_s=1.0))
-    return SimulatedPerson(s, tool=tool)
+    return SimulatedPerson(s, tool=tool, gripper=gripper)
 
 
 def test_hand_back_is_held_out_until_the_robot_has_taken_the_object():
@@ -202,6 +203,45 @@ def test_hand_back_gives_up_after_its_timeout_still_holding_the_object():
     assert person.holding_at(event.t + 0.5) == "drill"
 
 
+def _nudged_at_hand(t):
+    """The gripper at the palm from 3 s, nudged 1 cm and back by the safety filter every
+    0.5 s: never still for long, so only the gripper can say when it took hold."""
+    return np.array([0.55, -0.05 + (0.01 if int(t / 0.25) % 2 else 0.0), 0.16]) \
+        if t >= 3.0 else FAR
+
+
+def test_hand_back_is_let_go_when_the_gripper_closes_on_it_at_the_hand():
+    person = _hand_back_person(_nudged_at_hand,
+                               gripper=lambda t: None if t < 1.0 else t >= 5.0)
+    _play(person, 8.0)
+    (event,) = person.events
+    assert "taken back" in event.outcome
+    assert event.t == pytest.approx(5.0 + 0.4, abs=0.05)   # felt closing for release_hold_s
+    assert person.holding_at(event.t - 0.05) == "drill"
+    assert person.holding_at(event.t + 0.01) is None
+
+
+def test_the_still_rule_alone_misses_the_nudged_take_back():
+    """What the gripper rule fixes: the same nudged arm without a gripper source."""
+    person = _hand_back_person(_nudged_at_hand, timeout_s=5.0)
+    _play(person, 8.0)
+    assert "gave up" in person.events[0].outcome
+
+
+@pytest.mark.parametrize("case, tool, gripper", [
+    ("open at the hand", _nudged_at_hand, lambda t: False),
+    ("closing away from the hand", lambda t: FAR, lambda t: t >= 2.0),
+    ("closed all along, never opened", _nudged_at_hand, lambda t: True),
+    ("state unknown all along", _nudged_at_hand, lambda t: None),
+])
+def test_hand_back_is_held_until_an_open_gripper_closes_at_the_hand(case, tool, gripper):
+    person = _hand_back_person(tool, gripper=gripper, timeout_s=5.0)
+    _play(person, 8.0)
+    (event,) = person.events
+    assert "gave up" in event.outcome, case
+    assert person.holding_at(event.t + 0.5) == "drill"
+
+
 # ----------------------------------------------------------------------- closed loop
 class KinematicRobot:
     """The tool point moving straight to its goal at a bounded speed; goals come from the
@@ -216,6 +256,7 @@ class KinematicRobot:
         self.goal = self.point.copy()
         self.following = False
         self.goal_hand = None
+        self.gripper_closed: bool | None = None   # as the robot would report it
 
     def fk(self, q) -> np.ndarray:
         self.data.update(np.asarray(q, float))
@@ -230,6 +271,8 @@ class KinematicRobot:
             self.following, self.goal = False, self.fk(action.q)
         elif isinstance(action, FollowHand):
             self.following, self.goal_hand = True, None
+        elif isinstance(action, Gripper):
+            self.gripper_closed = action.close
 
     def follow(self, frame, hand) -> None:
         """The planner's refresh rule: a new goal when the hand moved 5 cm."""
@@ -260,7 +303,8 @@ def test_the_shipped_cycles_complete_with_the_planners_rules(name, home, pick):
     robot = KinematicRobot(scenario.robot, home, speed_mps=0.25)
     fsm = HandoverStateMachine(HandoverConfig(home=home, objects={"tool": pick},
                                               default_object="tool"))
-    person = SimulatedPerson(scenario, tool=lambda t: robot.point)
+    person = SimulatedPerson(scenario, tool=lambda t: robot.point,
+                             gripper=lambda t: robot.gripper_closed)
     tracker = StdTracker(person.layout)
     dt = 1.0 / scenario.rate_hz
     enter = {}

@@ -67,7 +67,8 @@ def _frames(args: argparse.Namespace, scenario, tool):
     """(frames iterator, layout, live, the simulated person or None) for the source."""
     if args.source == "sim":
         from handover.task.sim_human import SimulatedPerson
-        person = SimulatedPerson(scenario, seed=args.seed, tool=tool)
+        person = SimulatedPerson(scenario, seed=args.seed, tool=tool,
+                                 gripper=tool.gripper if tool is not None else None)
         return person.frames(), person.layout, False, person
     if args.source == "replay":
         from handover.task import replay
