@@ -35,7 +35,7 @@ test: install system-deps
 	$(BIN)/python -m pytest -q
 
 bench: install
-	for b in distance control stream kinova loop adapt; do $(BIN)/handover bench $$b --json; done
+	for b in distance control stream kinova loop adapt qos; do $(BIN)/handover bench $$b --json; done
 
 # the full reliability suite (scenarios, faults, bad input, hosts, security) with the
 # large counts; writes reliability.json and fails unless the bar is met

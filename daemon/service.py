@@ -38,6 +38,7 @@ from handover.daemon.sd_notify import Notifier
 from handover.daemon.zenoh_session import close_session, open_session
 from handover.proto import codec
 from handover.proto.keys import RPC_VERBS, RobotKeys
+from handover.proto.qos import publisher_qos
 from handover.proto.messages import Event, EventKind, Lifecycle
 
 __all__ = ["DaemonService", "run_daemon"]
@@ -84,11 +85,10 @@ class DaemonService:
         s = self.session
         self._state_pub = s.declare_publisher(
             self.keys.state, encoding=zenoh.Encoding(_MSGPACK + ";schema=RobotState"),
-            congestion_control=zenoh.CongestionControl.DROP, express=True)
+            express=True, **publisher_qos("state"))
         self._event_pub = s.declare_publisher(
             self.keys.events, encoding=zenoh.Encoding(_MSGPACK + ";schema=Event"),
-            congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.INTERACTIVE_HIGH)
+            **publisher_qos("events"))
         self._declared += [self._state_pub, self._event_pub]
         self._declared.append(s.declare_subscriber(
             self.keys.goal, self._sample_callback(self.handlers.handle_goal)))

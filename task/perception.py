@@ -97,13 +97,14 @@ class ZenohSink:
 
         from handover.proto.codec import HUMAN
         from handover.proto.keys import RobotKeys
+        from handover.proto.qos import publisher_qos
 
         keys = RobotKeys(robot)
         self._session = session
         self._codec = HUMAN
         self._publisher = session.declare_publisher(
             keys.human, encoding=zenoh.Encoding("application/msgpack;schema=HumanFrame"),
-            congestion_control=zenoh.CongestionControl.DROP, express=True)
+            express=True, **publisher_qos("human"))
         self._token = session.liveliness().declare_token(keys.alive("perception"))
         self._seq = 0
 
@@ -132,12 +133,13 @@ class TruthSink:
 
         from handover.proto.codec import HUMAN
         from handover.proto.keys import RobotKeys
+        from handover.proto.qos import publisher_qos
 
         self._person = person
         self._codec = HUMAN
         self._publisher = session.declare_publisher(
             RobotKeys(robot).truth, encoding=zenoh.Encoding("application/msgpack;schema=HumanFrame"),
-            congestion_control=zenoh.CongestionControl.DROP)
+            **publisher_qos("truth"))
         self._seq = 0
 
     def write(self, frame: SkeletonFrame, t_capture: float) -> None:

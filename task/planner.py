@@ -36,6 +36,7 @@ from handover.models import RobotModel, human_from_keypoints, load_robot, solve_
 from handover.proto import codec, task
 from handover.proto.checks import ProtocolError
 from handover.proto.keys import RobotKeys
+from handover.proto.qos import publisher_qos
 from handover.proto.messages import SCHEMA_VERSION, HumanFrame, JointGoal, RobotState
 from handover.proto.rpc import ErrorCode, ErrorReply
 from handover.task.handover_fsm import (
@@ -207,9 +208,11 @@ class Planner:
             s.declare_queryable(self.task_keys.rpc("status"), self._on_status),
             s.liveliness().declare_token(self.keys.alive("planner")),
         ]
-        self._goal_pub = s.declare_publisher(self.keys.goal)
-        self._events_pub = s.declare_publisher(self.task_keys.events)
-        self._adapt_pub = s.declare_publisher(self.task_keys.adaptation)
+        self._goal_pub = s.declare_publisher(self.keys.goal, **publisher_qos("goal"))
+        self._events_pub = s.declare_publisher(self.task_keys.events,
+                                               **publisher_qos("task_events"))
+        self._adapt_pub = s.declare_publisher(self.task_keys.adaptation,
+                                              **publisher_qos("adaptation"))
         self._declared += [self._goal_pub, self._events_pub, self._adapt_pub]
         self._thread = threading.Thread(target=self._run, name="planner", daemon=True)
         self._thread.start()
