@@ -39,6 +39,9 @@ __all__ = ["ROBOTS", "DemoRobot", "default_scenario", "Child", "System", "free_t
            "wait_until", "set_key", "derived_profile", "home_of"]
 
 _PR_SET_PDEATHSIG = 1
+# Held while a child is being started (``System.start``): Ctrl-C, and SIGTERM that the
+# commands map onto it.
+_HELD_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
 
 @dataclass(frozen=True)
 class DemoRobot:
@@ -63,9 +66,11 @@ def default_scenario(robot: str) -> Path:
 
 # ----------------------------------------------------------------------------- processes
 def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the parent goes away, however it goes."""
+    """In the child before exec: SIGTERM when the parent goes away, however it goes, and
+    the signals the parent held while starting it unblocked (exec keeps the mask)."""
     libc = ctypes.CDLL(None, use_errno=True)
     libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
 
 
 class Child:
@@ -215,8 +220,15 @@ class System:
         self.report_path = self.out / "emulator-report.json"
 
     def start(self, name: str, args: list[str], **kw) -> Child:
-        child = Child(name, args, self.out, **kw)
-        self.children.append(child)
+        """Start ``handover <args>`` as ``name``. A Ctrl-C between the fork and the
+        bookkeeping would leave a child that ``stop_all`` does not know; the signals are
+        held until it is listed, and arrive (as KeyboardInterrupt) right after."""
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
+        try:
+            child = Child(name, args, self.out, **kw)
+            self.children.append(child)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
         return child
 
     # -- bring-up ----------------------------------------------------------------------
