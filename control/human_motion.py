@@ -37,9 +37,18 @@ sets off is past the threshold within 0.06 s at 2 m/s^2; one creeping slower tha
 still kept out of the margin by the filter's distance term.
 
 The position itself is the newest measurement (no smoothing lag on the quantity that
-decides the distance). Between frames ``state_at`` extrapolates with the
-fitted velocity/acceleration, up to ``max_age``; older data is stale and the caller must
-stop the robot.
+decides the distance). Between frames ``state_at`` extrapolates at constant velocity, up
+to ``max_age``; older data is stale and the caller must stop the robot. The fitted
+acceleration is handed on for the index but not integrated: it is mostly noise, and
+integrated over a late frame it grows into motion nobody made. Measured on the simulated
+Kinect person (no dropouts), the largest endpoint speed read for a person standing still,
+0.2 s after the last frame: median 0.51 m/s, p99 0.79 m/s with the acceleration
+integrated, 0.24 / 0.36 m/s without. For a person walking in at 1.6 m/s and reaching,
+the prediction 0.2 s ahead was off by p50 / p99 0.089 / 0.58 m (position) and 0.53 /
+5.0 m/s (velocity) with it, 0.061 / 0.46 m and 0.24 / 3.1 m/s without; one frame ahead
+(33 ms) the two are equal in position and the constant velocity is closer in velocity
+(p99 1.5 against 1.7 m/s). Next to a person the filter had pushed the arm at up to
+0.45 rad/s on such phantom motion while frames were late.
 
 ``noise`` (M, 2): per endpoint, the measurement noise the straight-line fit leaves: the
 largest per-axis standard deviation of its residuals (the window's frames, corrected for
@@ -190,12 +199,14 @@ class HumanMotionEstimator:
         return self._count > 0 and -1e-6 <= t - self.t_last <= self.max_age
 
     def state_at(self, t: float, seg_out: np.ndarray, vel_out: np.ndarray, acc_out: np.ndarray) -> bool:
-        """Extrapolated endpoints, velocity, acceleration at ``t``; False if stale/empty."""
+        """Endpoints at ``t`` extrapolated at constant velocity, the newest frame's velocity
+        and acceleration; False if stale/empty (see the module docstring for why the
+        acceleration is not integrated)."""
         if not self.is_fresh(t):
             return False
         age = max(0.0, t - self.t_last)
-        np.multiply(self.acceleration, age, out=vel_out)
-        vel_out += self.velocity
-        seg_out[:] = self.position + (self.velocity + 0.5 * age * self.acceleration) * age
+        np.multiply(self.velocity, age, out=seg_out)
+        seg_out += self.position
+        vel_out[:] = self.velocity
         acc_out[:] = self.acceleration
         return True

@@ -23,7 +23,25 @@ def test_recovers_velocity_and_acceleration_of_a_smooth_motion():
     assert np.allclose(est.acceleration, a, atol=1e-9)
     seg, vel, acc = np.zeros((2, 2, 3)), np.zeros((2, 2, 3)), np.zeros((2, 2, 3))
     assert est.state_at(t + 0.01, seg, vel, acc)
-    assert np.allclose(seg, _segments(t + 0.01, v, a), atol=1e-9)
+    # between frames: constant velocity, the fitted acceleration handed on, not integrated
+    assert np.allclose(seg, _segments(t, v, a) + (v + a * t) * 0.01, atol=1e-9)
+    assert np.allclose(vel, v + a * t, atol=1e-9) and np.allclose(acc, a, atol=1e-9)
+
+
+def test_a_late_frame_does_not_grow_a_still_persons_noise_into_motion():
+    """Kinect-like noise on a person standing still: the velocity read 0.19 s after the
+    last frame is the one read at the frame, for every frame, and the position moved
+    with it only (integrating the noisy acceleration had doubled the largest speed read
+    at that age)."""
+    rng = np.random.default_rng(3)
+    est = HumanMotionEstimator(2, max_age=0.2)
+    seg, vel, acc = np.zeros((2, 2, 3)), np.zeros((2, 2, 3)), np.zeros((2, 2, 3))
+    for k in range(300):
+        est.update(k / 30, _segments(0.0, np.zeros(3), np.zeros(3))
+                   + rng.normal(scale=0.006, size=(2, 2, 3)))
+        assert est.state_at(k / 30 + 0.19, seg, vel, acc)
+        np.testing.assert_allclose(vel, est.velocity)
+        np.testing.assert_allclose(seg, est.position + 0.19 * est.velocity)
 
 
 def test_noise_is_filtered_and_glitches_are_capped():
