@@ -39,10 +39,11 @@ class ScriptedRobot:
         self.client_addr = None
 
     def status(self, seq: int, joints=HOME_DEG, bits: int = READY, io_value: int = 0,
-               sock: socket.socket | None = None) -> None:
+               sock: socket.socket | None = None, version: int = codec.VERSION) -> None:
         data = codec.encode_status(codec.Status(
             seq=seq, status=bits, time_stamp_ms=seq * 8, cartesian=codec.ZERO9,
-            joints=tuple(joints) + (0.0,) * 3, current=codec.ZERO9, rd_io_value=io_value))
+            joints=tuple(joints) + (0.0,) * 3, current=codec.ZERO9, rd_io_value=io_value,
+            version=version))
         (sock or self.sock).sendto(data, self.client_addr)
 
     def recv(self) -> bytes:
@@ -195,15 +196,16 @@ def test_foreign_malformed_and_stale_packets_are_counted_and_ignored(client, rob
     robot.status(99, sock=stranger)               # a status from the wrong address
     robot.sock.sendto(b"\x00\x01", robot.client_addr)               # short
     robot.sock.sendto(b"\x00" * 131, robot.client_addr)             # one byte short
+    robot.status(3, version=codec.VERSION + 1)     # not the protocol version we started
     robot.status(2)
     robot.status(2)                                                 # duplicate
     robot.status(1)                                                 # out of date
     client.wait(1.0)
-    time.sleep(0.05)                              # let all six datagrams land
+    time.sleep(0.05)                              # let all seven datagrams land
     status = client.poll()
     assert status.seq == 2 and client.poll() is None
     assert client.counters.foreign_packets == 1
-    assert client.counters.malformed_packets == 2
+    assert client.counters.malformed_packets == 3
     assert client.counters.stale_statuses == 2
     stranger.close()
 

@@ -42,6 +42,13 @@ def test_out_of_range_fields_are_named(field, value, words):
     assert words in str(info.value) and "p.toml" in str(info.value)
 
 
+def test_a_deadman_shorter_than_the_period_names_the_rate_it_depends_on():
+    with pytest.raises(ConfigError) as info:
+        load_kortex_section({"rate_hz": 0.25}, path="p.toml")
+    text = str(info.value)
+    assert "deadman_timeout_s = 0.1 is outside 4.0000" in text and "rate_hz = 0.25" in text
+
+
 def test_credentials_from_the_environment():
     cfg = KortexConfig()
     creds = resolve_credentials(cfg, {"HANDOVER_KORTEX_USERNAME": "op",

@@ -349,6 +349,9 @@ class StreamMotionClient:
         except codec.MalformedPacket:
             self.counters.malformed_packets += 1
             return None
+        if raw.version != self.config.protocol_version:   # not the session we started
+            self.counters.malformed_packets += 1
+            return None
         joints = np.array(raw.joints[:self.config.axes], dtype=float)
         if not np.all(np.isfinite(joints)):
             self.counters.malformed_packets += 1

@@ -68,7 +68,8 @@ class KortexConfig(msgspec.Struct, kw_only=True, frozen=True, forbid_unknown_fie
                               "1 <= call_timeout_ms <= 1000", field="kortex.call_timeout_ms")
         if not period < self.deadman_timeout_s <= 0.5:
             raise ConfigError(f"deadman_timeout_s = {self.deadman_timeout_s} is outside "
-                              f"{period:.4f} (one period) < deadman_timeout_s <= 0.5",
+                              f"{period:.4f} (one period, 1 / rate_hz at rate_hz = "
+                              f"{self.rate_hz:g}) < deadman_timeout_s <= 0.5",
                               field="kortex.deadman_timeout_s")
         if self.credentials == "file" and not self.credentials_file:
             raise ConfigError("credentials = 'file' needs credentials_file",
