@@ -18,8 +18,9 @@ Given the robot's tool point (``tool``: a callable of time, e.g. the perception 
 tool to the hand and it rests there, then closes the hand on it where the planner looks
 for the grasp; a ``hand_back`` is held out until the robot's gripper closes on the object
 at the hand (``gripper``: the gripper state the robot reports) or, without a gripper
-source, until the tool has stopped at the hand long enough to close. The timeline is then resolved as time goes on (``_Timeline``);
-without ``tool`` it is fixed when the person is made, and every call is pure.
+source, until the tool has stopped at the hand long enough to close. The timeline is then
+resolved as time goes on (``_Timeline``); without ``tool`` it is fixed when the person is
+made, and every call is pure.
 """
 
 from __future__ import annotations
