@@ -82,6 +82,38 @@ def test_the_suite_covers_the_issue():
     assert set(CI_SUBSET) <= stems
 
 
+@pytest.mark.parametrize("path", suite(full=True), ids=lambda p: p.stem)
+def test_a_scenario_that_expects_a_cycle_leaves_the_arms_home_free(path):
+    """The arm starts at home and ends there. A person whose body covers the home pose
+    at the start or at the end (leaning over it, standing on it) makes a cycle impossible
+    for a safe robot, so such a scenario cannot expect one: the true clearance of the
+    home pose must keep the margin then."""
+    import numpy as np
+
+    from handover.clients.system import home_of
+    from handover.daemon.profile import load_profile
+    from handover.models import human_from_keypoints, load_robot
+    from handover.models.distance import capsule_distances
+    from handover.task.sim_human import SimulatedPerson
+
+    scenario = load_scenario(path)
+    if not scenario.expect.completed:
+        pytest.skip("expects no completed cycle")
+    robot = load_robot(scenario.robot)
+    data = robot.make_data()
+    data.update(home_of(scenario.robot))
+    margin = load_profile(scenario.robot).safety.margin_m
+    person = SimulatedPerson(scenario)
+    for t in (0.0, person.duration - 0.5):
+        keypoints, visible = person.truth(t)
+        if not visible:
+            continue
+        human = human_from_keypoints(scenario.layout, np.asarray(keypoints))
+        d, _, _ = capsule_distances(data.capsule_segments, data.capsule_radii,
+                                    human.segments, human.radii)
+        assert d.min() >= margin, f"at t = {t:.1f} s the person is {d.min():.3f} m from home"
+
+
 @pytest.mark.integration
 @pytest.mark.timeout(RUN_TIMEOUT_S + 90)
 @pytest.mark.parametrize("path", suite(), ids=lambda p: p.stem)
