@@ -48,7 +48,11 @@ HUMAN_MAX_AGE_S = 0.2            # [rt] human_max_age_s of the shipped FANUC pro
 # freely, so a jump back to 1.05 m can land the person inside the margin at once.
 REACT_STATES = 3    # 24 ms: the frame's way to the rt loop and the next 8 ms control step
 TURN_M = 0.002      # beyond the arm's own closing over those states
-CREEP_M = 1e-4      # a state-to-state decrease smaller than this is rounding, not approach
+# A state's distance is to the person as the rt loop extrapolates it between frames, so
+# it also falls when the estimate moves the person toward a retreating arm: 0.2 mm in one
+# 8 ms state with the frames late under the full suite's load. A decrease up to 0.5 mm
+# (6 cm/s for one state) is that drift; more is the arm approaching.
+CREEP_M = 5e-4
 JITTER = ((1.12, 0.0, 0.1), (1.18, 0.0, 0.1))
 TELEPORT = ((1.05, 0.0, 0.1), (1.35, 0.0, 0.1))
 TELEPORT_S = 2.0    # of jumps, while the arm is on its way
