@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import threading
 import time
 from typing import TextIO
 
+from handover.clients.system import free_tcp_port
 from handover.proto.qos import STREAMS, publisher_qos
 
 # what the flood carries beside the states: the shipped once-sent streams, and a goal
@@ -37,12 +37,6 @@ def _session(mode: str, *, listen: str | None = None, connect: str | None = None
     config.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
     config.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
     return zenoh.open(config)
-
-
-def _free_endpoint() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
 class _Observer:
@@ -73,7 +67,7 @@ class _Observer:
 
 
 def _flood(args: argparse.Namespace, progress: TextIO | None) -> dict:
-    endpoint = _free_endpoint()
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
     hub = _session("peer", listen=endpoint)
     publisher = _session("client", connect=endpoint)
     observer_session = _session("client", connect=endpoint)

@@ -82,7 +82,8 @@ def test_the_suite_covers_the_issue():
     assert set(CI_SUBSET) <= stems
 
 
-@pytest.mark.parametrize("path", suite(full=True), ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", [p for p in suite(full=True) if load_scenario(p).expect.completed],
+                         ids=lambda p: p.stem)
 def test_a_scenario_that_expects_a_cycle_leaves_the_arms_home_free(path):
     """The arm starts at home and ends there. A person whose body covers the home pose
     at the start or at the end (leaning over it, standing on it) makes a cycle impossible
@@ -97,8 +98,6 @@ def test_a_scenario_that_expects_a_cycle_leaves_the_arms_home_free(path):
     from handover.task.sim_human import SimulatedPerson
 
     scenario = load_scenario(path)
-    if not scenario.expect.completed:
-        pytest.skip("expects no completed cycle")
     robot = load_robot(scenario.robot)
     data = robot.make_data()
     data.update(home_of(scenario.robot))
