@@ -38,8 +38,8 @@ from handover.daemon.sd_notify import Notifier
 from handover.daemon.zenoh_session import close_session, open_session
 from handover.proto import codec
 from handover.proto.keys import RPC_VERBS, RobotKeys
-from handover.proto.qos import publisher_qos
 from handover.proto.messages import Event, EventKind, Lifecycle
+from handover.proto.qos import publisher_qos
 
 __all__ = ["DaemonService", "run_daemon"]
 

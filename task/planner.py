@@ -36,8 +36,8 @@ from handover.models import RobotModel, human_from_keypoints, load_robot, solve_
 from handover.proto import codec, task
 from handover.proto.checks import ProtocolError
 from handover.proto.keys import RobotKeys
-from handover.proto.qos import publisher_qos
 from handover.proto.messages import SCHEMA_VERSION, HumanFrame, JointGoal, RobotState
+from handover.proto.qos import publisher_qos
 from handover.proto.rpc import ErrorCode, ErrorReply
 from handover.task.handover_fsm import (
     FollowHand, Gripper, HandoverConfig, HandoverStateMachine, MoveToJoints, Observation, Phase,
