@@ -18,6 +18,7 @@ planner load is derived from the shipped one (``derived_profile``).
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import json
 import re
@@ -39,9 +40,9 @@ __all__ = ["ROBOTS", "DemoRobot", "default_scenario", "Child", "System", "free_t
            "wait_until", "set_key", "derived_profile", "home_of"]
 
 _PR_SET_PDEATHSIG = 1
-# Held while a child is being started (``System.start``): Ctrl-C, and SIGTERM that the
+# Deferred while a child is being started (``System.start``): Ctrl-C, and SIGTERM that the
 # commands map onto it.
-_HELD_SIGNALS = frozenset({signal.SIGINT, signal.SIGTERM})
+_DEFERRED_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 @dataclass(frozen=True)
 class DemoRobot:
@@ -66,11 +67,34 @@ def default_scenario(robot: str) -> Path:
 
 # ----------------------------------------------------------------------------- processes
 def _die_with_parent() -> None:
-    """In the child before exec: SIGTERM when the parent goes away, however it goes, and
-    the signals the parent held while starting it unblocked (exec keeps the mask)."""
+    """In the child before exec: SIGTERM when the parent goes away, however it goes."""
     libc = ctypes.CDLL(None, use_errno=True)
     libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD_SIGNALS)
+
+
+@contextlib.contextmanager
+def _signals_deferred():
+    """Run the block with Ctrl-C (and SIGTERM) noted, then acted on as the handlers before
+    would have, once the block is done. Python runs signal handlers in the main thread, so
+    this holds whichever thread the kernel delivers the signal to (Zenoh's threads are
+    many); blocking the signal in this thread's mask would not."""
+    pending: list[int] = []
+    try:
+        previous = {sig: signal.signal(sig, lambda signum, _frame: pending.append(signum))
+                    for sig in _DEFERRED_SIGNALS}
+    except ValueError:                 # not the main thread: signals are not ours to defer
+        previous = {}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    for sig in dict.fromkeys(pending):
+        handler = previous[sig]
+        if callable(handler):
+            handler(sig, None)         # KeyboardInterrupt, from Python's or our own handler
+        elif handler == signal.SIG_DFL:
+            signal.raise_signal(sig)
 
 
 class Child:
@@ -221,14 +245,11 @@ class System:
 
     def start(self, name: str, args: list[str], **kw) -> Child:
         """Start ``handover <args>`` as ``name``. A Ctrl-C between the fork and the
-        bookkeeping would leave a child that ``stop_all`` does not know; the signals are
-        held until it is listed, and arrive (as KeyboardInterrupt) right after."""
-        held = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD_SIGNALS)
-        try:
+        bookkeeping would leave a child that ``stop_all`` does not know; the signal is
+        deferred until it is listed, and acted on (as KeyboardInterrupt) right after."""
+        with _signals_deferred():
             child = Child(name, args, self.out, **kw)
             self.children.append(child)
-        finally:
-            signal.pthread_sigmask(signal.SIG_SETMASK, held)
         return child
 
     # -- bring-up ----------------------------------------------------------------------
