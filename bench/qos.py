@@ -6,8 +6,8 @@ under test; an observer client needs ``--observer-ms`` per state sample, as a re
 writing MCAP on a loaded machine does. Once the flood ends the observer catches up, and
 what it never got was dropped on its link. Real Zenoh sessions on loopback (multicast
 off). The drops depend on how far the observer falls behind, so the figures are a
-measurement, not a test: with the defaults, the goal stream at the bulk's priority lost
-about 40 % of its messages (59 of 97), the shipped streams none.
+measurement: with the defaults, a goal at the bulk's QoS arrived 59-61 times in 100
+(four runs), the shipped streams 100 of 100.
 
     handover bench qos --json [-- --states 10000 --observer-ms 3 --every 100]
 """
@@ -15,28 +15,19 @@ about 40 % of its messages (59 of 97), the shipped streams none.
 from __future__ import annotations
 
 import argparse
-import json
 import threading
 import time
 from typing import TextIO
 
+from handover.clients.connection import Connection, open_client_session
 from handover.clients.system import free_tcp_port
+from handover.daemon.profile import ZenohConfig
+from handover.daemon.zenoh_session import open_session
 from handover.proto.qos import STREAMS, publisher_qos
 
 # what the flood carries beside the states: the shipped once-sent streams, and a goal
 # published with the state stream's own QoS for comparison
 _PROBES = {"goal": "goal", "task_events": "task_events", "goal_at_state_qos": "state"}
-
-
-def _session(mode: str, *, listen: str | None = None, connect: str | None = None):
-    import zenoh
-
-    config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(mode))
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps([listen] if listen else []))
-    config.insert_json5("connect/endpoints", json.dumps([connect] if connect else []))
-    return zenoh.open(config)
 
 
 class _Observer:
@@ -68,9 +59,10 @@ class _Observer:
 
 def _flood(args: argparse.Namespace, progress: TextIO | None) -> dict:
     endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
-    hub = _session("peer", listen=endpoint)
-    publisher = _session("client", connect=endpoint)
-    observer_session = _session("client", connect=endpoint)
+    # the daemon's session (a routing peer) and two client sessions, as the processes open them
+    hub = open_session(ZenohConfig(), listen=[endpoint])
+    publisher = open_client_session(Connection(connect=(endpoint,)))
+    observer_session = open_client_session(Connection(connect=(endpoint,)))
     observer = _Observer(args.observer_ms / 1e3)
     sent = {"state": 0, **{probe: 0 for probe in _PROBES}}
     try:

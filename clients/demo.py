@@ -25,10 +25,8 @@ the derived inputs and one log per process.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import signal
 import threading
 import time
 from dataclasses import dataclass, field
@@ -36,7 +34,8 @@ from pathlib import Path
 from typing import TextIO
 
 from handover.clients.system import (ROBOTS, Child, System, default_scenario,
-                                     derived_profile, free_tcp_port, home_of, set_key)
+                                     derived_profile, free_tcp_port, home_of, set_key,
+                                     signals_ignored)
 from handover.errors import HandoverError, ValidationError
 
 __all__ = ["DemoOptions", "DemoResult", "run_demo", "ROBOTS", "default_scenario"]
@@ -239,7 +238,7 @@ def run_demo(options: DemoOptions, status: TextIO | None = None) -> DemoResult:
     except (HandoverError, OSError) as exc:
         outcome = f"failed: {exc}"
     finally:
-        with _signals_held():
+        with signals_ignored():
             codes = run.stop_all()
     summary = _summary(run, options, outcome, codes, time.monotonic() - t_start)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
@@ -293,19 +292,6 @@ def _play(run: _Run, options: DemoOptions, t_start: float) -> str:
     return outcome
 
 
-@contextlib.contextmanager
-def _signals_held():
-    """Let the shutdown finish: a second Ctrl-C must not leave children behind."""
-    try:
-        previous = {sig: signal.signal(sig, signal.SIG_IGN)
-                    for sig in (signal.SIGINT, signal.SIGTERM)}
-    except ValueError:                 # not the main thread: signals are not ours to hold
-        previous = {}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
 def _say(status: TextIO | None, text: str) -> None:
     if status is not None:
         status.write(text + "\n")

@@ -37,7 +37,7 @@ import numpy as np
 from handover.errors import CommunicationError, ConfigError
 
 __all__ = ["ROBOTS", "DemoRobot", "default_scenario", "Child", "System", "free_tcp_port",
-           "wait_until", "set_key", "derived_profile", "home_of"]
+           "wait_until", "set_key", "derived_profile", "home_of", "signals_ignored"]
 
 _PR_SET_PDEATHSIG = 1
 # Deferred while a child is being started (``System.start``): Ctrl-C, and SIGTERM that the
@@ -73,22 +73,35 @@ def _die_with_parent() -> None:
 
 
 @contextlib.contextmanager
+def _signals_handled(handler):
+    """Ctrl-C (and SIGTERM) go to ``handler`` inside the block; yields the handlers before
+    (none outside the main thread, where signals are not ours to change)."""
+    try:
+        previous = {sig: signal.signal(sig, handler) for sig in _DEFERRED_SIGNALS}
+    except ValueError:                 # not the main thread
+        previous = {}
+    try:
+        yield previous
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def signals_ignored():
+    """Ignore Ctrl-C (and SIGTERM) inside the block: a shutdown that must finish, since a
+    second Ctrl-C must not leave children behind."""
+    return _signals_handled(signal.SIG_IGN)
+
+
+@contextlib.contextmanager
 def _signals_deferred():
     """Run the block with Ctrl-C (and SIGTERM) noted, then acted on as the handlers before
     would have, once the block is done. Python runs signal handlers in the main thread, so
     this holds whichever thread the kernel delivers the signal to (Zenoh's threads are
     many); blocking the signal in this thread's mask would not."""
     pending: list[int] = []
-    try:
-        previous = {sig: signal.signal(sig, lambda signum, _frame: pending.append(signum))
-                    for sig in _DEFERRED_SIGNALS}
-    except ValueError:                 # not the main thread: signals are not ours to defer
-        previous = {}
-    try:
+    with _signals_handled(lambda signum, _frame: pending.append(signum)) as previous:
         yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     for sig in dict.fromkeys(pending):
         handler = previous[sig]
         if callable(handler):

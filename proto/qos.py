@@ -13,9 +13,10 @@ are rare, and each of them matters to everyone listening.
 
 Measured with ``handover bench qos`` (tests/test_proto_qos.py runs it): through a
 routing peer on loopback, 10 000 states of 800 bytes at about 2 kHz to a subscriber that
-needs 3 ms per state, which got 6 054-6 081 of them. A goal published at the state
-stream's QoS arrived 59-60 times in 100; at the shipped goal and phase-change QoS, 100
-times in 100. (``BLOCK`` at the default priority did no better: 50 of 100.)
+needs 3 ms per state, which got 6 054-6 146 of them. A goal published at the state
+stream's QoS arrived 59-61 times in 100; at the shipped goal and phase-change QoS, 100
+times in 100. (``BLOCK`` at the default priority did no better: 50 of 100, in one run of
+the same flood by hand.)
 """
 
 from __future__ import annotations
