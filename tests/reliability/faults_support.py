@@ -66,10 +66,12 @@ class PersonFeed:
 
     ``dropout()`` stops sending, ``freeze()`` sends the last frame again (same ``seq`` and
     ``t_capture``, new ``t_sent``), ``teleport(pelvis)`` jumps every keypoint at once,
+    ``alternate(a, b)`` jumps between two pelvis positions every few frames (counted in
+    frames sent, so a test thread slowed by load cannot stretch a jump into a stay),
     ``live()`` goes back to fresh frames of the current position.
     """
 
-    LIVE, DROPOUT, FROZEN = "live", "dropout", "frozen"
+    LIVE, DROPOUT, FROZEN, ALTERNATE = "live", "dropout", "frozen", "alternate"
 
     def __init__(self, endpoint: str, robot: str, pelvis=NEAR_PELVIS,
                  period_s: float = 1 / 30) -> None:
@@ -79,9 +81,12 @@ class PersonFeed:
         self._lock = threading.Lock()
         self._keypoints = standing_person(pelvis)
         self._mode = self.LIVE
+        self._alternates: tuple = ()
+        self._frames_per_jump = 1
         self._last: HumanFrame | None = None
         self._seq = 0
         self.sent = 0
+        self.jumps = 0                  # position changes made by ``alternate``
         self._closed = threading.Event()
         self._thread = threading.Thread(target=self._run, name="person-feed", daemon=True)
         self._thread.start()
@@ -89,6 +94,8 @@ class PersonFeed:
     def _frame(self) -> HumanFrame | None:
         now = time.monotonic()
         with self._lock:
+            if self._mode == self.ALTERNATE:
+                self._next_alternate()
             mode, keypoints = self._mode, self._keypoints
         if mode == self.DROPOUT:
             return None
@@ -102,6 +109,14 @@ class PersonFeed:
         return HumanFrame(seq=self._seq, t_capture=now - 0.01, t_sent=now, layout="kinect_v2",
                           keypoints=keypoints, confidence=(0.95,) * n,
                           std=((0.004, 0.004, 0.004),) * n, source="faults")
+
+    def _next_alternate(self) -> None:
+        """The position of the next frame while alternating (lock held)."""
+        step = self._seq // self._frames_per_jump % 2
+        keypoints = self._alternates[step]
+        if keypoints != self._keypoints:
+            self._keypoints = keypoints
+            self.jumps += 1
 
     def _run(self) -> None:
         while not self._closed.wait(self._period_s):
@@ -129,6 +144,14 @@ class PersonFeed:
 
     def teleport(self, pelvis) -> None:
         self._set(self.LIVE, pelvis)
+
+    def alternate(self, first, second, frames_per_jump: int = 3) -> None:
+        """Jump between the two pelvis positions every ``frames_per_jump`` frames (3 at
+        30 Hz: ten jumps a second) until another mode is set."""
+        with self._lock:
+            self._alternates = (standing_person(first), standing_person(second))
+            self._frames_per_jump = int(frames_per_jump)
+            self._mode = self.ALTERNATE
 
     def close(self) -> None:
         self._closed.set()

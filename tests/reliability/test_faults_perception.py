@@ -24,7 +24,10 @@
   comes to a protective stop on the last person it believed, with no state inside the
   margin; once the track is continuous again the same goal resumes to its end. Before
   the gate, the same jumps in a 9-goal run put 55 states inside the margin, down to
-  -0.054 m.
+  -0.054 m. The feed makes the jumps itself, counted in frames: when the test thread
+  made them, a pause of that thread under load (in a CI run; reproduced with 0.35 s
+  before asking the status) left the skeleton still for longer than the gate's settle
+  time, the gate rightly trusted it again and the arm moved on.
 
 For dropout and frozen frames the bar is the staleness rule itself, read from the states
 the daemon published: the arm is never MOVING on human data older than ``human_max_age_s``.
@@ -160,23 +163,21 @@ def _turned_around(runs: list[tuple[float, list[float]]]) -> tuple[float, float]
 
 def _jumping(rig: FaultRig, name: str, close, away) -> tuple[dict, dict]:
     """Goals A, B, A with the skeleton jumping every 100 ms; (recorded entry, report)."""
-    jumps, arrived = 0, 0
+    arrived = 0
     w = rig.watcher
     motions = (GOAL_A, GOAL_B, GOAL_A) * (3 if FULL else 1)
+    rig.person.alternate(close, away)
     for goal in motions:
         goal_id = rig.client.move(goal, speed_scale=1.0).goal_id
         deadline = time.monotonic() + 12
-        near = False
         while time.monotonic() < deadline:
             last = w.last()
             if last.goal_id == goal_id and max(abs(a - b) for a, b in zip(last.q, goal)) < 0.02:
                 arrived += 1
                 break
-            near = not near
-            rig.person.teleport(close if near else away)
-            jumps += 1
-            time.sleep(0.1)
-        rig.person.teleport(close)
+            time.sleep(0.05)
+    rig.person.teleport(close)
+    jumps = rig.person.jumps
     report = rig.finish()
     moving = [s for s in w.states if _moving(s)]
     approach, closing = _turned_around(w.breach_runs(FANUC_MARGIN_M))
@@ -202,13 +203,11 @@ def test_a_teleporting_skeleton_is_refused_and_the_arm_stops_until_the_track_hol
         rejected_before = rig.client.status().state.counters.human_frames_rejected
         goal_id = rig.client.move(GOAL_B, speed_scale=1.0).goal_id
         wait_state(w, lambda s: s.goal_id == goal_id and _moving(s), 5, "motion under way")
-        jumps, deadline = 0, time.monotonic() + TELEPORT_S
-        while time.monotonic() < deadline:
-            jumps += 1
-            rig.person.teleport(away if jumps % 2 else close)
-            time.sleep(0.1)
-        held = rig.client.status().state
+        rig.person.alternate(close, away)
+        time.sleep(TELEPORT_S)
+        held = rig.client.status().state         # asked while the skeleton still jumps
         rig.person.teleport(close)               # continuous again, where it was believed
+        jumps = rig.person.jumps
         arrived = wait_state(w, lambda s: s.goal_id == goal_id and max(
             abs(a - b) for a, b in zip(s.q, GOAL_B)) < 0.02, 15, "arrival after the track held")
         rejected = rig.client.status().state.counters.human_frames_rejected - rejected_before
