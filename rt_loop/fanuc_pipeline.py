@@ -180,10 +180,13 @@ class FanucPipeline(Pipeline):
         """last_data at the last commanded position, wait for rest, Stop, close."""
         self.client.cleanup()
 
-    def reset(self) -> bool:
+    def reset(self) -> str | None:
         """Nothing latches on our side; an alarmed controller needs its own reset."""
         latest = self.client.latest
-        return latest is None or latest.sysrdy
+        if latest is None or latest.sysrdy:
+            return None
+        return ("the controller is not ready (SYSRDY off): clear its alarm on the teach "
+                "pendant, then reset again")
 
     # -- the tick ----------------------------------------------------------------------
     def read(self, t: float, period: float) -> Result:

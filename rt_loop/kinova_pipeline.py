@@ -15,8 +15,11 @@ A lost Kortex link (``CycleResult.LINK_LOST``) is one ERROR, so the supervisor l
 FAULT with the reason; after that the pipeline holds quietly, calling nothing, with the
 arm's state unknown (never ``at_rest``): an ERROR every tick would end the loop, and the
 daemon with it, within its error budget, leaving nobody to stop the arm once it can be
-reached again. ``reset`` then opens a new link, whose first command is a Stop; it is
-refused (False) while the arm cannot be reached.
+reached again. Meanwhile ``LinkRestorer`` tries a new link every
+``[kortex] reconnect_interval_s`` on its own thread (an attempt can block far longer than
+a tick); its first command is a Stop, and the tick adopts the link once it is up. The
+FAULT stays latched: ``reset`` enables motion again, and is refused, with what the
+attempts met, while the arm cannot be reached.
 
 Contact mode (``inputs.contact``, a delivery to the hand): SSA leaves out the pairs with
 the goal's contact capsules (``TickInput.contact``) and keeps the whole robot off the
@@ -36,12 +39,15 @@ it and then stood still for ``_GRIPPER_STALL_CYCLES`` cycles.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from handover.adapters.kortex.backend import (Backend, Feedback, KortexCommunicationError,
                                               KortexRobotError)
 from handover.adapters.kortex.config import KortexConfig, resolve_credentials
 from handover.adapters.kortex.control_path import CycleResult, KinovaControlPath
+from handover.adapters.kortex.relink import LinkRestorer
 from handover.control.pipeline import KinovaTick
 from handover.control.ssa import SSAParams
 from handover.errors import ConfigError
@@ -51,6 +57,8 @@ from handover.rt_loop.human_feed import HumanFeed
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs, TickOutputs
 
 __all__ = ["KinovaPipeline", "make_backend"]
+
+log = logging.getLogger(__name__)
 
 _REST_SPEED = 1e-3   # rad/s: the fake (and the arm) zero speeds below this
 _GRIPPER_TOLERANCE_M = 0.002
@@ -148,6 +156,9 @@ class KinovaPipeline(Pipeline):
         self.path = KinovaControlPath(model, self._tap, config=config, ssa=params,
                                       kp=tracking.kp, kd=tracking.kd)
         self.backend = backend
+        self.relink = LinkRestorer(self.path.open_new_link, config.reconnect_interval_s)
+        # an attempt in flight at shutdown: its steps' timeouts, then the backend is closed
+        self._relink_wait_s = 6 * config.setup_timeout_ms / 1000.0
         self.gripper = _GripperWatch(config.gripper_stroke_m)
         self._gripper_request: bool | None = None
         self.tracking = tracking
@@ -158,6 +169,7 @@ class KinovaPipeline(Pipeline):
         self._exempt: np.ndarray | None = None
         self.outputs = TickOutputs(self.nq)
         self._estopped = False
+        self._estop_sent = False
         self._link_reported = False
         self._activated = False
         self._finished = False
@@ -182,26 +194,39 @@ class KinovaPipeline(Pipeline):
 
     def finish(self) -> None:
         """Stop (speeds persist otherwise) and close the backend; once, and only if the
-        arm was ever activated."""
+        arm was ever activated. A reconnect attempt in flight is waited for first."""
         if self._activated and not self._finished:
             self._finished = True
+            if not self.relink.close(self._relink_wait_s):
+                log.error("kortex reconnect attempt still running after %.1f s; closing the "
+                          "backend under it", self._relink_wait_s)
+            self._adopt_restored_link()
             self.path.deactivate()
 
-    def reset(self) -> bool:
+    def reset(self) -> str | None:
+        if not self._adopt_restored_link():
+            return f"the arm cannot be reached: {self.relink.status()}"
         try:
-            if not self.path.link_up:
-                self.path.reconnect()
-                self._link_reported = False
             self.backend.clear_faults()
-        except (KortexCommunicationError, KortexRobotError):
-            return False
-        self._estopped = False
-        return True
+        except (KortexCommunicationError, KortexRobotError) as exc:
+            return f"the arm did not clear its faults: {type(exc).__name__}: {exc}"
+        self._estopped = self._estop_sent = False
+        return None
+
+    def _adopt_restored_link(self) -> bool:
+        """Take the link ``relink`` brought back, if any; True while the link is up."""
+        if not self.path.link_up:
+            feedback = self.relink.take()
+            if feedback is not None:
+                self.path.adopt_link(feedback)
+                self._link_reported = False
+        return self.path.link_up
 
     # -- the tick ----------------------------------------------------------------------
     def read(self, t: float, period: float) -> Result:
         out = self.outputs
         out.replied = False
+        self._adopt_restored_link()
         self._result = self.path.read()
         if self._result == CycleResult.LINK_LOST:
             return self._link_lost()
@@ -222,9 +247,8 @@ class KinovaPipeline(Pipeline):
         if inputs.gripper_new:
             self._gripper_request = inputs.gripper_close
         if inputs.mode == Mode.ESTOP:
-            if not self._estopped and self.path.link_up:
-                self.backend.emergency_stop()
-            self._estopped = True           # over a lost link: reset's Stop, once it can
+            self._estopped = True
+            self._send_estop()
             self._publish()
             return Result.OK
         if self._result not in (CycleResult.OK, CycleResult.OVERRUN):
@@ -259,13 +283,27 @@ class KinovaPipeline(Pipeline):
         out.missed_replies = self.path.overruns
         return Result.OK
 
+    def _send_estop(self) -> None:
+        """The arm's own e-stop, once per ESTOP; over a lost link, once a new link is up
+        (its Stop has halted the arm by then)."""
+        if self._estop_sent or not self.path.link_up:
+            return
+        try:
+            self.backend.emergency_stop()
+        except (KortexCommunicationError, KortexRobotError) as exc:
+            log.error("kortex emergency stop failed (tried again next tick): %s", exc)
+            return
+        self._estop_sent = True
+
     def _link_lost(self) -> Result:
         """ERROR on the tick the link is lost (the supervisor latches FAULT with the
-        reason), OK on every tick after it until ``reset`` reconnects."""
+        reason) and the reconnect attempts start; OK on every tick after it until a new
+        link is adopted."""
         self._publish()
         if self._link_reported:
             return Result.OK
         self._link_reported = True
+        self.relink.start()
         self.outputs.fault_code = int(CycleResult.LINK_LOST)
         self.outputs.fault_text = self.path.report.error_text
         return Result.ERROR

@@ -142,8 +142,9 @@ class Pipeline(ABC):
         """Send the robot its command, if one is due this tick."""
 
     @abstractmethod
-    def reset(self) -> bool:
-        """Clear a latched e-stop or fault on the robot side; True if motion is possible."""
+    def reset(self) -> str | None:
+        """Clear a latched e-stop or fault on the robot side: None if motion is possible,
+        else why not (the operator reads it in the refused reset's event)."""
 
     @abstractmethod
     def finish(self) -> None:

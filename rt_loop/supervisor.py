@@ -46,7 +46,7 @@ class Supervisor:
 
     def __init__(self, bridge: Bridge, config: RtConfig, inputs: TickInputs,
                  q_lower: np.ndarray, q_upper: np.ndarray, now: float,
-                 reset_robot: Callable[[], bool]) -> None:
+                 reset_robot: Callable[[], str | None]) -> None:
         self.bridge = bridge
         self.config = config
         self.inputs = inputs
@@ -66,6 +66,7 @@ class Supervisor:
         self._human_version = bridge.human.version
         self._last_counter = 0
         self._stopped_for = ""
+        self._fault_code = 0          # the pipeline's code of the fault latched last
 
     # -- events ----------------------------------------------------------------------
     def emit(self, now: float, kind: EventKind, text: str = "", code: int = 0) -> None:
@@ -134,12 +135,13 @@ class Supervisor:
         if self.motion not in (Motion.ESTOPPED, Motion.FAULT):
             self.emit(now, EventKind.RESET, f"reset (command {counter}): nothing latched")
             return
-        if self._reset_robot():
+        refusal = self._reset_robot()
+        if refusal is None:
             self.motion = Motion.IDLE
             self.inputs.goal_active = False
             self.emit(now, EventKind.RESET, f"reset (command {counter}): motion enabled")
         else:
-            self.emit(now, EventKind.FAULT, f"reset (command {counter}) refused by the robot")
+            self.emit(now, EventKind.FAULT, f"reset (command {counter}) refused: {refusal}")
 
     def _goal_problem(self, q: np.ndarray, speed_scale: float) -> str | None:
         if not np.all(np.isfinite(q)):
@@ -272,12 +274,19 @@ class Supervisor:
         return self.inputs.goal_active and not self.goal_reached
 
     def observe(self, now: float, result: Result, out: TickOutputs) -> None:
-        """Take the pipeline's verdict on the tick: faults, goal reached."""
-        if result == Result.ERROR and self.motion not in (Motion.FAULT, Motion.ESTOPPED):
-            self.motion = Motion.FAULT
-            self.inputs.goal_active = False
-            self.emit(now, EventKind.FAULT, out.fault_text or "pipeline error",
-                      out.fault_code)
+        """Take the pipeline's verdict on the tick: faults, goal reached. An error of
+        another kind (``fault_code``) while a fault is latched is reported too: a call
+        that timed out, then the link taken as lost, are two things the operator must
+        know; the same error on every tick is one event."""
+        if result == Result.ERROR:
+            latched = self.motion in (Motion.FAULT, Motion.ESTOPPED)
+            if not latched:
+                self.motion = Motion.FAULT
+                self.inputs.goal_active = False
+            if not latched or out.fault_code != self._fault_code:
+                self._fault_code = out.fault_code
+                self.emit(now, EventKind.FAULT, out.fault_text or "pipeline error",
+                          out.fault_code)
             return
         if (self.motion == Motion.MOVING and self.inputs.goal_active and out.goal_reached
                 and not self.goal_reached):

@@ -11,7 +11,8 @@ from handover.adapters.kortex.backend import (
     CONTINUOUS_JOINTS, GEN3_HARD_SPEED_LIMIT, KortexRobotInFault, KortexTimeout,
 )
 from handover.adapters.kortex.config import KortexConfig
-from handover.adapters.kortex.control_path import CycleResult, KinovaControlPath, gen3_limits
+from handover.adapters.kortex.control_path import (UNANSWERED_CYCLES_LOST, CycleResult,
+                                                 KinovaControlPath, gen3_limits)
 from handover.adapters.kortex.fake import FakeGen3, ManualClock
 from handover.control.human_motion import HumanMotionEstimator
 from handover.control.pipeline import HumanState, KinovaTick
@@ -186,7 +187,33 @@ def test_a_failed_command_stops_the_arm_and_is_reported(robot):
     assert path.cycle(goal).result == CycleResult.OK
 
 
-def test_a_lost_link_calls_nothing_more_until_reconnect_which_stops_the_arm(robot):
+def test_an_arm_that_answers_nothing_for_two_cycles_is_a_lost_link(robot):
+    path, arm, clock = make_path(robot)
+    goal = HOME + np.radians([30, 0, 0, 0, 0, 0, 0])
+    run_cycles(path, clock, goal, 15)
+    arm.inject_timeouts(10_000)                  # a pulled cable: nothing is answered
+    rep = path.cycle(goal)
+    assert rep.result == CycleResult.ERROR and "stop failed too" in rep.error_text
+    clock.advance(PERIOD)
+    rep = path.cycle(goal)
+    assert rep.result == CycleResult.LINK_LOST and not path.link_up
+    assert rep.error_text.startswith(
+        f"no answer from the arm in {UNANSWERED_CYCLES_LOST} cycles in a row"), rep.error_text
+    calls = len(arm.calls)
+    assert path.cycle(goal).result == CycleResult.LINK_LOST and len(arm.calls) == calls
+
+
+def test_a_timeout_whose_stop_gets_through_is_an_error_not_a_lost_link(robot):
+    path, arm, clock = make_path(robot)
+    run_cycles(path, clock, HOME, 5)
+    for _ in range(3):                           # the feedback times out, the Stop answers
+        arm.inject_timeouts(1, calls=("refresh_feedback",))
+        assert path.cycle(HOME).result == CycleResult.ERROR
+        clock.advance(PERIOD)
+    assert path.link_up and path.cycle(HOME).result == CycleResult.OK
+
+
+def test_a_lost_link_calls_nothing_more_until_a_new_link_which_stops_the_arm(robot):
     path, arm, clock = make_path(robot)
     goal = HOME + np.radians([30, 0, 0, 0, 0, 0, 0])
     run_cycles(path, clock, goal, 15)
@@ -201,8 +228,10 @@ def test_a_lost_link_calls_nothing_more_until_reconnect_which_stops_the_arm(robo
     arm.advance()
     assert abs(arm.dq[0]) > 0.05                 # meanwhile the arm ran its last speeds
     stops = arm.stops
-    path.reconnect()
-    assert arm.stops == stops + 1 and path.link_up
+    feedback = path.open_new_link()
+    assert arm.stops == stops + 1 and not path.link_up    # the cycle's until adopted
+    path.adopt_link(feedback)
+    assert path.link_up
     rep = run_cycles(path, clock, goal, 150)
     assert rep.result == CycleResult.OK
     assert np.abs(joint_error(rep.q, goal)).max() < 0.02
@@ -214,7 +243,7 @@ def test_a_reconnect_that_cannot_reach_the_arm_leaves_the_link_lost(robot):
     assert path.cycle(HOME).result == CycleResult.LINK_LOST
     arm.inject_timeouts(1, calls=("connect",))
     with pytest.raises(KortexTimeout):
-        path.reconnect()
+        path.open_new_link()
     assert not path.link_up and path.cycle(HOME).result == CycleResult.LINK_LOST
     path.deactivate()                            # only closes: no Stop can get through
     assert not arm.connected and arm.calls[-1] == "connect"

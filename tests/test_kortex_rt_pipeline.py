@@ -5,11 +5,14 @@ The daemon caps a goal with contact parts (a delivery to the hand) by
 ``safety.contact_speed_scale``; the pipeline must hand that scale to the PD, or the arm
 arrives at the hand at full speed.
 
-A lost link must be one fault, not an error every tick (the rt loop ends after a few),
-and ``reset`` must bring up a new link that stops the arm before anything else.
+A lost link must be one fault, not an error every tick (the rt loop ends after a few);
+a new link, tried on the relink thread, must stop the arm before anything else, and the
+fault must wait for ``reset``.
 """
 
 from __future__ import annotations
+
+import time
 
 import msgspec
 import numpy as np
@@ -37,11 +40,11 @@ def model(profile):
                       tool=profile.robot.tool)
 
 
-def _make(profile, model, speed_scale: float = 1.0):
+def _make(profile, model, speed_scale: float = 1.0, **kortex):
     """A pipeline on a fake Gen3 in simulated time, tracking GOAL with a person far away."""
     clock = ManualClock()
     arm = FakeGen3(START, clock=clock, sleep=clock.sleep)
-    config = msgspec.structs.replace(profile.kortex, backend="fake")
+    config = msgspec.structs.replace(profile.kortex, backend="fake", **kortex)
     pipeline = KinovaPipeline(model, arm, config=config, tracking=profile.tracking,
                               safety=profile.safety, human_max_age_s=profile.rt.human_max_age_s)
     pipeline.activate()
@@ -97,11 +100,21 @@ def test_a_full_speed_goal_goes_faster_than_the_contact_cap(profile, model):
     assert peak[0] > 0.3 * v_max[0] * 1.5
 
 
-def test_a_lost_link_faults_once_holds_quietly_and_a_reset_reconnects(profile, model):
-    pipeline, arm, clock, inputs = _make(profile, model)
+def _wait_for(predicate, what: str, timeout_s: float = 10.0) -> None:
+    """The relink thread runs in real time while the test owns the arm's clock."""
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.005)
+
+
+def test_a_lost_link_faults_once_and_holds_quietly_while_the_arm_cannot_be_reached(
+        profile, model):
+    pipeline, arm, clock, inputs = _make(profile, model, reconnect_interval_s=0.01)
     period = profile.rt.period
     for _ in range(15):
         _tick(pipeline, clock, inputs, period)
+    arm.inject_timeouts(10_000, calls=("connect",))      # nothing answers a new link
     arm.inject_disconnect()
     assert _tick(pipeline, clock, inputs, period) == [Result.ERROR]
     assert "KortexDisconnected" in pipeline.outputs.fault_text
@@ -110,15 +123,34 @@ def test_a_lost_link_faults_once_holds_quietly_and_a_reset_reconnects(profile, m
     for _ in range(30):
         assert _tick(pipeline, clock, inputs, period) == [Result.OK] * 3
         assert not pipeline.outputs.at_rest  # unknown: the arm may run its last speeds
-    assert len(arm.calls) == calls
-    arm.inject_timeouts(1, calls=("connect",))
-    assert not pipeline.reset()              # the arm cannot be reached yet
-    stops = arm.stops
-    assert pipeline.reset()
-    assert arm.stops == stops + 1
-    for _ in range(90):                      # the PD damps out what the Stop left
+    _wait_for(lambda: pipeline.relink.attempts >= 3, "three reconnect attempts")
+    assert set(arm.calls[calls:]) == {"connect"}         # only the attempts call the arm
+    refusal = pipeline.reset()
+    assert refusal.startswith("the arm cannot be reached: reconnecting every 0.01 s")
+    assert "KortexTimeout" in refusal, refusal
+    pipeline.finish()                        # stops the attempts; only closes the backend
+    assert not pipeline.relink.running and not arm.connected
+
+
+def test_a_new_link_stops_the_arm_at_once_and_the_fault_waits_for_the_reset(profile, model):
+    pipeline, arm, clock, inputs = _make(profile, model, reconnect_interval_s=0.01)
+    period = profile.rt.period
+    for _ in range(15):
         _tick(pipeline, clock, inputs, period)
+    arm.inject_timeouts(3, calls=("connect",))           # the first three attempts fail
+    arm.inject_disconnect()
+    stops = arm.stops
+    assert _tick(pipeline, clock, inputs, period) == [Result.ERROR]
+    inputs.mode = Mode.HOLD
+    _wait_for(lambda: not pipeline.relink.running, "the link back")
+    assert pipeline.relink.attempts == 3
+    assert arm.stops == stops + 1 and arm.calls[-2:] == ["stop", "refresh_feedback"]
+    assert not pipeline.path.link_up         # the tick adopts it, not the thread
+    for _ in range(90):                      # the PD damps out what the Stop left
+        assert _tick(pipeline, clock, inputs, period) == [Result.OK] * 3
+    assert pipeline.path.link_up
     assert pipeline.outputs.at_rest and not pipeline.outputs.goal_reached
+    assert pipeline.reset() is None and arm.calls[-1] == "clear_faults"
     inputs.mode = Mode.TRACK                 # a new goal after the reset
     reached = False
     for _ in range(int(12.0 / period)):
@@ -128,17 +160,22 @@ def test_a_lost_link_faults_once_holds_quietly_and_a_reset_reconnects(profile, m
     pipeline.finish()
 
 
-def test_an_estop_over_a_lost_link_waits_for_the_reset(profile, model):
-    pipeline, arm, clock, inputs = _make(profile, model)
+def test_an_estop_over_a_lost_link_is_sent_once_the_link_is_back(profile, model):
+    pipeline, arm, clock, inputs = _make(profile, model, reconnect_interval_s=0.01)
     period = profile.rt.period
     for _ in range(15):
         _tick(pipeline, clock, inputs, period)
+    arm.inject_timeouts(3, calls=("connect",))
     arm.inject_disconnect()
     _tick(pipeline, clock, inputs, period)
+    lost = len(arm.calls)
     inputs.mode = Mode.ESTOP
-    calls = len(arm.calls)
+    _wait_for(lambda: not pipeline.relink.running, "the link back")
+    assert "emergency_stop" not in arm.calls
     for _ in range(5):
         assert _tick(pipeline, clock, inputs, period) == [Result.OK] * 3
-    assert len(arm.calls) == calls
-    assert pipeline.reset() and arm.calls[-3:] == ["stop", "refresh_feedback", "clear_faults"]
+    since = arm.calls[lost:]
+    assert since.count("emergency_stop") == 1
+    assert since.index("stop") < since.index("emergency_stop")   # the new link's Stop first
+    assert pipeline.reset() is None and arm.calls[-1] == "clear_faults"
     pipeline.finish()

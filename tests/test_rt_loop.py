@@ -71,9 +71,9 @@ class MirrorPipeline(Pipeline):
     def write(self, t, period):
         return Result.OK
 
-    def reset(self) -> bool:
+    def reset(self) -> str | None:
         self.resets += 1
-        return self.reset_ok
+        return None if self.reset_ok else "the mirror robot refuses"
 
     def finish(self) -> None:
         self.finished += 1
@@ -292,6 +292,22 @@ def test_an_exception_in_a_stage_is_a_fault_until_reset(rig):
     rig.command(Verb.RESET)
     rig.run(1)
     assert rig.state()["motion"] == Motion.IDLE
+
+
+def test_a_new_kind_of_error_while_faulted_is_reported_and_a_repeated_one_is_not(rig):
+    rig.goal([1.0, 0.0, 0.0])
+    rig.run(3)
+    out = rig.pipeline.outputs
+    rig.pipeline.result = Result.ERROR
+    out.fault_code, out.fault_text = 3, "a call timed out"
+    rig.run(2)
+    out.fault_code, out.fault_text = 4, "the link taken as lost"
+    rig.run(2)
+    rig.pipeline.result = Result.OK
+    rig.run(2)
+    faults = [e.text for e in rig.events() if e.kind == EventKind.FAULT]
+    assert faults == ["a call timed out", "the link taken as lost"]
+    assert rig.state()["motion"] == Motion.FAULT
 
 
 def test_persistent_errors_end_the_loop(rig):

@@ -50,6 +50,8 @@ class KortexConfig(msgspec.Struct, kw_only=True, frozen=True, forbid_unknown_fie
     setup_timeout_ms: _Ms = 1000
     #: Our deadman: no joint-speed command for this long while moving -> zeros + Stop().
     deadman_timeout_s: float = 0.1
+    #: A lost link: a new one (whose first command is Stop) is tried this often.
+    reconnect_interval_s: float = 0.5
     rate_hz: float = 30.0
     #: Per-joint limits the control path keeps within (rad/s, rad/s^2); None = the model's.
     joint_speed_limit_rad_s: list[float] | None = None
@@ -71,6 +73,10 @@ class KortexConfig(msgspec.Struct, kw_only=True, frozen=True, forbid_unknown_fie
                               f"{period:.4f} (one period, 1 / rate_hz at rate_hz = "
                               f"{self.rate_hz:g}) < deadman_timeout_s <= 0.5",
                               field="kortex.deadman_timeout_s")
+        if not 0.01 <= self.reconnect_interval_s <= 10.0:
+            raise ConfigError(f"reconnect_interval_s = {self.reconnect_interval_s} is outside "
+                              "0.01 <= reconnect_interval_s <= 10",
+                              field="kortex.reconnect_interval_s")
         if self.credentials == "file" and not self.credentials_file:
             raise ConfigError("credentials = 'file' needs credentials_file",
                               field="kortex.credentials_file")

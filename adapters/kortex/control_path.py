@@ -20,9 +20,11 @@ this class adds only what the arm's interface needs around it:
 - expected outcomes are ``CycleResult`` values: a faulted arm gets no command (FAULT); a
   failed or refused call ends in a best-effort ``stop()`` (ERROR). The backend's deadman
   covers a loop that stops calling ``cycle`` at all;
-- a lost link (``KortexDisconnected``) is LINK_LOST, and stays so without another call to
-  the backend until ``reconnect()``: every call would fail the same way, and the arm may
-  still run its last speeds, so the first thing a new link does is ``stop()``.
+- a lost link (``KortexDisconnected``, or ``UNANSWERED_CYCLES_LOST`` cycles in a row in
+  which a call and its Stop both timed out) is LINK_LOST, and stays so without another call to
+  the backend until ``adopt_link(open_new_link())``: every call would fail the same way,
+  and the arm may still run its last speeds, so the first thing a new link does is
+  ``stop()``.
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ import numpy as np
 from handover.adapters.kortex.backend import (
     CONTINUOUS_JOINTS, GEN3_HARD_SPEED_LIMIT, N_JOINTS, Backend, Feedback,
     KortexCommunicationError, KortexDisconnected, KortexRobotError, KortexRobotInFault,
-    validate_joint_speeds,
+    KortexTimeout, validate_joint_speeds,
 )
 from handover.adapters.kortex.config import KortexConfig
 from handover.control.joint_bounds import JointLimits
@@ -45,7 +47,12 @@ from handover.control.safe_set import SafetyResult
 from handover.control.ssa import SSAParams
 from handover.errors import ConfigError
 
-__all__ = ["CycleResult", "CycleReport", "KinovaControlPath", "gen3_limits"]
+__all__ = ["CycleResult", "CycleReport", "KinovaControlPath", "UNANSWERED_CYCLES_LOST",
+           "gen3_limits"]
+
+#: Cycles in a row in which a call and the Stop after it both timed out, before the link
+#: is taken as lost: at the shipped 100 ms call timeout, 0.4 s and four calls unanswered.
+UNANSWERED_CYCLES_LOST = 2
 
 
 class CycleResult(enum.IntEnum):
@@ -53,7 +60,7 @@ class CycleResult(enum.IntEnum):
     OVERRUN = 1      # command sent, but the cycle took longer than the period
     FAULT = 2        # the arm reports a fault: nothing sent
     ERROR = 3        # a call failed or was refused: stop() attempted, error_text says why
-    LINK_LOST = 4    # the link is gone: nothing reaches the arm until reconnect()
+    LINK_LOST = 4    # the link is gone: nothing reaches the arm until a new link
 
 
 class CycleReport:
@@ -131,6 +138,7 @@ class KinovaControlPath:
         self.cycles = 0
         self.overruns = 0
         self.errors = 0
+        self._unanswered = 0         # consecutive cycles in which nothing got an answer
         self.active = False
         self.link_up = False
 
@@ -168,17 +176,26 @@ class KinovaControlPath:
         self.active = True
         return fb
 
-    def reconnect(self) -> Feedback:
+    def open_new_link(self) -> Feedback:
         """After LINK_LOST: drop the dead link, open a new one, stop the arm (its last
-        speeds may still be running) and re-seed the state from its feedback. Raises
-        what the backend raises while the arm cannot be reached; call it again later."""
+        speeds may still be running) and read its feedback. Touches only the backend, so
+        it may run on another thread while the cycle calls nothing (``LinkRestorer``);
+        raises what the backend raises while the arm cannot be reached, with the backend
+        left closed. ``adopt_link`` with the feedback then resumes the cycles."""
         self.backend.close()
-        self.backend.connect()
-        self.backend.stop()
-        fb = self.backend.refresh_feedback()
+        try:
+            self.backend.connect()
+            self.backend.stop()
+            return self.backend.refresh_feedback()
+        except BaseException:
+            self.backend.close()
+            raise
+
+    def adopt_link(self, fb: Feedback) -> None:
+        """Resume the cycles on the link ``open_new_link`` opened: the state is re-seeded
+        from its feedback (the arm stopped where it ran to)."""
         self.link_up = True
         self._restart_from(fb)
-        return fb
 
     def deactivate(self) -> None:
         """Stop the arm (speeds persist otherwise) and close the backend; over a lost
@@ -218,6 +235,7 @@ class KinovaControlPath:
             self._finish()
             return rep.result
         rep.feedback_s = self._clock() - t0
+        self._unanswered = 0
         self._take_feedback(fb)
         if fb.in_fault:
             rep.result = CycleResult.FAULT
@@ -303,17 +321,35 @@ class KinovaControlPath:
     def _fail(self, exc: Exception) -> None:
         rep = self.report
         rep.result = CycleResult.ERROR
-        if isinstance(exc, KortexDisconnected):
-            rep.result = CycleResult.LINK_LOST
-            self.link_up = False
         rep.error_text = f"{type(exc).__name__}: {exc}"
         self.errors += 1
+        stop_unanswered = False
         try:
             self.backend.stop()
         except (KortexCommunicationError, KortexRobotError) as stop_exc:
             rep.error_text += f"; stop failed too: {stop_exc}"
+            stop_unanswered = isinstance(stop_exc, KortexTimeout)
+        self._unanswered = self._unanswered + 1 \
+            if isinstance(exc, KortexTimeout) and stop_unanswered else 0
+        if isinstance(exc, KortexDisconnected) or self._unanswered >= UNANSWERED_CYCLES_LOST:
+            self._lose_link()
         self._reseed = True
         rep.dq_command[:] = 0.0
+
+    def _lose_link(self) -> None:
+        """LINK_LOST: a closed connection, or an arm that answered nothing (a call and its
+        Stop, timed out) in ``UNANSWERED_CYCLES_LOST`` cycles in a row. A pulled cable
+        shows as the latter: calling on would be an ERROR every cycle, and the rt loop,
+        with the daemon, would end within its error budget, leaving the arm on its last
+        speeds with nobody to stop it once it answers again."""
+        rep = self.report
+        if self._unanswered >= UNANSWERED_CYCLES_LOST:
+            rep.error_text = (f"no answer from the arm in {self._unanswered} cycles in a row "
+                              f"(each call and its Stop timed out): the link is taken as "
+                              f"lost; last: {rep.error_text}")
+        rep.result = CycleResult.LINK_LOST
+        self.link_up = False
+        self._unanswered = 0
 
     def _finish(self) -> None:
         rep = self.report

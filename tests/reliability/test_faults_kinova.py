@@ -17,7 +17,6 @@ import time
 import pytest
 
 from daemon_support import DaemonProcess, write_profile
-from handover.adapters.kortex.backend import KortexCommunicationError
 from handover.adapters.kortex.fake_server import RemoteFakeBackend
 from handover.proto.messages import Motion
 from reliability.faults_support import PersonFeed, Watcher, record_fault, wait_state
@@ -79,18 +78,6 @@ class KinovaRig:
         raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}; "
                              f"events: {[e.text for e in self.watcher.events][-5:]}")
 
-    def wait_link_back(self, timeout_s: float = 20.0) -> None:
-        """Until the fake takes connections again (the hook's own link reconnects)."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            try:
-                self.hook.connect()
-                return
-            except KortexCommunicationError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.05)
-
     def close(self) -> None:
         self.watcher.stop()
         self.hook.close()
@@ -134,7 +121,7 @@ def test_kortex_timeouts_mid_motion_stop_the_arm_and_a_reset_recovers(rig):
     assert entry["distance_breaches"] == 0
 
 
-def test_kortex_disconnect_mid_motion_stops_the_arm_and_a_reset_reconnects(rig):
+def test_kortex_disconnect_mid_motion_stops_the_arm_once_the_link_is_back(rig):
     w = rig.watcher
     rig.move_and_wait(OTHER)
     assert not rig.faults(), rig.faults()
@@ -147,24 +134,56 @@ def test_kortex_disconnect_mid_motion_stops_the_arm_and_a_reset_reconnects(rig):
     fault = rig.wait_event(lambda e: e.kind.value == "fault", 10, "the fault event")
     assert "KortexDisconnected" in fault.text and "lost" in fault.text, fault.text
     refused = rig.client.reset().counter      # the fake still refuses links: so must reset
-    rig.wait_event(lambda e: f"reset (command {refused}) refused" in e.text, 10,
-                   "the refused reset")
+    refusal = rig.wait_event(lambda e: f"reset (command {refused}) refused" in e.text, 10,
+                             "the refused reset")
+    assert "the arm cannot be reached: reconnecting every" in refusal.text, refusal.text
     assert rig.daemon.proc.poll() is None
-    assert rig.client.status().state.motion is Motion.FAULT
-    rig.wait_link_back()
+    # no reset: the relink's Stop brings the arm to rest, and the fault stays latched
+    stopped = wait_state(w, lambda s: s.motion is Motion.FAULT and max(map(abs, s.dq)) < 1e-3,
+                         15, "the arm at rest on the new link, before any reset")
+    assert not close_to(stopped.q, GOAL, 0.03)
+    time.sleep(0.5)
+    held = rig.client.status().state
+    assert held.motion is Motion.FAULT and close_to(held.q, stopped.q, 0.01), held
     accepted = rig.client.reset().counter
     rig.wait_event(lambda e: e.text == f"reset (command {accepted}): motion enabled", 10,
                    "the reset on the new link")
-    stopped = wait_state(w, lambda s: s.motion is Motion.IDLE and max(map(abs, s.dq)) < 1e-3,
-                         10, "the arm at rest after the reconnect")
-    assert not close_to(stopped.q, GOAL, 0.03)
     reached = rig.move_and_wait(GOAL)
-    # joint travel from the last state before the fault to the rest after the reset: the
+    # joint travel from the last state before the fault to the rest on the new link: the
     # arm ran its last speeds while no link could reach it (the fake assumes the worst)
     drift = max(abs(a - b) for a, b in zip(stopped.q, cut.q))
     entry = record_fault("kinova-kortex-disconnect", "stopped_and_recovered", w,
                          GEN3_MARGIN_M, count=1, stopped_q=list(stopped.q),
-                         drift_while_unreachable_rad=drift, fault_texts=rig.faults())
+                         drift_while_unreachable_rad=drift,
+                         stopped_after_cut_s=stopped.t - cut.t, fault_texts=rig.faults())
+    print(entry)
+    assert reached.motion in (Motion.MOVING, Motion.IDLE)
+    assert entry["distance_breaches"] == 0
+
+
+def test_an_arm_that_stops_answering_is_a_lost_link_and_the_daemon_stays_up(rig):
+    """A pulled cable: calls time out rather than fail. Two cycles without one answer
+    take the link as lost, as a closed connection is, so the loop holds instead of
+    ending (and the daemon with it) on an error every tick."""
+    w = rig.watcher
+    rig.move_and_wait(OTHER)
+    goal_id = rig.client.move(GOAL, speed_scale=1.0).goal_id
+    wait_state(w, lambda s: s.goal_id == goal_id and s.motion is Motion.MOVING
+               and max(map(abs, s.dq)) > 0.05, 10, "motion under way")
+    rig.hook.inject(drop_replies=12)         # every call of two cycles, then the relinks'
+    first = rig.wait_event(lambda e: e.kind.value == "fault", 15, "the fault event")
+    assert first.text.startswith("KortexTimeout"), first.text
+    rig.wait_event(lambda e: e.kind.value == "fault" and e.text.startswith(
+        "no answer from the arm in 2 cycles"), 15, "the link taken as lost")
+    stopped = wait_state(w, lambda s: s.motion is Motion.FAULT and max(map(abs, s.dq)) < 1e-3,
+                         20, "the arm at rest on the new link")
+    assert rig.daemon.proc.poll() is None
+    accepted = rig.client.reset().counter
+    rig.wait_event(lambda e: e.text == f"reset (command {accepted}): motion enabled", 10,
+                   "the reset on the new link")
+    reached = rig.move_and_wait(GOAL)
+    entry = record_fault("kinova-kortex-silent", "stopped_and_recovered", w, GEN3_MARGIN_M,
+                         count=12, stopped_q=list(stopped.q), fault_texts=rig.faults())
     print(entry)
     assert reached.motion in (Motion.MOVING, Motion.IDLE)
     assert entry["distance_breaches"] == 0
