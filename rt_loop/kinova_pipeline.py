@@ -46,7 +46,8 @@ import numpy as np
 from handover.adapters.kortex.backend import (Backend, Feedback, KortexCommunicationError,
                                               KortexRobotError)
 from handover.adapters.kortex.config import KortexConfig, resolve_credentials
-from handover.adapters.kortex.control_path import CycleResult, KinovaControlPath
+from handover.adapters.kortex.control_path import (UNANSWERED_CYCLES_LOST, CycleResult,
+                                                  KinovaControlPath)
 from handover.adapters.kortex.relink import LinkRestorer
 from handover.control.pipeline import KinovaTick
 from handover.control.ssa import SSAParams
@@ -146,6 +147,11 @@ def make_backend(config: KortexConfig) -> Backend:
 class KinovaPipeline(Pipeline):
     """Kinova Gen3 7-DoF over Kortex joint speeds: see the module docstring."""
 
+    # A timeout whose Stop got through, then the cycles without an answer that take the
+    # link as lost, are ERROR ticks in a row; the loop must not end (and the daemon with
+    # it) before the link is taken as lost and the relink can stop the arm.
+    min_error_ticks = UNANSWERED_CYCLES_LOST + 3
+
     def __init__(self, model, backend: Backend, *, config: KortexConfig, tracking, safety,
                  human_max_age_s: float = 0.2) -> None:
         self.nq = model.nq
@@ -156,9 +162,11 @@ class KinovaPipeline(Pipeline):
         self.path = KinovaControlPath(model, self._tap, config=config, ssa=params,
                                       kp=tracking.kp, kd=tracking.kd)
         self.backend = backend
-        self.relink = LinkRestorer(self.path.open_new_link, config.reconnect_interval_s)
-        # an attempt in flight at shutdown: its steps' timeouts, then the backend is closed
-        self._relink_wait_s = 6 * config.setup_timeout_ms / 1000.0
+        self.relink = LinkRestorer(self.path.open_new_link, config.reconnect_interval_s,
+                                   abandon=self.path.deactivate)
+        # an attempt in flight at shutdown is waited for this long; one that takes longer
+        # closes its own link (``abandon``), so the backend is never closed under it
+        self._relink_wait_s = 2 * config.setup_timeout_ms / 1000.0
         self.gripper = _GripperWatch(config.gripper_stroke_m)
         self._gripper_request: bool | None = None
         self.tracking = tracking
@@ -194,17 +202,21 @@ class KinovaPipeline(Pipeline):
 
     def finish(self) -> None:
         """Stop (speeds persist otherwise) and close the backend; once, and only if the
-        arm was ever activated. A reconnect attempt in flight is waited for first."""
+        arm was ever activated. A reconnect attempt in flight is waited for first, and
+        if it outlasts the wait it closes the link it may still get itself."""
         if self._activated and not self._finished:
             self._finished = True
             if not self.relink.close(self._relink_wait_s):
-                log.error("kortex reconnect attempt still running after %.1f s; closing the "
-                          "backend under it", self._relink_wait_s)
+                log.error("kortex reconnect attempt still running after %.1f s; it will "
+                          "stop the arm and close the link if it gets one",
+                          self._relink_wait_s)
+                return
             self._adopt_restored_link()
             self.path.deactivate()
 
     def reset(self) -> str | None:
         if not self._adopt_restored_link():
+            self.relink.start()              # a no-op while the attempts run
             return f"the arm cannot be reached: {self.relink.status()}"
         try:
             self.backend.clear_faults()
@@ -248,9 +260,9 @@ class KinovaPipeline(Pipeline):
             self._gripper_request = inputs.gripper_close
         if inputs.mode == Mode.ESTOP:
             self._estopped = True
-            self._send_estop()
+            sent = self._send_estop()
             self._publish()
-            return Result.OK
+            return Result.OK if sent else Result.ERROR
         if self._result not in (CycleResult.OK, CycleResult.OVERRUN):
             return Result.OK
         fresh = self.human.state_at(t)
@@ -283,17 +295,29 @@ class KinovaPipeline(Pipeline):
         out.missed_replies = self.path.overruns
         return Result.OK
 
-    def _send_estop(self) -> None:
+    def _send_estop(self) -> bool:
         """The arm's own e-stop, once per ESTOP; over a lost link, once a new link is up
-        (its Stop has halted the arm by then)."""
+        (its Stop has halted the arm by then). False if the arm refused it or did not
+        answer: a Stop is tried instead, the cause is the tick's fault, and the e-stop
+        is tried again on the next tick."""
         if self._estop_sent or not self.path.link_up:
-            return
+            return True
         try:
             self.backend.emergency_stop()
         except (KortexCommunicationError, KortexRobotError) as exc:
-            log.error("kortex emergency stop failed (tried again next tick): %s", exc)
-            return
+            self.outputs.fault_code = int(CycleResult.ERROR)
+            self.outputs.fault_text = (f"the arm's emergency stop failed: "
+                                       f"{type(exc).__name__}: {exc}; {self._try_stop()}")
+            return False
         self._estop_sent = True
+        return True
+
+    def _try_stop(self) -> str:
+        try:
+            self.backend.stop()
+        except (KortexCommunicationError, KortexRobotError) as exc:
+            return f"stop failed too: {type(exc).__name__}: {exc}"
+        return "stopped instead"
 
     def _link_lost(self) -> Result:
         """ERROR on the tick the link is lost (the supervisor latches FAULT with the
@@ -336,6 +360,7 @@ class KinovaPipeline(Pipeline):
                                  self._exempt, out)
         else:
             self.contact.outside(out)
+        out.reachable = self.path.link_up
         out.at_rest = bool(self.path.link_up
                            and np.max(np.abs(rep.dq_measured)) < _REST_SPEED
                            and (self._estopped or np.max(np.abs(rep.dq_command)) < _REST_SPEED))

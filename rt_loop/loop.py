@@ -62,7 +62,7 @@ class RtLoop:
         self.realtime = realtime
         self.lifecycle = Lifecycle.ACTIVE
         self._stop_limit = max(1, int(stop_budget_s / config.period))
-        self._error_limit = max(3, int(error_budget_s / config.period))
+        self._error_limit = max(pipeline.min_error_ticks, int(error_budget_s / config.period))
         self._deadline = 0.0
         self._stopping_ticks = 0
         self._error_ticks = 0
@@ -178,7 +178,8 @@ class RtLoop:
             return LoopEnd.ROBOT_ENDED
         if self._error_ticks >= self._error_limit:
             return LoopEnd.FAILED
-        if mode == Mode.SHUTDOWN and (self.pipeline.outputs.at_rest
+        out = self.pipeline.outputs
+        if mode == Mode.SHUTDOWN and (out.at_rest or not out.reachable
                                       or self._stopping_ticks >= self._stop_limit):
             return (LoopEnd.HEARTBEAT_LOST if sup.shutdown_reason.startswith("daemon")
                     else LoopEnd.SHUTDOWN)

@@ -90,6 +90,10 @@ class TickOutputs:
     those (the one the margin applies to; the safety filter guards them). Outside contact
     mode ``body_distance`` equals ``min_distance``.
 
+    ``reachable`` is False while the robot cannot be reached at all (a lost Kortex link):
+    ``at_rest`` is then unknown and stays False, and a shutdown need not wait for a rest
+    that no command of ours can bring.
+
     ``foreign_packets``, ``malformed_packets``, ``missed_statuses``, ``stale_statuses``:
     the robot link's packet counters since the pipeline started (FANUC Stream Motion:
     the client's own counts, copied every tick so the published state shows bad robot
@@ -104,6 +108,7 @@ class TickOutputs:
         self.active_constraints = 0
         self.goal_reached = False
         self.at_rest = True
+        self.reachable = True
         self.replied = False
         self.missed_replies = 0
         self.status_to_command_s = float("nan")
@@ -124,6 +129,10 @@ class Pipeline(ABC):
 
     nq: int
     outputs: TickOutputs
+    #: ERROR ticks in a row that end the session at the least (the loop's error budget
+    #: may allow more): a pipeline whose way back from an error takes a few erroring
+    #: ticks raises it.
+    min_error_ticks: int = 3
 
     @abstractmethod
     def activate(self) -> None:

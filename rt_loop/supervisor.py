@@ -109,6 +109,7 @@ class Supervisor:
         if verb == Verb.ESTOP:
             if self.motion != Motion.ESTOPPED:
                 self.motion = Motion.ESTOPPED
+                self._fault_code = 0         # a fault after the e-stop is news
                 self.emit(now, EventKind.ESTOP, f"e-stop (command {counter})")
             self.inputs.goal_active = False
         elif verb == Verb.STOP:
@@ -139,6 +140,7 @@ class Supervisor:
         if refusal is None:
             self.motion = Motion.IDLE
             self.inputs.goal_active = False
+            self._fault_code = 0
             self.emit(now, EventKind.RESET, f"reset (command {counter}): motion enabled")
         else:
             self.emit(now, EventKind.FAULT, f"reset (command {counter}) refused: {refusal}")

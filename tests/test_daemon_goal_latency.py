@@ -3,6 +3,7 @@ commands, and one short run with a real daemon, rt process and emulator."""
 
 from __future__ import annotations
 
+import json
 import socket
 import time
 
@@ -74,7 +75,9 @@ def test_a_short_run_times_every_goal_through_zenoh(tmp_path):
     finally:
         emulator.terminate()
         emulator.wait(timeout=20)
-    assert out["error"] is None and out["measured"] == 4, out
+    alarms = json.loads(report.read_text()).get("alarms") if report.exists() else "no report"
+    assert out["error"] is None and out["measured"] == 4, (
+        f"{out['error']}; emulator alarms: {alarms}; daemon log:\n{out['daemon_log']}")
     for kind in ("rpc", "topic"):
         first = out[kind]["first_command"]
         assert first["n"] == 2 and first["missed"] == 0

@@ -41,9 +41,11 @@ def model(profile):
 
 
 def _make(profile, model, speed_scale: float = 1.0, **kortex):
-    """A pipeline on a fake Gen3 in simulated time, tracking GOAL with a person far away."""
+    """A pipeline on a fake Gen3 in simulated time, tracking GOAL with a person far away.
+    An injected timeout costs no simulated time: the relink thread makes calls that time
+    out while the test owns the clock."""
     clock = ManualClock()
-    arm = FakeGen3(START, clock=clock, sleep=clock.sleep)
+    arm = FakeGen3(START, clock=clock, sleep=lambda s: None)
     config = msgspec.structs.replace(profile.kortex, backend="fake", **kortex)
     pipeline = KinovaPipeline(model, arm, config=config, tracking=profile.tracking,
                               safety=profile.safety, human_max_age_s=profile.rt.human_max_age_s)
@@ -116,15 +118,18 @@ def test_a_lost_link_faults_once_and_holds_quietly_while_the_arm_cannot_be_reach
         _tick(pipeline, clock, inputs, period)
     arm.inject_timeouts(10_000, calls=("connect",))      # nothing answers a new link
     arm.inject_disconnect()
+    before = len(arm.calls)
     assert _tick(pipeline, clock, inputs, period) == [Result.ERROR]
     assert "KortexDisconnected" in pipeline.outputs.fault_text
     inputs.mode = Mode.HOLD                  # what the supervisor does on the FAULT
-    calls = len(arm.calls)
     for _ in range(30):
         assert _tick(pipeline, clock, inputs, period) == [Result.OK] * 3
         assert not pipeline.outputs.at_rest  # unknown: the arm may run its last speeds
+        assert not pipeline.outputs.reachable
     _wait_for(lambda: pipeline.relink.attempts >= 3, "three reconnect attempts")
-    assert set(arm.calls[calls:]) == {"connect"}         # only the attempts call the arm
+    # the losing tick's feedback and Stop, then only the attempts call the arm
+    assert arm.calls[before:before + 2] == ["refresh_feedback", "stop"]
+    assert set(arm.calls[before + 2:]) == {"connect"}
     refusal = pipeline.reset()
     assert refusal.startswith("the arm cannot be reached: reconnecting every 0.01 s")
     assert "KortexTimeout" in refusal, refusal
@@ -167,15 +172,32 @@ def test_an_estop_over_a_lost_link_is_sent_once_the_link_is_back(profile, model)
         _tick(pipeline, clock, inputs, period)
     arm.inject_timeouts(3, calls=("connect",))
     arm.inject_disconnect()
+    before = len(arm.calls)
     _tick(pipeline, clock, inputs, period)
-    lost = len(arm.calls)
     inputs.mode = Mode.ESTOP
     _wait_for(lambda: not pipeline.relink.running, "the link back")
     assert "emergency_stop" not in arm.calls
     for _ in range(5):
         assert _tick(pipeline, clock, inputs, period) == [Result.OK] * 3
-    since = arm.calls[lost:]
-    assert since.count("emergency_stop") == 1
-    assert since.index("stop") < since.index("emergency_stop")   # the new link's Stop first
+    new_link = arm.calls[before:][arm.calls[before:].index("connect"):]
+    assert new_link.count("emergency_stop") == 1
+    assert new_link.index("stop") < new_link.index("emergency_stop")   # its Stop first
     assert pipeline.reset() is None and arm.calls[-1] == "clear_faults"
+    pipeline.finish()
+
+
+def test_an_estop_the_arm_does_not_answer_is_a_fault_a_stop_and_a_retry(profile, model):
+    pipeline, arm, clock, inputs = _make(profile, model)
+    period = profile.rt.period
+    for _ in range(15):
+        _tick(pipeline, clock, inputs, period)
+    arm.inject_timeouts(1, calls=("emergency_stop",))
+    inputs.mode = Mode.ESTOP
+    stops = arm.stops
+    assert _tick(pipeline, clock, inputs, period) == [Result.OK, Result.ERROR]
+    text = pipeline.outputs.fault_text
+    assert text.startswith("the arm's emergency stop failed: KortexTimeout"), text
+    assert text.endswith("stopped instead") and arm.stops == stops + 1
+    assert _tick(pipeline, clock, inputs, period) == [Result.OK] * 3
+    assert arm.calls.count("emergency_stop") == 2 and arm.arm_state.name == "IN_FAULT"
     pipeline.finish()

@@ -333,6 +333,17 @@ def test_sigterm_brings_the_robot_to_rest_before_ending(rig):
     assert EventKind.STOPPED in kinds(rig.events())
 
 
+def test_a_shutdown_does_not_wait_for_a_rest_on_a_robot_that_cannot_be_reached(rig):
+    rig.goal([1.5, 0.0, 0.0])
+    rig.run(20)
+    rig.pipeline.stop_ticks = 10_000          # it would never report rest
+    rig.pipeline.outputs.reachable = False    # a lost link: nothing of ours reaches it
+    rig.loop.request_shutdown("SIGTERM")
+    ticks = rig.loop.ticks
+    assert rig.run(50) == LoopEnd.SHUTDOWN
+    assert rig.loop.ticks - ticks == 1
+
+
 def test_lost_daemon_heartbeat_brings_the_robot_to_rest_and_ends(rig):
     rig.goal([1.5, 0.0, 0.0])
     rig.run(10)

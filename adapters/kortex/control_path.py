@@ -51,7 +51,8 @@ __all__ = ["CycleResult", "CycleReport", "KinovaControlPath", "UNANSWERED_CYCLES
            "gen3_limits"]
 
 #: Cycles in a row in which a call and the Stop after it both timed out, before the link
-#: is taken as lost: at the shipped 100 ms call timeout, 0.4 s and four calls unanswered.
+#: is taken as lost: at the shipped 100 ms call timeout, at least 0.3 s and three calls
+#: unanswered (a failed joint-speed command already sent its own Stop).
 UNANSWERED_CYCLES_LOST = 2
 
 

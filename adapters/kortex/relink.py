@@ -32,30 +32,38 @@ log = logging.getLogger(__name__)
 
 class LinkRestorer:
     """Calls ``attempt`` every ``interval_s`` from ``start()`` until it returns the new
-    link's feedback, which ``take()`` hands over once. ``attempt`` raises a Kortex error
-    while the arm cannot be reached; it must leave the backend closed when it fails."""
+    link's feedback, which ``take()`` hands over once. ``attempt`` raises while the arm
+    cannot be reached, leaving the backend closed. ``abandon`` closes a link that came
+    up after ``close()``: nobody is left to take it, and the arm must not keep a session
+    (and its last speeds) that no tick drives."""
 
-    def __init__(self, attempt: Callable[[], Feedback], interval_s: float) -> None:
+    def __init__(self, attempt: Callable[[], Feedback], interval_s: float,
+                 abandon: Callable[[], None]) -> None:
         self._attempt = attempt
+        self._abandon = abandon
         self.interval_s = float(interval_s)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._active = False         # attempts under way: no link yet, not closed
         self._feedback: Feedback | None = None
         self.attempts = 0            # failed attempts since start()
         self.last_error = ""
 
     @property
     def running(self) -> bool:
-        """An attempt is being made or waited for."""
-        return self._thread is not None and self._thread.is_alive()
+        """Attempts are under way (a link that came back ends them at once)."""
+        with self._lock:
+            return self._active
 
     def start(self) -> None:
         """Begin the attempts (a no-op while they run)."""
-        if self.running:
-            return
-        self._stop.clear()
-        self._feedback, self.attempts, self.last_error = None, 0, ""
+        with self._lock:
+            if self._active:
+                return
+            self._active = True
+            self._stop.clear()
+            self._feedback, self.attempts, self.last_error = None, 0, ""
         self._thread = threading.Thread(target=self._run, name="kortex-relink", daemon=True)
         self._thread.start()
 
@@ -74,7 +82,8 @@ class LinkRestorer:
         return f"reconnecting every {self.interval_s:g} s ({tried}{last})"
 
     def close(self, timeout_s: float) -> bool:
-        """Stop the attempts; True unless one is still in flight after ``timeout_s``."""
+        """Stop the attempts; True unless one is still in flight after ``timeout_s`` (it
+        then closes its own link if it gets one: ``abandon``)."""
         self._stop.set()
         thread = self._thread
         if thread is None:
@@ -87,19 +96,39 @@ class LinkRestorer:
         while not self._stop.is_set():
             try:
                 feedback = self._attempt()
-            except (KortexCommunicationError, KortexRobotError) as exc:
-                self.attempts += 1
-                self.last_error = f"{type(exc).__name__}: {exc}"
-                if self.attempts == 1:
-                    log.warning("kortex link still down: %s; retrying every %g s",
-                                self.last_error, self.interval_s)
+            except Exception as exc:  # noqa: BLE001 - whatever an attempt meets, try again
+                self._failed(exc)
                 self._stop.wait(self.interval_s)
                 continue
-            with self._lock:
-                self._feedback = feedback
-            log.warning("kortex link back after %d failed attempts; the arm was stopped",
-                        self.attempts)
+            self._succeeded(feedback)
             return
+        with self._lock:
+            self._active = False
+
+    def _failed(self, exc: Exception) -> None:
+        self.attempts += 1
+        self.last_error = f"{type(exc).__name__}: {exc}"
+        if not isinstance(exc, (KortexCommunicationError, KortexRobotError)):
+            log.exception("kortex reconnect attempt failed unexpectedly", exc_info=exc)
+        elif self.attempts == 1:
+            log.warning("kortex link still down: %s; retrying every %g s", self.last_error,
+                        self.interval_s)
+
+    def _succeeded(self, feedback: Feedback) -> None:
+        with self._lock:
+            self._active = False
+            abandoned = self._stop.is_set()
+            if not abandoned:
+                self._feedback = feedback
+        if abandoned:
+            log.warning("kortex link back after shutdown: stopping the arm and closing it")
+            try:
+                self._abandon()
+            except Exception:  # noqa: BLE001 - the last word on a thread nobody joins
+                log.exception("closing the kortex link that came back after shutdown")
+            return
+        log.warning("kortex link back after %d failed attempts; the arm was stopped",
+                    self.attempts)
 
 
 def _leave_realtime() -> None:
