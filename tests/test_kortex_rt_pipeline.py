@@ -110,17 +110,26 @@ def _wait_for(predicate, what: str, timeout_s: float = 10.0) -> None:
         time.sleep(0.005)
 
 
-def test_a_lost_link_faults_once_and_holds_quietly_while_the_arm_cannot_be_reached(
-        profile, model):
+def _lose_the_link(profile, model, failing_connects: int):
+    """A pipeline 15 ticks into GOAL whose link then drops, with the next
+    ``failing_connects`` connects timing out; returns it after the losing tick, with the
+    counts of the arm's calls and of its Stops before that tick."""
     pipeline, arm, clock, inputs = _make(profile, model, reconnect_interval_s=0.01)
     period = profile.rt.period
     for _ in range(15):
         _tick(pipeline, clock, inputs, period)
-    arm.inject_timeouts(10_000, calls=("connect",))      # nothing answers a new link
+    arm.inject_timeouts(failing_connects, calls=("connect",))
     arm.inject_disconnect()
-    before = len(arm.calls)
+    before = len(arm.calls), arm.stops
     assert _tick(pipeline, clock, inputs, period) == [Result.ERROR]
     assert "KortexDisconnected" in pipeline.outputs.fault_text
+    return pipeline, arm, clock, inputs, period, before
+
+
+def test_a_lost_link_faults_once_and_holds_quietly_while_the_arm_cannot_be_reached(
+        profile, model):
+    # nothing answers a new link
+    pipeline, arm, clock, inputs, period, (before, _) = _lose_the_link(profile, model, 10_000)
     inputs.mode = Mode.HOLD                  # what the supervisor does on the FAULT
     for _ in range(30):
         assert _tick(pipeline, clock, inputs, period) == [Result.OK] * 3
@@ -138,14 +147,8 @@ def test_a_lost_link_faults_once_and_holds_quietly_while_the_arm_cannot_be_reach
 
 
 def test_a_new_link_stops_the_arm_at_once_and_the_fault_waits_for_the_reset(profile, model):
-    pipeline, arm, clock, inputs = _make(profile, model, reconnect_interval_s=0.01)
-    period = profile.rt.period
-    for _ in range(15):
-        _tick(pipeline, clock, inputs, period)
-    arm.inject_timeouts(3, calls=("connect",))           # the first three attempts fail
-    arm.inject_disconnect()
-    stops = arm.stops
-    assert _tick(pipeline, clock, inputs, period) == [Result.ERROR]
+    # the first three attempts fail
+    pipeline, arm, clock, inputs, period, (_, stops) = _lose_the_link(profile, model, 3)
     inputs.mode = Mode.HOLD
     _wait_for(lambda: not pipeline.relink.running, "the link back")
     assert pipeline.relink.attempts == 3
@@ -166,14 +169,7 @@ def test_a_new_link_stops_the_arm_at_once_and_the_fault_waits_for_the_reset(prof
 
 
 def test_an_estop_over_a_lost_link_is_sent_once_the_link_is_back(profile, model):
-    pipeline, arm, clock, inputs = _make(profile, model, reconnect_interval_s=0.01)
-    period = profile.rt.period
-    for _ in range(15):
-        _tick(pipeline, clock, inputs, period)
-    arm.inject_timeouts(3, calls=("connect",))
-    arm.inject_disconnect()
-    before = len(arm.calls)
-    _tick(pipeline, clock, inputs, period)
+    pipeline, arm, clock, inputs, period, (before, _) = _lose_the_link(profile, model, 3)
     inputs.mode = Mode.ESTOP
     _wait_for(lambda: not pipeline.relink.running, "the link back")
     assert "emergency_stop" not in arm.calls
