@@ -9,9 +9,11 @@ position side of ``JerkBox``: after one cycle inside the interval, c can still b
 rest inside [lower, upper]. The rows go *inside* the safety projection (and into the
 JPC's own projection), never clipped after it.
 
-Braking model of c: jerk -J_c until c'' = -A_c, then -A_c, with J_c = min_i |a_i| j_max_i
-and A_c = min_i |a_i| a_max_i over the joints in the combination: *any one* of them can
-brake c alone. That is what keeps the rows feasible beside the per-joint box in the same
+Braking model of c: jerk -J_c until c'' = -A_c, then -A_c, with J_c (A_c) the strongest
+joint's |a_i| j_max_i (|a_i| a_max_i) less every other one's over the joints in the
+combination (``_guaranteed``: a joint that its own box holds may be pinned at full the
+wrong way; until 2026-12-21 the model was the weakest joint alone, and the lean-in
+scenario crossed the limit). That is what keeps the rows feasible beside the per-joint box in the same
 QP: a joint that its own box holds (acceleration at its bound, braking its own position
 limit) leaves the brake to the others. The summed capability is not enough: a hostile push
 held against the FANUC limit (q3 braking its own -70 deg limit at a_max, u3 <= 0) made
@@ -96,6 +98,23 @@ def row_matrix(linear: Sequence[LinearLimit], n: int) -> np.ndarray:
     return K
 
 
+def _guaranteed(reach: np.ndarray) -> float:
+    """The jerk (or acceleration) of c that braking can count on, from each joint's share
+    |a_i| j_max_i (|a_i| a_max_i): the strongest joint at full while every other one works
+    against it at full. That is what a joint held by its own box does: braking its own
+    velocity or position limit, its box pins its jerk, and then its acceleration, at the
+    bound, which may be the wrong way for c. The lean-in scenario showed it: q2 at its
+    velocity limit with u2 at +j_max2 left c = q3 - q2 braking at j_max3 - j_max2 (10.7
+    rad/s^3 where the model counted on the weaker joint alone, 11.8); c crossed -70 deg by
+    2 mrad, the Stream Motion client refused the command and the controller's buffer ran
+    dry (MOTN-603). With both joints braking their own limits at full, c'' settles at
+    a_max3 - a_max2. Where the others can outweigh the strongest, nothing is guaranteed
+    and the weakest joint alone stays the model."""
+    shares = reach[reach > 0]
+    guaranteed = 2.0 * float(shares.max()) - float(shares.sum())
+    return guaranteed if guaranteed > 0.0 else float(shares.min())
+
+
 class LinearJerkRows:
     """Viable interval [lo_i, hi_i] of a_i . u (jerk u held one cycle ``dt``) per limit.
 
@@ -119,12 +138,22 @@ class LinearJerkRows:
         self._Kp = np.maximum(self.K, 0.0)
         self._Kn = np.minimum(self.K, 0.0)
         self._range = absK @ limits.j_max                      # largest |a.u| in the box
-        self._J = np.array([(absK[i] * limits.j_max)[absK[i] > 0].min() for i in range(self.h)])
-        self._A = np.array([(absK[i] * limits.a_max)[absK[i] > 0].min() for i in range(self.h)])
+        self._J = np.array([_guaranteed(absK[i] * limits.j_max) for i in range(self.h)])
+        self._A = np.array([_guaranteed(absK[i] * limits.a_max) for i in range(self.h)])
         self._top = np.array([lim.upper - position_pad for lim in self.linear])
         self._bottom = np.array([lim.lower + position_pad for lim in self.linear])
         zero, rows = np.zeros(limits.n), np.zeros(self.h)
         self.compute(zero, zero, zero, zero, zero, rows, rows.copy())   # compile/load it now
+
+    @property
+    def brake_jerk(self) -> np.ndarray:
+        """J_c of every row (rad/s^3): the braking model's jerk (see the module docstring)."""
+        return self._J.copy()
+
+    @property
+    def brake_acceleration(self) -> np.ndarray:
+        """A_c of every row (rad/s^2)."""
+        return self._A.copy()
 
     def compute(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, box_lo: np.ndarray,
                 box_hi: np.ndarray, lo_out: np.ndarray, hi_out: np.ndarray) -> bool:
