@@ -22,7 +22,8 @@
   between two frames: no person moves so, a tracker switching people does). The daemon's
   track gate (daemon/track_gate.py) refuses those frames, the human data ages and the arm
   comes to a protective stop on the last person it believed, with no state inside the
-  margin; once the track is continuous again the same goal resumes to its end. Before
+  margin; once the track is continuous again (the person clear of the path) the same
+  goal resumes to its end. Before
   the gate, the same jumps in a 9-goal run put 55 states inside the margin, down to
   -0.054 m. The feed makes the jumps itself, counted in frames: when the test thread
   made them, a pause of that thread under load (in a CI run; reproduced with 0.35 s
@@ -206,7 +207,10 @@ def test_a_teleporting_skeleton_is_refused_and_the_arm_stops_until_the_track_hol
         rig.person.alternate(close, away)
         time.sleep(TELEPORT_S)
         held = rig.client.status().state         # asked while the skeleton still jumps
-        rig.person.teleport(close)               # continuous again, where it was believed
+        # continuous again, clear of the path: where it was believed (1.05 m) the filter
+        # may hold the arm at the margin short of the goal, creeping (a full run: 15 s at
+        # 0.0501 m, 1 mrad/s), which is the filter's business, not the gate's
+        rig.person.teleport(away)
         jumps = rig.person.jumps
         arrived = wait_state(w, lambda s: s.goal_id == goal_id and max(
             abs(a - b) for a, b in zip(s.q, GOAL_B)) < 0.02, 15, "arrival after the track held")
