@@ -38,6 +38,8 @@ projection, nothing is clipped after them.
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from handover.adapters.fanuc.client import StreamMotionClient
@@ -54,6 +56,7 @@ from handover.rt_loop.bridge import GripperState
 from handover.rt_loop.contact import ContactMonitor
 from handover.rt_loop.human_feed import HumanFeed
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs, TickOutputs
+from handover.rt_loop.step_trace import StepTrace
 
 __all__ = ["FanucPipeline", "command_limits"]
 
@@ -140,6 +143,7 @@ class FanucPipeline(Pipeline):
         self._commands = np.zeros((_MAX_CATCH_UP, self.nq))
         self._seqs = [0] * _MAX_CATCH_UP
         self._n_commands = 0
+        self._trace = StepTrace(self.nq)
         self._planners: dict[float, RuckigJPC | MinNormJPC] = {}
         self._jpc_in = JPCInput(self.nq)       # for settling at rest (see _brake_step)
         self._jpc_out = JPCOutput(self.nq)
@@ -239,10 +243,13 @@ class FanucPipeline(Pipeline):
         for k in range(n):
             if tracked:
                 self._track(inputs, exempt)
+                self._trace.record(pending[k], "track", self.q, self.dq, self.ddq,
+                                   self._tick_out.u)
             else:
-                self._brake_step()
+                kind = self._brake_step()
                 integrate_jerk(self.q, self.dq, self.ddq, self._jerk, self.dt, self.q,
                                self.dq, self.ddq)
+                self._trace.record(pending[k], kind, self.q, self.dq, self.ddq, self._jerk)
             self._commands[k] = self.q
             self._seqs[k] = pending[k]
         self._n_commands = n
@@ -266,6 +273,7 @@ class FanucPipeline(Pipeline):
             if not result:
                 out.fault_code = int(result.outcome)
                 out.fault_text = f"command for seq {self._seqs[k]} not sent: {result.reason}"
+                self._explain_refusal(result, k)
                 self._n_commands = 0
                 return Result.ERROR
         if self._n_commands:
@@ -276,6 +284,16 @@ class FanucPipeline(Pipeline):
             out.missed_replies += self._n_commands - 1
         self._n_commands = 0
         return Result.OK
+
+    def _explain_refusal(self, result, k: int) -> None:
+        """The control steps before a refused command, on stderr (the daemon's log): the
+        refusal ends the session, and only these steps can show where the sequence
+        jumped (``StepTrace``)."""
+        violation = result.violation
+        joint = violation.axis - 1 if violation is not None and violation.axis != 3 else None
+        print(f"handover rt: command {k + 1} of {self._n_commands} this tick refused "
+              f"({result.reason}); the last steps: {self._trace.describe(joint)}",
+              file=sys.stderr, flush=True)
 
     # -- parts of the tick --------------------------------------------------------------
     def _count_packets(self) -> None:
@@ -353,19 +371,20 @@ class FanucPipeline(Pipeline):
         out.min_distance = float(tout.min_distance)
         out.active_constraints = int(tout.active)
 
-    def _brake_step(self) -> None:
+    def _brake_step(self) -> str:
         """Maximum deceleration inside the bounds, then settle exactly at rest.
 
         The braking profile stops giving jerk once the remaining stop is shorter than one
         cycle, which leaves a residual velocity of up to j_max dt^2; the position planner
         then brings the arm to rest at the point where it was when that happened.
+        Returns which of the two this step was ("brake" or "settle", for the trace).
         """
         self._brake.step(self.q, self.dq, self.ddq, self._jerk)
         if np.any(self._jerk) or self.outputs.at_rest:
             self._settle_at = None
             self._box.compute(self.q, self.dq, self.ddq, self._lo, self._hi)
             np.clip(self._jerk, self._lo, self._hi, out=self._jerk)
-            return
+            return "brake"
         if self._settle_at is None:
             self._settle_at = self.q.copy()
         jin, jout = self._jpc_in, self._jpc_out
@@ -373,6 +392,7 @@ class FanucPipeline(Pipeline):
         jin.goal[:] = self._settle_at
         self._planner(1.0).step(jin, jout)
         self._jerk[:] = jout.jerk
+        return "settle"
 
     def _publish_state(self, inputs: TickInputs | None = None) -> None:
         out = self.outputs

@@ -8,6 +8,7 @@ the final spin; every loop is bounded in ticks and nothing asserts wall-clock ti
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 
@@ -16,6 +17,7 @@ import numpy as np
 import pytest
 
 from handover.daemon.profile import load_profile
+from handover.errors import RobotError
 from handover.models import load_robot
 from handover.rt_loop.bridge import Bridge, EventKind, Lifecycle, Motion, Verb
 from handover.rt_loop.clock import MonotonicClock
@@ -136,6 +138,36 @@ def test_fanuc_tracks_holds_on_stale_human_data_resumes_and_ends_cleanly(emulato
     assert report["counters"]["clean_stops"] == 1 and report["counters"]["unclean_stops"] == 0
     assert report["counters"]["underflows"] == 0
     np.testing.assert_allclose(np.deg2rad(report["joints_deg"][:2]), goal[:2], atol=0.02)
+
+
+def test_fanuc_a_refused_command_is_a_fault_explained_by_the_steps_before_it(emulator, capfd):
+    """A jump in the commanded sequence (here made by hand) is refused by the client, the
+    loop faults, and stderr (the daemon's log) carries the control steps before it."""
+    from handover.rt_loop.fanuc_pipeline import FanucPipeline
+    profile = emulator.profile()
+    model = load_robot(profile.robot.id)
+    pipeline = FanucPipeline.from_profile(profile, model)
+    bridge, loop = make_loop(profile, pipeline, model, 6)
+    daemon = Daemon(bridge)
+    try:
+        pipeline.activate()
+        loop.start()
+        daemon.goal(np.array([0.4, 0.2, -0.2, 0.3, 0.3, 0.6]))
+        run_until(loop, daemon, lambda s: s["q"][5] > 0.05, 4000)
+        pipeline.q[1] += 0.002              # q2 jumps 2 mrad between two commands
+        state = run_until(loop, daemon, lambda s: s["motion"] == Motion.FAULT, 200)
+        assert state["motion"] == Motion.FAULT
+    finally:
+        # the controller's buffer ran dry meanwhile: it stops the arm itself, and the
+        # session's end finds it alarmed (a RobotError, as in the field)
+        with contextlib.suppress(RobotError):
+            pipeline.finish()
+        bridge.close()
+        bridge.unlink()
+    err = capfd.readouterr().err
+    line = next(x for x in err.splitlines() if "refused" in x)
+    assert "not sent" not in line and "J2 " in line and "the last steps: seq " in line, line
+    assert line.count(" track: q ") >= 4, line           # the steps, with q2's numbers
 
 
 # --- Kinova ---------------------------------------------------------------------------
