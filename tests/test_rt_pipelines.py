@@ -94,13 +94,19 @@ def make_loop(profile, pipeline, model, nq):
 
 # --- FANUC ----------------------------------------------------------------------------
 
-def test_fanuc_tracks_holds_on_stale_human_data_resumes_and_ends_cleanly(emulator):
+def fanuc_rig(emulator):
+    """(profile, pipeline, bridge, loop, daemon) on the emulator; the caller activates the
+    pipeline and starts the loop inside its try, and finishes and unlinks in finally."""
     from handover.rt_loop.fanuc_pipeline import FanucPipeline
     profile = emulator.profile()
     model = load_robot(profile.robot.id)
     pipeline = FanucPipeline.from_profile(profile, model)
     bridge, loop = make_loop(profile, pipeline, model, 6)
-    daemon = Daemon(bridge)
+    return profile, pipeline, bridge, loop, Daemon(bridge)
+
+
+def test_fanuc_tracks_holds_on_stale_human_data_resumes_and_ends_cleanly(emulator):
+    profile, pipeline, bridge, loop, daemon = fanuc_rig(emulator)
     try:
         pipeline.activate()
         loop.start()
@@ -143,12 +149,7 @@ def test_fanuc_tracks_holds_on_stale_human_data_resumes_and_ends_cleanly(emulato
 def test_fanuc_a_refused_command_is_a_fault_explained_by_the_steps_before_it(emulator, capfd):
     """A jump in the commanded sequence (here made by hand) is refused by the client, the
     loop faults, and stderr (the daemon's log) carries the control steps before it."""
-    from handover.rt_loop.fanuc_pipeline import FanucPipeline
-    profile = emulator.profile()
-    model = load_robot(profile.robot.id)
-    pipeline = FanucPipeline.from_profile(profile, model)
-    bridge, loop = make_loop(profile, pipeline, model, 6)
-    daemon = Daemon(bridge)
+    _, pipeline, bridge, loop, daemon = fanuc_rig(emulator)
     try:
         pipeline.activate()
         loop.start()
