@@ -9,11 +9,12 @@ position side of ``JerkBox``: after one cycle inside the interval, c can still b
 rest inside [lower, upper]. The rows go *inside* the safety projection (and into the
 JPC's own projection), never clipped after it.
 
-Braking model of c: jerk -J_c until c'' = -A_c, then -A_c, with J_c (A_c) the strongest
-joint's |a_i| j_max_i (|a_i| a_max_i) less every other one's over the joints in the
-combination (``_guaranteed``: a joint that its own box holds may be pinned at full the
-wrong way; until 2026-12-21 the model was the weakest joint alone, and the lean-in
-scenario crossed the limit). That is what keeps the rows feasible beside the per-joint box in the same
+Braking model of c: jerk -J_c until c'' = -A_c, then -A_c, with A_c = min_i |a_i| a_max_i
+over the joints in the combination (*any one* of them can hold c'' alone,
+``_brake_acceleration``) and J_c the strongest joint's |a_i| j_max_i less every other
+one's (``_brake_jerk``: a joint that its own box holds may be pinned at full jerk the
+wrong way; until 2026-12-21 J_c was the weakest joint alone, and the lean-in scenario
+crossed the limit). That is what keeps the rows feasible beside the per-joint box in the same
 QP: a joint that its own box holds (acceleration at its bound, braking its own position
 limit) leaves the brake to the others. The summed capability is not enough: a hostile push
 held against the FANUC limit (q3 braking its own -70 deg limit at a_max, u3 <= 0) made
@@ -98,21 +99,33 @@ def row_matrix(linear: Sequence[LinearLimit], n: int) -> np.ndarray:
     return K
 
 
-def _guaranteed(reach: np.ndarray) -> float:
-    """The jerk (or acceleration) of c that braking can count on, from each joint's share
-    |a_i| j_max_i (|a_i| a_max_i): the strongest joint at full while every other one works
-    against it at full. That is what a joint held by its own box does: braking its own
-    velocity or position limit, its box pins its jerk, and then its acceleration, at the
-    bound, which may be the wrong way for c. The lean-in scenario showed it: q2 at its
-    velocity limit with u2 at +j_max2 left c = q3 - q2 braking at j_max3 - j_max2 (10.7
-    rad/s^3 where the model counted on the weaker joint alone, 11.8); c crossed -70 deg by
-    2 mrad, the Stream Motion client refused the command and the controller's buffer ran
-    dry (MOTN-603). With both joints braking their own limits at full, c'' settles at
-    a_max3 - a_max2. Where the others can outweigh the strongest, nothing is guaranteed
-    and the weakest joint alone stays the model."""
+def _brake_jerk(name: str, reach: np.ndarray) -> float:
+    """The jerk of c that braking can count on, from each joint's share |a_i| j_max_i:
+    the strongest joint at full while every other one works against it at full. That is
+    what a joint held by its own box can do: at its velocity limit and still
+    accelerating, its box pins its jerk at the bound that takes the acceleration off,
+    which may be the wrong way for c. The lean-in scenario showed it: q2 at its velocity
+    limit with u2 at +j_max2 left c = q3 - q2 braking at j_max3 - j_max2 (10.7 rad/s^3
+    where the model counted on the weaker joint alone, 11.8); c crossed -70 deg by 2 mrad,
+    the Stream Motion client refused the command and the controller's buffer ran dry
+    (MOTN-603). A combination whose other joints can outweigh the strongest has no such
+    guarantee, and is refused rather than given a model known to fail."""
     shares = reach[reach > 0]
     guaranteed = 2.0 * float(shares.max()) - float(shares.sum())
-    return guaranteed if guaranteed > 0.0 else float(shares.min())
+    if guaranteed <= 0.0:
+        raise ConfigError(f"{name}: no joint of the combination can brake it against the "
+                          f"others (jerk shares {np.round(shares, 3).tolist()})", field="a")
+    return guaranteed
+
+
+def _brake_acceleration(reach: np.ndarray) -> float:
+    """The acceleration of c braking counts on: any one joint alone (the weakest share).
+    Unlike the jerk, a held joint's acceleration is not pinned the wrong way: a velocity
+    limit takes it to 0, and a joint braking its own position limit the wrong way for c
+    would put the other joint outside its range (FANUC: at c = -70 deg, q2 braking its
+    lower limit means q3 = -2.97 rad, q3 braking its upper one q2 = 4.94 rad; the same at
+    213 deg), so c'' can be held at the weaker joint's a_max."""
+    return float(reach[reach > 0].min())
 
 
 class LinearJerkRows:
@@ -138,8 +151,9 @@ class LinearJerkRows:
         self._Kp = np.maximum(self.K, 0.0)
         self._Kn = np.minimum(self.K, 0.0)
         self._range = absK @ limits.j_max                      # largest |a.u| in the box
-        self._J = np.array([_guaranteed(absK[i] * limits.j_max) for i in range(self.h)])
-        self._A = np.array([_guaranteed(absK[i] * limits.a_max) for i in range(self.h)])
+        self._J = np.array([_brake_jerk(lim.name, absK[i] * limits.j_max)
+                            for i, lim in enumerate(self.linear)])
+        self._A = np.array([_brake_acceleration(absK[i] * limits.a_max) for i in range(self.h)])
         self._top = np.array([lim.upper - position_pad for lim in self.linear])
         self._bottom = np.array([lim.lower + position_pad for lim in self.linear])
         zero, rows = np.zeros(limits.n), np.zeros(self.h)

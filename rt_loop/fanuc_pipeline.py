@@ -143,7 +143,8 @@ class FanucPipeline(Pipeline):
         self._commands = np.zeros((_MAX_CATCH_UP, self.nq))
         self._seqs = [0] * _MAX_CATCH_UP
         self._n_commands = 0
-        self._trace = StepTrace(self.nq)
+        # a whole catch-up tick and the steps before it
+        self._trace = StepTrace(self.nq, depth=_MAX_CATCH_UP + 6)
         self._planners: dict[float, RuckigJPC | MinNormJPC] = {}
         self._jpc_in = JPCInput(self.nq)       # for settling at rest (see _brake_step)
         self._jpc_out = JPCOutput(self.nq)
@@ -286,14 +287,16 @@ class FanucPipeline(Pipeline):
         return Result.OK
 
     def _explain_refusal(self, result, k: int) -> None:
-        """The control steps before a refused command, on stderr (the daemon's log): the
+        """The control steps up to a refused command, on stderr (the daemon's log): the
         refusal ends the session, and only these steps can show where the sequence
-        jumped (``StepTrace``)."""
+        jumped (``StepTrace``). FANUC axis n is URDF joint n - 1, except J3 = q3 - q2."""
         violation = result.violation
-        joint = violation.axis - 1 if violation is not None and violation.axis != 3 else None
+        axis = violation.axis if violation is not None else 0
+        trace = self._trace.describe(joint=axis - 1 if axis not in (0, 3) else None,
+                                     pair=(2, 1) if axis == 3 else None,
+                                     until=self._seqs[k])
         print(f"handover rt: command {k + 1} of {self._n_commands} this tick refused "
-              f"({result.reason}); the last steps: {self._trace.describe(joint)}",
-              file=sys.stderr, flush=True)
+              f"({result.reason}); the steps up to it: {trace}", file=sys.stderr, flush=True)
 
     # -- parts of the tick --------------------------------------------------------------
     def _count_packets(self) -> None:

@@ -36,17 +36,28 @@ class StepTrace:
         row[0], row[1], row[2], row[3] = q, dq, ddq, jerk
         self._count += 1
 
-    def describe(self, joint: int | None = None) -> str:
-        """One line per step, oldest first; ``joint`` (URDF index) narrows the numbers to
-        that joint, else every joint's jerk."""
+    def describe(self, joint: int | None = None, pair: tuple[int, int] | None = None,
+                 until: int | None = None) -> str:
+        """One line per step, oldest first, up to the step of seq ``until`` (default:
+        all). ``joint`` (URDF index) narrows the numbers to that joint, ``pair`` (i, j)
+        to q_i - q_j (the FANUC's J3 = q3 - q2 is (2, 1)); else every joint's jerk.
+        Positions with 9 decimals: the client's jerk is a third difference over 8 ms,
+        and rounding to 1e-6 rad would be up to 8 rad/s^3 (450 deg/s^3) of it."""
         lines = []
         for k in range(max(0, self._count - self.depth), self._count):
             i = k % self.depth
-            q, dq, ddq, jerk = self._state[i]
-            if joint is None:
-                numbers = "jerk " + " ".join(f"{u:+.2f}" for u in jerk)
-            else:
-                numbers = (f"q {q[joint]:+.6f} dq {dq[joint]:+.4f} ddq {ddq[joint]:+.3f} "
-                           f"jerk {jerk[joint]:+.2f}")
-            lines.append(f"seq {self._seq[i]} {self._kind[i]}: {numbers}")
+            lines.append(f"seq {self._seq[i]} {self._kind[i]}: "
+                         f"{self._numbers(self._state[i], joint, pair)}")
+            if until is not None and self._seq[i] == until:
+                break
         return "; ".join(lines) if lines else "no step recorded"
+
+    @staticmethod
+    def _numbers(state: np.ndarray, joint: int | None, pair: tuple[int, int] | None) -> str:
+        if pair is not None:
+            state = state[:, pair[0]:pair[0] + 1] - state[:, pair[1]:pair[1] + 1]
+            joint = 0
+        if joint is None:
+            return "jerk " + " ".join(f"{u:+.2f}" for u in state[3])
+        q, dq, ddq, jerk = state[:, joint]
+        return f"q {q:+.9f} dq {dq:+.5f} ddq {ddq:+.4f} jerk {jerk:+.2f}"

@@ -207,11 +207,9 @@ class OldAccelBox:
 
 
 def _brake_share(reach: np.ndarray) -> float:
-    """The strongest joint's share less every other one's; the weakest alone if that is
-    not positive (linear_limits._guaranteed)."""
+    """The strongest joint's share less every other one's (linear_limits._brake_jerk)."""
     shares = [float(x) for x in reach if x > 0]
-    left = max(shares) - (sum(shares) - max(shares))
-    return left if left > 0 else min(shares)
+    return max(shares) - (sum(shares) - max(shares))
 
 class OldLinearJerkRows:
     """Viable interval [lo_i, hi_i] of a_i . u (jerk u held one cycle ``dt``) per limit.
@@ -234,7 +232,7 @@ class OldLinearJerkRows:
         self._Kn = np.minimum(self.K, 0.0)
         self._range = (absK @ limits.j_max).tolist()                 # largest |a.u| in the box
         self._J = [_brake_share(absK[i] * limits.j_max) for i in range(self.h)]
-        self._A = [_brake_share(absK[i] * limits.a_max) for i in range(self.h)]
+        self._A = [float((absK[i] * limits.a_max)[absK[i] > 0].min()) for i in range(self.h)]
         self._top = [lim.upper - position_pad for lim in self.linear]
         self._bottom = [lim.lower + position_pad for lim in self.linear]
 

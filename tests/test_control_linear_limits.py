@@ -66,7 +66,14 @@ _A = float(_ROWS.brake_acceleration[0])
 
 def test_the_coupled_brake_counts_on_the_stronger_joint_against_the_weaker():
     assert _J == pytest.approx(_LIM.j_max[2] - _LIM.j_max[1])
-    assert _A == pytest.approx(_LIM.a_max[2] - _LIM.a_max[1])
+    assert _A == pytest.approx(min(_LIM.a_max[1], _LIM.a_max[2]))
+
+
+def test_a_combination_no_joint_can_brake_against_the_others_is_refused():
+    equal = JointLimits(q_lower=_LIM.q_lower, q_upper=_LIM.q_upper, v_max=_LIM.v_max,
+                        a_max=_LIM.a_max, j_max=np.full(6, 40.0))
+    with pytest.raises(ConfigError, match="no joint of the combination can brake it"):
+        LinearJerkRows(equal, (fanuc_j2_j3_limit(),), DT)
 
 
 @settings(max_examples=80, deadline=None)
@@ -122,23 +129,26 @@ def test_a_push_held_against_the_limit_never_crosses_it(v2, v3, push):
 @given(v3=st.floats(-1.0, -0.85), a2=st.floats(0.0, 0.4), push=st.floats(0.0, 1.0),
        extra=st.floats(0.0, 0.05))
 def test_a_joint_its_own_box_holds_does_not_take_the_coupled_brake_away(v3, a2, push, extra):
-    """q2 at its velocity limit and still accelerating: its own box pins its jerk at +j_max2
+    """q2 on its velocity boundary and still accelerating: its own box pins its jerk at +j_max2
     to take the acceleration off, the wrong way for q3 - q2, which only q3 can brake then.
-    From any state the model can save, 1.6 s under a push toward -70 deg stays inside.
-    With J_c = min(j_max2, j_max3), 20 of 6000 such starts crossed (up to 4.9 mrad; the
-    lean-in scenario: 2 mrad, a refused command, MOTN-603); all of them had q3 closing at
-    0.85-1.0 of its own limit and q2's acceleration within 0.4 of its own, the range
-    drawn here, where 29 of 400 crossed."""
-    dq = np.array([0.0, -0.999 * _LIM.v_max[1], v3 * _LIM.v_max[2], 0.0, 0.0, 0.0])
-    ddq = np.array([0.0, -a2 * _LIM.a_max[1], 0.0, 0.0, 0.0, 0.0])
+    Both joints far from their own position limits (q3 has 2.5 rad to go), so every joint
+    can save itself; from any such state the coupled model can save, 1.6 s under a push
+    toward -70 deg stays inside. With J_c = min(j_max2, j_max3) the lean-in scenario
+    crossed by 2 mrad (a refused command, MOTN-603), and so do some of these starts."""
+    a = -a2 * _LIM.a_max[1]           # on q2's own velocity boundary: its box must brake
+    v2 = -0.9999 * (_LIM.v_max[1] - a * a / (2.0 * _LIM.j_max[1]))
+    dq = np.array([0.0, v2, v3 * 0.999 * _LIM.v_max[2], 0.0, 0.0, 0.0])
+    ddq = np.array([0.0, a, 0.0, 0.0, 0.0, 0.0])
     room = 1e-3 + extra + peak_displacement(-(dq[2] - dq[1]), -(ddq[2] - ddq[1]), _A, _J)
-    q = np.array([0.0, 0.3, 0.3 + LOWER + room, 0.0, -0.5, 0.0])
+    q = np.array([0.0, 2.3, 2.3 + LOWER + room, 0.0, -0.5, 0.0])
+    assert _LIM.contains(q, dq, ddq)
     u_push = np.array([0.0, push, -push, 0.0, 0.0, 0.0]) * _LIM.j_max
     for _ in range(200):
         _, u = _project(q, dq, ddq, u_push)
         q, dq, ddq = (q + dq * DT + ddq * DT ** 2 / 2 + u * DT ** 3 / 6,
                       dq + ddq * DT + u * DT ** 2 / 2, ddq + u * DT)
         assert q[2] - q[1] >= LOWER
+        assert _LIM.contains(q, dq, ddq, tol=1e-6)
 
 
 def _nominal_motion(linear, q0, goal):

@@ -213,6 +213,16 @@ def test_a_timeout_whose_stop_gets_through_is_an_error_not_a_lost_link(robot):
     assert path.link_up and path.cycle(HOME).result == CycleResult.OK
 
 
+def test_a_timeout_whose_stop_finds_the_connection_closed_is_a_lost_link(robot):
+    path, arm, clock = make_path(robot)
+    run_cycles(path, clock, HOME, 5)
+    arm.inject_timeouts(1, calls=("refresh_feedback",))
+    arm.inject_disconnect()
+    rep = path.cycle(HOME)
+    assert rep.result == CycleResult.LINK_LOST and not path.link_up, rep.error_text
+    assert "KortexTimeout" in rep.error_text and "stop failed too" in rep.error_text
+
+
 def test_a_lost_link_calls_nothing_more_until_a_new_link_which_stops_the_arm(robot):
     path, arm, clock = make_path(robot)
     goal = HOME + np.radians([30, 0, 0, 0, 0, 0, 0])

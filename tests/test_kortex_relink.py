@@ -94,3 +94,12 @@ def test_a_link_that_comes_back_after_close_is_closed_not_handed_over():
     arm.gate.set()                      # ... and then the arm answers
     _wait_for(lambda: arm.closed == 1, "the late link closed")
     assert relink.take() is None and not relink.running
+
+
+def test_a_start_while_a_link_waits_to_be_taken_keeps_it():
+    arm = Arm()
+    relink = LinkRestorer(arm.attempt, 0.001, abandon=arm.abandon)
+    relink.start()
+    _wait_for(lambda: not relink.running, "the link back")
+    relink.start()                      # e.g. a reset racing the tick that adopts it
+    assert not relink.running and relink.take() == "feedback 1" and arm.calls == 1

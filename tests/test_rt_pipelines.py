@@ -167,7 +167,7 @@ def test_fanuc_a_refused_command_is_a_fault_explained_by_the_steps_before_it(emu
         bridge.unlink()
     err = capfd.readouterr().err
     line = next(x for x in err.splitlines() if "refused" in x)
-    assert "not sent" not in line and "J2 " in line and "the last steps: seq " in line, line
+    assert "not sent" not in line and "J2 " in line and "the steps up to it: seq " in line, line
     assert line.count(" track: q ") >= 4, line           # the steps, with q2's numbers
 
 

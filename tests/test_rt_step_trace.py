@@ -12,7 +12,16 @@ def test_the_trace_keeps_the_last_steps_oldest_first():
         z = np.full(2, float(seq))
         trace.record(seq, "brake" if seq % 2 else "track", z, z / 10, z / 100, -z)
     assert trace.describe(joint=1) == (
-        "seq 3 brake: q +3.000000 dq +0.3000 ddq +0.030 jerk -3.00; "
-        "seq 4 track: q +4.000000 dq +0.4000 ddq +0.040 jerk -4.00; "
-        "seq 5 brake: q +5.000000 dq +0.5000 ddq +0.050 jerk -5.00")
+        "seq 3 brake: q +3.000000000 dq +0.30000 ddq +0.0300 jerk -3.00; "
+        "seq 4 track: q +4.000000000 dq +0.40000 ddq +0.0400 jerk -4.00; "
+        "seq 5 brake: q +5.000000000 dq +0.50000 ddq +0.0500 jerk -5.00")
     assert trace.describe().endswith("seq 5 brake: jerk -5.00 -5.00")
+    assert trace.describe(until=4).endswith("seq 4 track: jerk -4.00 -4.00")
+
+
+def test_a_pair_gives_the_difference_of_two_joints():
+    trace = StepTrace(3)
+    trace.record(7, "track", np.array([0.0, 0.25, -1.0]), np.array([0.0, 1.0, 3.0]),
+                 np.zeros(3), np.array([0.0, 10.0, 4.0]))
+    assert trace.describe(pair=(2, 1)) == (
+        "seq 7 track: q -1.250000000 dq +2.00000 ddq +0.0000 jerk -6.00")

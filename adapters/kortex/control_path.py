@@ -51,8 +51,7 @@ __all__ = ["CycleResult", "CycleReport", "KinovaControlPath", "UNANSWERED_CYCLES
            "gen3_limits"]
 
 #: Cycles in a row in which a call and the Stop after it both timed out, before the link
-#: is taken as lost: at the shipped 100 ms call timeout, at least 0.3 s and three calls
-#: unanswered (a failed joint-speed command already sent its own Stop).
+#: is taken as lost: at the shipped 100 ms call timeout, at least four calls and 0.4 s unanswered.
 UNANSWERED_CYCLES_LOST = 2
 
 
@@ -324,15 +323,17 @@ class KinovaControlPath:
         rep.result = CycleResult.ERROR
         rep.error_text = f"{type(exc).__name__}: {exc}"
         self.errors += 1
-        stop_unanswered = False
+        stop_unanswered = closed = False
         try:
             self.backend.stop()
         except (KortexCommunicationError, KortexRobotError) as stop_exc:
             rep.error_text += f"; stop failed too: {stop_exc}"
             stop_unanswered = isinstance(stop_exc, KortexTimeout)
+            closed = isinstance(stop_exc, KortexDisconnected)
         self._unanswered = self._unanswered + 1 \
             if isinstance(exc, KortexTimeout) and stop_unanswered else 0
-        if isinstance(exc, KortexDisconnected) or self._unanswered >= UNANSWERED_CYCLES_LOST:
+        if isinstance(exc, KortexDisconnected) or closed \
+                or self._unanswered >= UNANSWERED_CYCLES_LOST:
             self._lose_link()
         self._reseed = True
         rep.dq_command[:] = 0.0

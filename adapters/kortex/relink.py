@@ -57,9 +57,10 @@ class LinkRestorer:
             return self._active
 
     def start(self) -> None:
-        """Begin the attempts (a no-op while they run)."""
+        """Begin the attempts (a no-op while they run, or while a link that came back
+        waits to be taken)."""
         with self._lock:
-            if self._active:
+            if self._active or self._feedback is not None:   # running, or a link to take
                 return
             self._active = True
             self._stop.clear()
