@@ -66,7 +66,7 @@ class Supervisor:
         self._human_version = bridge.human.version
         self._last_counter = 0
         self._stopped_for = ""
-        self._fault_code = 0          # the pipeline's code of the fault latched last
+        self._fault_codes: set[int] = set()   # the kinds reported since the latch
 
     # -- events ----------------------------------------------------------------------
     def emit(self, now: float, kind: EventKind, text: str = "", code: int = 0) -> None:
@@ -109,7 +109,7 @@ class Supervisor:
         if verb == Verb.ESTOP:
             if self.motion != Motion.ESTOPPED:
                 self.motion = Motion.ESTOPPED
-                self._fault_code = 0         # a fault after the e-stop is news
+                self._fault_codes.clear()    # a fault after the e-stop is news
                 self.emit(now, EventKind.ESTOP, f"e-stop (command {counter})")
             self.inputs.goal_active = False
         elif verb == Verb.STOP:
@@ -140,7 +140,7 @@ class Supervisor:
         if refusal is None:
             self.motion = Motion.IDLE
             self.inputs.goal_active = False
-            self._fault_code = 0
+            self._fault_codes.clear()
             self.emit(now, EventKind.RESET, f"reset (command {counter}): motion enabled")
         else:
             self.emit(now, EventKind.FAULT, f"reset (command {counter}) refused: {refusal}")
@@ -279,14 +279,16 @@ class Supervisor:
         """Take the pipeline's verdict on the tick: faults, goal reached. An error of
         another kind (``fault_code``) while a fault is latched is reported too: a call
         that timed out, then the link taken as lost, are two things the operator must
-        know; the same error on every tick is one event."""
+        know; each kind is one event until the latch clears, however the errors repeat
+        or alternate."""
         if result == Result.ERROR:
             latched = self.motion in (Motion.FAULT, Motion.ESTOPPED)
             if not latched:
                 self.motion = Motion.FAULT
                 self.inputs.goal_active = False
-            if not latched or out.fault_code != self._fault_code:
-                self._fault_code = out.fault_code
+                self._fault_codes.clear()
+            if out.fault_code not in self._fault_codes:
+                self._fault_codes.add(out.fault_code)
                 self.emit(now, EventKind.FAULT, out.fault_text or "pipeline error",
                           out.fault_code)
             return

@@ -303,6 +303,9 @@ def test_a_new_kind_of_error_while_faulted_is_reported_and_a_repeated_one_is_not
     rig.run(2)
     out.fault_code, out.fault_text = 4, "the link taken as lost"
     rig.run(2)
+    for code in (3, 4, 3, 4):                 # alternating kinds: each was reported once
+        out.fault_code = code
+        rig.run(1)
     rig.pipeline.result = Result.OK
     rig.run(2)
     faults = [e.text for e in rig.events() if e.kind == EventKind.FAULT]
