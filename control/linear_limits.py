@@ -9,17 +9,17 @@ position side of ``JerkBox``: after one cycle inside the interval, c can still b
 rest inside [lower, upper]. The rows go *inside* the safety projection (and into the
 JPC's own projection), never clipped after it.
 
-Braking model of c: jerk -J_c until c'' = -A_c, then -A_c, with A_c = min_i |a_i| a_max_i
-over the joints in the combination (*any one* of them can hold c'' alone,
-``_brake_acceleration``) and J_c the strongest joint's |a_i| j_max_i less every other
-one's (``_brake_jerk``: a joint that its own box holds may be pinned at full jerk the
-wrong way; until 2026-12-21 J_c was the weakest joint alone, and the lean-in scenario
-crossed the limit). That is what keeps the rows feasible beside the per-joint box in the same
-QP: a joint that its own box holds (acceleration at its bound, braking its own position
-limit) leaves the brake to the others. The summed capability is not enough: a hostile push
-held against the FANUC limit (q3 braking its own -70 deg limit at a_max, u3 <= 0) made
-a J_c of 0.5 (47 + 89) = 68 rad/s^3 unreachable for q2 (47) alone; the QP then had to
-slack the row (tests/test_control_linear_limits.py). Velocity and acceleration of c get
+Braking model of c: jerk -J_c until c'' = -A_c, then -A_c, never more than one joint can
+give alone. A_c = min_i |a_i| a_max_i over the joints in the combination: *any one* of
+them can hold c'' there alone (``_brake_acceleration``). J_c is the strongest joint's
+|a_i| j_max_i less every other one's (``_brake_jerk``): a joint that its own box holds
+may be pinned at full jerk the wrong way for c (until 2026-12-21 J_c was the weakest
+joint alone, and the lean-in scenario crossed the limit). Counting on one joint, not the
+sum, is what keeps the rows feasible beside the per-joint box in the same QP. The summed
+capability is not enough: a hostile push held against the FANUC limit (q3 braking its
+own -70 deg limit at a_max, u3 <= 0) made a J_c of 0.5 (47 + 89) = 68 rad/s^3
+unreachable for q2 (47) alone; the QP then had to slack the row
+(tests/test_control_linear_limits.py). Velocity and acceleration of c get
 no bound of their own: the per-joint bounds already imply |c'| <= sum |a_i| v_max_i, and
 the client checks the coupled rates within those (``rt_loop.fanuc_pipeline.command_limits``
 splits J3's budget between q2 and q3).
