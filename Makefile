@@ -14,6 +14,7 @@ $(BIN)/python:
 
 $(VENV)/.installed: $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/handover model compile
 	touch $@
 
 # pyrealsense2 (the RealSense tests) needs Debian's libusb-1.0-0; installed here when

@@ -8,6 +8,20 @@ import socket
 import pytest
 
 
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Compile the control kernels before the first test that starts a process needing
+    them. A cold cache costs 11-30 s of compilation inside the first daemon's rt process,
+    longer than the tests' bring-up timeouts; loaded from the cache it is ~0.5 s."""
+    if not any(item.get_closest_marker("integration") for item in session.items):
+        return
+    from handover.control.precompile import compile_kernels
+
+    cache = compile_kernels()
+    reporter = session.config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None and cache.compiled:
+        reporter.write_line(f"control kernels: {cache.summary()}")
+
+
 def free_port() -> int:
     """A TCP/UDP port on 127.0.0.1 that nothing listens on right now."""
     with socket.socket() as s:

@@ -1,5 +1,5 @@
-"""numba's on-disk cache: a second process building the ticks loads every kernel from the
-cache and compiles none; without any writable cache location the kernels still compile,
+"""numba's on-disk cache: after ``handover model compile`` (what ``make install`` runs), a
+second process loads every kernel from the cache and compiles none; without any writable cache location the kernels still compile,
 into the fallback folder."""
 
 import json
@@ -8,36 +8,26 @@ import subprocess
 import sys
 import textwrap
 
-_BUILD_TICKS = textwrap.dedent("""
-    import json
-    from handover.control import kernels
-    from handover.control.pipeline import FanucTick, KinovaTick
-    from handover.models import capsule_kernels, load_robot
-    FanucTick(load_robot("fanuc_lrmate200id7l"))
-    KinovaTick(load_robot("kinova_gen3_7dof"))
-    hits = misses = 0
-    for module in (kernels, capsule_kernels):
-        for name in dir(module):
-            stats = getattr(getattr(module, name), "stats", None)
-            if stats is not None:
-                hits += sum(stats.cache_hits.values())
-                misses += sum(stats.cache_misses.values())
-    print(json.dumps({"hits": hits, "misses": misses}))
-""")
+
+def _compile(env: dict) -> dict:
+    """``handover model compile --json`` in a process of its own."""
+    done = subprocess.run([sys.executable, "-m", "handover", "model", "compile", "--json"],
+                          env=env, capture_output=True, text=True, timeout=240, check=True)
+    return json.loads(done.stdout)
+
+
+def test_a_second_process_loads_every_kernel_from_the_cache():
+    """The first process may compile (a fresh checkout) or load; the second only loads."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    _compile(env)
+    second = _compile(env)
+    assert second["compiled"] == 0 and second["loaded"] >= 15, second
 
 
 def _run(code: str, env: dict) -> dict:
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
                           timeout=240, check=True)
     return json.loads(done.stdout.strip().splitlines()[-1])
-
-
-def test_a_second_process_loads_every_kernel_from_the_cache():
-    """The first process may compile (a fresh checkout) or load; the second only loads."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
-    _run(_BUILD_TICKS, env)
-    second = _run(_BUILD_TICKS, env)
-    assert second["misses"] == 0 and second["hits"] >= 15, second
 
 
 def test_without_a_writable_cache_location_the_fallback_folder_is_used(tmp_path):

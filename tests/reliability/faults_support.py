@@ -265,16 +265,21 @@ class FaultRig:
 
     def __init__(self, tmp_path: Path, *emulator_args: str, pelvis=NEAR_PELVIS) -> None:
         self.tmp_path = tmp_path
+        self.daemons: list[DaemonProcess] = []
+        self.client = self.person = None
         self.emulator = EmulatorProcess(tmp_path, "--initial-joints-deg", HOME_DEG_ARG,
                                         *emulator_args)
-        self.profile, self.endpoint = fanuc_profile(tmp_path, self.emulator)
-        self.daemons: list[DaemonProcess] = []
-        self.daemon = self.start_daemon()
-        self.client = self.daemon.client()
-        self.daemon.wait_ready(self.client)
-        self.person = PersonFeed(self.endpoint, FANUC, pelvis)
-        self.watcher = Watcher().start(self.client)
-        wait_state(self.watcher, lambda s: True, 5, "the first state")
+        try:
+            self.profile, self.endpoint = fanuc_profile(tmp_path, self.emulator)
+            self.daemon = self.start_daemon()
+            self.client = self.daemon.client()
+            self.daemon.wait_ready(self.client)
+            self.person = PersonFeed(self.endpoint, FANUC, pelvis)
+            self.watcher = Watcher().start(self.client)
+            wait_state(self.watcher, lambda s: True, 5, "the first state")
+        except BaseException:      # a failed start leaves no process behind
+            self.close()
+            raise
 
     def start_daemon(self) -> DaemonProcess:
         daemon = DaemonProcess(self.profile, self.endpoint, FANUC,
@@ -300,8 +305,10 @@ class FaultRig:
         return self.emulator.finish()
 
     def close(self) -> None:
-        self.person.close()
-        self.client.close()
+        if self.person is not None:
+            self.person.close()
+        if self.client is not None:
+            self.client.close()
         for daemon in self.daemons:
             daemon.close()
         self.emulator.kill()

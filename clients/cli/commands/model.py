@@ -3,6 +3,7 @@
     handover model info fanuc_lrmate200id7l [--json]
     handover model fk kinova_gen3_7dof --q 0,0.3,0,1.2,0,0.5,0 [--frame tcp] [--json]
     handover model distance fanuc_lrmate200id7l --q 0,0,0,0,0,0 --human person.json [--k 3] [--json]
+    handover model compile [--json]
 
 Joint angles in radians, positions in metres, in the robot's base_link frame.
 """
@@ -15,7 +16,8 @@ import json
 from handover.errors import ValidationError
 
 NAME = "model"
-HELP = "robot and human models: joints, limits, capsules, forward kinematics, distance"
+HELP = ("robot and human models: joints, limits, capsules, forward kinematics, distance; "
+        "compile the control kernels")
 
 
 def _add_common(p: argparse.ArgumentParser, with_q: bool) -> None:
@@ -39,6 +41,9 @@ def register(parser: argparse.ArgumentParser) -> None:
     _add_common(dist, with_q=True)
     dist.add_argument("--human", required=True, help="human file (JSON: layout + keypoints)")
     dist.add_argument("--k", type=int, default=1, help="number of closest pairs (default: 1)")
+    compile_ = sub.add_parser("compile", help="compile every control kernel into numba's cache "
+                              "(once after install: processes then start in ~0.5 s, not ~11 s)")
+    compile_.add_argument("--json", action="store_true", help="print JSON")
 
 
 def parse_q(text: str):
@@ -120,8 +125,17 @@ def _distance(args: argparse.Namespace) -> tuple[dict, str]:
     return out, "\n".join(lines)
 
 
+def _compile(args: argparse.Namespace) -> tuple[dict, str]:
+    import dataclasses
+
+    from handover.control.precompile import compile_kernels
+    cache = compile_kernels()
+    return dataclasses.asdict(cache), cache.summary()
+
+
 def run(args: argparse.Namespace) -> int:
-    handler = {"info": _info, "fk": _fk, "distance": _distance}[args.model_command]
+    handler = {"info": _info, "fk": _fk, "distance": _distance,
+               "compile": _compile}[args.model_command]
     out, text = handler(args)
     print(json.dumps(out, indent=2) if args.json else text)
     return 0
