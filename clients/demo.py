@@ -29,7 +29,7 @@ import json
 import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TextIO
 
@@ -48,7 +48,7 @@ _SAMPLE_HOLD_S = 0.1
 
 @dataclass(frozen=True)
 class DemoOptions:
-    robot: str = "fanuc"
+    robot: str | None = None          # fanuc | kinova; None: the scenario's robot, else fanuc
     scenario: Path | None = None
     lighting: str | None = None       # bright | dark: overrides the scenario's
     sensor: str | None = None         # kinect_v2 | realsense_openpose: overrides the scenario's
@@ -56,16 +56,32 @@ class DemoOptions:
     timeout_s: float = 100.0
 
     def validate(self) -> DemoOptions:
+        """The options checked, ``robot`` filled in (from the scenario when not given)."""
+        if self.scenario is not None and not Path(self.scenario).is_file():
+            raise ValidationError(f"--scenario {self.scenario}: no such file", field="scenario",
+                                  value=str(self.scenario))
+        if self.robot is None:
+            return replace(self, robot=self._scenario_robot()).validate()
         if self.robot not in ROBOTS:
             raise ValidationError(f"--robot {self.robot!r} is not one of {', '.join(ROBOTS)}",
                                   field="robot", value=self.robot, allowed=", ".join(ROBOTS))
         if not (math.isfinite(self.timeout_s) and 10.0 <= self.timeout_s <= 3600.0):
             raise ValidationError(f"--timeout {self.timeout_s} s is outside [10, 3600] s",
                                   field="timeout", value=self.timeout_s, allowed="10..3600 s")
-        if self.scenario is not None and not Path(self.scenario).is_file():
-            raise ValidationError(f"--scenario {self.scenario}: no such file", field="scenario",
-                                  value=str(self.scenario))
         return self
+
+    def _scenario_robot(self) -> str:
+        """The demo robot the scenario is written for (fanuc without a scenario)."""
+        if self.scenario is None:
+            return "fanuc"
+        from handover.task.scenario import load_scenario
+        robot_id = load_scenario(self.scenario).robot
+        for name, robot in ROBOTS.items():
+            if robot.profile == robot_id:
+                return name
+        raise ValidationError(f"--scenario {self.scenario} is for {robot_id}, which the demo "
+                              f"has no stand-in for", field="scenario", value=str(self.scenario),
+                              allowed=", ".join(r.profile for r in ROBOTS.values()))
 
 
 @dataclass
@@ -446,6 +462,8 @@ def _loop_stats(state, n_states: int) -> dict | None:
 def _robot_alarms(run: _Run) -> list:
     """The FANUC emulator's alarm log (its --report), or the faults the Kinova daemon saw."""
     if run.o.robot == "fanuc":
+        if not any(child.name == "emulator" for child in run.children):
+            return []          # the run ended before the emulator was started
         try:
             return json.loads(run.report_path.read_text())["alarms"]
         except (OSError, ValueError, KeyError):

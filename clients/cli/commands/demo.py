@@ -14,9 +14,9 @@ HELP = ("run a complete handover on a simulated robot and person: emulator, daem
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--robot", choices=("fanuc", "kinova"), default="fanuc",
+    parser.add_argument("--robot", choices=("fanuc", "kinova"), default=None,
                         help="fanuc: the Stream Motion emulator; kinova: the fake Gen3 "
-                             "(default fanuc)")
+                             "(default: the scenario's robot, fanuc without --scenario)")
     parser.add_argument("--scenario", type=Path, metavar="FILE",
                         help="the person's scenario (TOML; default: the robot's shipped "
                              "tool / workpiece handover)")
