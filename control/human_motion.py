@@ -24,7 +24,7 @@ and its "moving away" reading let the arm into a person who had just stopped in 
 closed-loop suite (tests/test_control_sim_fanuc.py; 10 frames keep every run clear).
 
 ``with_acceleration=False``: acceleration zero, velocity the plain slope (the window's
-mean velocity). For an acceleration-level filter (SSA: phi = d_min^2 - d^2 - k d') the
+mean velocity). For an acceleration-level filter (SSA: phi = d_min^2 - d|d| - k d') the
 human's acceleration only enters the constraint row, where its noise (a 10-frame
 quadratic: 0.7 m/s^2 median) kept the Gen3 from settling; a 10-frame slope is the
 quiet estimate there.

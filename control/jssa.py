@@ -1,7 +1,7 @@
 """JSSA: the jerk-based safe set algorithm (FANUC), one projection of the joint jerk per cycle.
 
 Per active robot/human capsule pair (phi >= 0):
-    phi = d_m^2 - d^2 - k1 d' - k2 d'',   phi' <= -eta  <=>  L u <= S   (safety_index.py)
+    phi = d_m^2 - d|d| - k1 d' - k2 d'',   phi' <= -eta  <=>  L u <= S   (safety_index.py)
 then u* = argmin |u - u_ref|_W^2 s.t. every L_i u <= S_i and the viable jerk box
 (``JerkBox``: jerk, acceleration, velocity and position limits) and the viable rows of
 the linear limits (``LinearJerkRows``: the FANUC J2/J3 interaction limit) *inside* the QP.
@@ -76,7 +76,7 @@ class JSSA(SafeSetFilter):
         self.params = params
         self._brake = BrakingProfile(limits, dt)
         # safety_index.jssa_index and jssa_constraint_terms: phi = m^2 - d^2 - k1 d' - k2 d'';
-        # L = -k2 n^T J, S = -eta + 2 d d' + k1 d'' + k2 (d''' with zero jerk)
+        # L = -k2 n^T J, S = -eta + 2|d| d' + k1 d'' + k2 (d''' with zero jerk)
         self._phi_d1, self._phi_d2 = params.k1, params.k2
         self._row_gain, self._row_d2, self._row_d3 = params.k2, params.k1, params.k2
         self._eta = params.eta

@@ -389,7 +389,7 @@ def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, slide, nJ, radius_sum, dista
                  c1, c2, min_gradient, max_constraints, phi_out, rates, selected):
     """The safe-set filter's screening of the pairs (``SafeSetFilter.step`` up to the rows).
 
-    phi = margin^2 - d^2 - c1 d' - c2 d'' per pair (JSSA: c1 = k1, c2 = k2; SSA: c1 = k,
+    phi = margin^2 - d |d| - c1 d' - c2 d'' per pair (JSSA: c1 = k1, c2 = k2; SSA: c1 = k,
     c2 = 0), the rate terms into ``rates``, phi into ``phi_out`` (-inf past ``count``;
     untouched when an input is not finite).
     Returns (code, m, min distance): ``SCREEN_*``; with ``SCREEN_ACTIVE`` the m pairs
@@ -420,10 +420,11 @@ def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, slide, nJ, radius_sum, dista
         tangential = max(vv - d1 * d1, 0.0)
         d = rho - radius_sum[c]
         d2 = na + tangential / rho - slide[c]    # the witnesses' sliding: pair_motion
+        # d |d|, not d^2: the surface distance is negative inside (safety_index.py)
         if c2 == 0.0:
-            phi = margin * margin - d * d - c1 * d1
+            phi = margin * margin - d * abs(d) - c1 * d1
         else:
-            phi = margin * margin - d * d - c1 * d1 - c2 * d2
+            phi = margin * margin - d * abs(d) - c1 * d1 - c2 * d2
         rates[c, 0], rates[c, 1], rates[c, 2], rates[c, 3] = rho, nx, ny, nz
         rates[c, 4], rates[c, 5], rates[c, 6], rates[c, 7] = d1, na, tangential, d2
         phi_out[c] = phi
@@ -459,7 +460,7 @@ def screen_pairs(u_ref, q, dq, ddq, count, p, v, a, slide, nJ, radius_sum, dista
 def constraint_rows(selected, m, count, p, v, a, j_drift, nJ, rates, radius_sum, gain, k_d2,
                     k_d3, eta, L_out, S_out):
     """Rows L u <= S of the ``selected[:m]`` pairs: L = -gain n^T J,
-    S = -eta + 2 d d' + k_d2 d'' + k_d3 d''' (zero-control d''' from ``j_drift``; SSA:
+    S = -eta + 2 |d| d' + k_d2 d'' + k_d3 d''' (zero-control d''' from ``j_drift``; SSA:
     k_d3 = 0, no jerk). False when the jerk drift is not finite (then no rows)."""
     if k_d3 != 0.0 and not math.isfinite(_sum_rows(j_drift, count)):
         return False
@@ -468,7 +469,7 @@ def constraint_rows(selected, m, count, p, v, a, j_drift, nJ, rates, radius_sum,
         rho, nx, ny, nz = rates[c, 0], rates[c, 1], rates[c, 2], rates[c, 3]
         d1, na, tangential, d2 = rates[c, 4], rates[c, 5], rates[c, 6], rates[c, 7]
         d = rho - radius_sum[c]
-        S = -eta + 2.0 * d * d1 + k_d2 * d2
+        S = -eta + 2.0 * abs(d) * d1 + k_d2 * d2
         if k_d3 != 0.0:
             va = v[c, 0] * a[c, 0] + v[c, 1] * a[c, 1] + v[c, 2] * a[c, 2]
             nj = nx * j_drift[c, 0] + ny * j_drift[c, 1] + nz * j_drift[c, 2]

@@ -68,9 +68,9 @@ class SafetyOutput:
 class SafeSetFilter:
     """What SSA and JSSA share: active-pair selection, projection and the fallbacks.
 
-    A subclass sets the coefficients of its index, phi = margin^2 - d^2 - c1 d' - c2 d''
+    A subclass sets the coefficients of its index, phi = margin^2 - d|d| - c1 d' - c2 d''
     (``_phi_d1``, ``_phi_d2``), and of its rows L u <= S, L = -gain n^T J and
-    S = -eta + 2 d d' + k_d2 d'' + k_d3 d''' (``_row_gain``, ``_row_d2``, ``_row_d3``,
+    S = -eta + 2|d| d' + k_d2 d'' + k_d3 d''' (``_row_gain``, ``_row_d2``, ``_row_d3``,
     ``_eta``; ``kernels.constraint_rows``), ``_prepare_rows`` (what the rows need first:
     JSSA's jerk drift) and ``_stop`` (its protective stop for the control it filters).
     ``fixed_rows`` (h, n): the rows K of the linear limits, always in the projection.

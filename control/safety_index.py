@@ -11,10 +11,18 @@ p = p_r - p_h, v, a, j its time derivatives, rho = |p|, n = p/rho, d = rho - r_r
 The robot's control enters j (jerk control, FANUC) or a (acceleration control, Kinova)
 through n^T J u, so each index gives one linear constraint L u <= S per pair:
 
-- JSSA:  phi = d_m^2 - d^2 - k1 d' - k2 d'',  phi' = -2 d d' - k1 d'' - k2 d''' <= -eta
-         L = -k2 n^T J,  S = -eta + 2 d d' + k1 d'' + k2 (d''' - n^T J u)
-- SSA:   phi = d_m^2 - d^2 - k d',            phi' = -2 d d' - k d'' <= -eta
-         L = -k n^T J,   S = -eta + 2 d d' + k (d'' - n^T J u)
+- JSSA:  phi = d_m^2 - d|d| - k1 d' - k2 d'', phi' = -2|d| d' - k1 d'' - k2 d''' <= -eta
+         L = -k2 n^T J,  S = -eta + 2|d| d' + k1 d'' + k2 (d''' - n^T J u)
+- SSA:   phi = d_m^2 - d|d| - k d',           phi' = -2|d| d' - k d'' <= -eta
+         L = -k n^T J,   S = -eta + 2|d| d' + k (d'' - n^T J u)
+
+Why d|d| where the paper writes d^2: its d is a distance between points, never negative;
+ours is the surface distance of two capsules, negative once they overlap. With d^2 the
+index fell again past d = 0 (at rest phi < 0, "safe", for any d < -d_m) and the row's
+2 d d' term changed sign there, so moving deeper into the person loosened the
+constraint; on the Gen3 a hand reaching across the tool's path went 0.126 m into it
+(the reach_across_deliver_kinova scenario). d|d| equals d^2 for d >= 0 and keeps phi
+growing, and the row tightening, the deeper the overlap.
 
 All functions work on K pairs at once: arrays (K, 3) for vectors, (K,) for scalars.
 They are the numpy definition of these terms (analysis, tests); the control tick computes
@@ -71,24 +79,24 @@ def distance_derivatives(p: np.ndarray, v: np.ndarray, a: np.ndarray, j: np.ndar
 
 
 def jssa_index(d, d1, d2, margin: float, k1: float, k2: float):
-    """phi = d_m^2 - d^2 - k1 d' - k2 d'' (relative degree one in jerk)."""
-    return margin * margin - d * d - k1 * d1 - k2 * d2
+    """phi = d_m^2 - d |d| - k1 d' - k2 d'' (relative degree one in jerk)."""
+    return margin * margin - d * np.abs(d) - k1 * d1 - k2 * d2
 
 
 def jssa_constraint_terms(d, d1, d2, d3_drift, nJ, k1: float, k2: float, eta: float):
     """(L (K, N), S (K,)) of phi' <= -eta; ``d3_drift`` = d''' with zero joint jerk."""
     L = -k2 * nJ
-    S = -eta + 2.0 * d * d1 + k1 * d2 + k2 * d3_drift
+    S = -eta + 2.0 * np.abs(d) * d1 + k1 * d2 + k2 * d3_drift
     return L, S
 
 
 def ssa_index(d, d1, margin: float, k: float):
-    """phi = d_m^2 - d^2 - k d' (relative degree one in acceleration)."""
-    return margin * margin - d * d - k * d1
+    """phi = d_m^2 - d |d| - k d' (relative degree one in acceleration)."""
+    return margin * margin - d * np.abs(d) - k * d1
 
 
 def ssa_constraint_terms(d, d1, d2_drift, nJ, k: float, eta: float):
     """(L (K, N), S (K,)) of phi' <= -eta; ``d2_drift`` = d'' with zero joint acceleration."""
     L = -k * nJ
-    S = -eta + 2.0 * d * d1 + k * d2_drift
+    S = -eta + 2.0 * np.abs(d) * d1 + k * d2_drift
     return L, S

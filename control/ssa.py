@@ -1,7 +1,7 @@
 """SSA: the acceleration-based safe set algorithm (Kinova), one projection per cycle.
 
-Per active pair (phi >= 0):  phi = d_m^2 - d^2 - k d',  phi' = -2 d d' - k d'' <= -eta,
-i.e. L u <= S with L = -k n^T J, S = -eta + 2 d d' + k d''(u = 0)  (safety_index.py),
+Per active pair (phi >= 0):  phi = d_m^2 - d|d| - k d',  phi' = -2|d| d' - k d'' <= -eta,
+i.e. L u <= S with L = -k n^T J, S = -eta + 2|d| d' + k d''(u = 0)  (safety_index.py),
 then the same projection as JSSA with the viable acceleration box (``AccelBox``:
 acceleration, velocity and position limits) inside the QP, slack when infeasible and a
 protective stop (maximum deceleration, velocity to zero within a_max) when that fails.
@@ -59,7 +59,7 @@ class SSA(SafeSetFilter):
         super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights)
         self.params = params
         # safety_index.ssa_index and ssa_constraint_terms: phi = m^2 - d^2 - k d';
-        # L = -k n^T J, S = -eta + 2 d d' + k (d'' with zero acceleration)
+        # L = -k n^T J, S = -eta + 2|d| d' + k (d'' with zero acceleration)
         self._phi_d1, self._phi_d2 = params.k, 0.0
         self._row_gain, self._row_d2, self._row_d3 = params.k, params.k, 0.0
         self._eta = params.eta

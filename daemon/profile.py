@@ -72,7 +72,7 @@ class SafetyConfig(_Section):
     """The safety controller (JSSA on the FANUC's jerk, SSA on the Gen3's acceleration).
 
     ``margin_m``: required surface distance d_min. JSSA index
-    phi = d_min^2 - d^2 - k1 d' - k2 d''; SSA uses phi = d_min^2 - d^2 - k1 d' (k2 unused).
+    phi = d_min^2 - d|d| - k1 d' - k2 d''; SSA uses phi = d_min^2 - d|d| - k1 d' (k2 unused).
     ``eta``: required decrease rate of phi while phi >= 0. ``max_constraints``: how many
     nearest robot/human capsule pairs get a constraint. ``slack_weight``: cost of the
     slack that keeps the QP feasible under the jerk/acceleration bounds.

@@ -64,7 +64,7 @@ def _pairs(rng, k, closing):
     for i in range(k):
         n = rng.normal(size=3)
         n /= np.linalg.norm(n)
-        pk.p[i] = n * rng.uniform(0.3, 1.5)
+        pk.p[i] = n * rng.uniform(0.05, 1.5)       # some pairs overlap (d < 0)
         pk.v[i] = rng.normal(size=3) * 0.2 - closing * n
         pk.a[i] = rng.normal(size=3) * 0.5
         pk.j_drift[i] = rng.normal(size=3)
@@ -149,6 +149,23 @@ def test_ssa_projection_satisfies_active_constraints_and_bounds(seed, k, closing
     active = _constrained(d, phi, params.margin, params.max_pairs)
     if res == SafetyResult.PROJECTED:
         assert (L[active] @ so.u <= S[active] + 1e-7).all()
+
+
+def test_an_overlap_raises_the_index_and_tightens_the_row_the_deeper_it_goes():
+    """Capsules overlap: the surface distance is negative. The paper's d^2 falls again
+    past d = 0 (a pair 10 cm deep at rest read phi < 0) and its row's 2 d d' loosened
+    for a pair moving deeper; d |d| keeps both monotonic in d."""
+    d = np.linspace(-0.3, 0.3, 61)
+    zero = np.zeros_like(d)
+    for phi in (jssa_index(d, zero, zero, 0.05, 2.0, 0.6), ssa_index(d, zero, 0.05, 1.5)):
+        assert (np.diff(phi) < 0).all()                   # nearer or deeper: larger phi
+        assert phi[d < 0.05].min() > 0 > phi[d > 0.05].max()
+    closing = np.full_like(d, -0.2)                       # moving deeper at 0.2 m/s
+    nJ = np.ones((len(d), N))
+    _, S_j = jssa_constraint_terms(d, closing, zero, zero, nJ, 2.0, 0.6, 0.5)
+    _, S_s = ssa_constraint_terms(d, closing, zero, nJ, 1.5, 0.5)
+    for S in (S_j, S_s):       # L u <= S: a smaller S asks more of the robot
+        assert (np.diff(S[d <= 0]) > 0).all()             # the deeper, the tighter
 
 
 def test_a_pair_inside_the_margin_keeps_its_row_against_faster_pairs():
