@@ -193,6 +193,8 @@ class FanucTick(_Tick):
         self._jout = JPCOutput(self.n)
         from handover.control import kernels    # numba: loaded by the first tick built
         self._next_state = kernels.next_state
+        self.sample_refused = False     # this step's planner sample was no jerk-limited step
+        self.refused_samples = 0        # ... how many so far (kernels.next_state)
         self.warm_up()
 
     def warm_up(self) -> None:
@@ -200,8 +202,8 @@ class FanucTick(_Tick):
         construction; these are the tick's own), so that none compiles in a real tick."""
         self.jssa.warm_up(self.s_in, self.s_out)
         z = self._jout
-        self._next_state(z.jerk, z.jerk, z.q, z.dq, z.ddq, z.q, z.dq, z.ddq, self.dt, z.q.copy(),
-                         z.dq.copy(), z.ddq.copy())
+        self._next_state(z.jerk, z.jerk, z.q, z.dq, z.ddq, z.q, z.dq, z.ddq, self.limits.j_max,
+                         self.dt, z.q.copy(), z.dq.copy(), z.ddq.copy())
 
     def step(self, inp: TickInput, out: TickOutput) -> SafetyResult:
         jin, jout = self._jin, self._jout
@@ -218,8 +220,10 @@ class FanucTick(_Tick):
         self._filter(self.jssa, inp, inp.ddq, jout.jerk,
                      jout.jerk_lower, jout.jerk_upper, out)
         # the filter changed the jerk: the robot goes where the safe jerk takes it
-        self._next_state(out.u, jout.jerk, jout.q, jout.dq, jout.ddq, inp.q, inp.dq, inp.ddq,
-                         self.dt, out.q, out.dq, out.ddq)
+        step = self._next_state(out.u, jout.jerk, jout.q, jout.dq, jout.ddq, inp.q, inp.dq,
+                                inp.ddq, self.limits.j_max, self.dt, out.q, out.dq, out.ddq)
+        self.sample_refused = step == 2
+        self.refused_samples += self.sample_refused
         self._report(out, dist)
         return out.safety
 

@@ -244,7 +244,8 @@ class FanucPipeline(Pipeline):
         for k in range(n):
             if tracked:
                 self._track(inputs, exempt)
-                self._trace.record(pending[k], "track", self.q, self.dq, self.ddq,
+                kind = "track, planner sample refused" if self._tick.sample_refused else "track"
+                self._trace.record(pending[k], kind, self.q, self.dq, self.ddq,
                                    self._tick_out.u)
             else:
                 kind = self._brake_step()
