@@ -279,6 +279,7 @@ def _play(run: _Run, options: DemoOptions, t_start: float) -> str:
     out, status = run.out, run.status
     scenario_path = _derived_scenario(options, out)
     scenario = load_scenario(scenario_path)
+    _compile_kernels(status)
     robot_id = ROBOTS[options.robot].profile
     if scenario.robot != robot_id:
         raise ValidationError(f"--scenario {scenario_path} is for {scenario.robot}, "
@@ -306,6 +307,16 @@ def _play(run: _Run, options: DemoOptions, t_start: float) -> str:
     if status is not None and status.isatty():
         status.write("\n")
     return outcome
+
+
+def _compile_kernels(status: TextIO | None) -> None:
+    """The control kernels into numba's cache before any process needs them: after an
+    install or an upgrade each process would compile them itself, 11-30 s, while the
+    demo waits 30 s for the daemon (about 1.5 s when the cache is current)."""
+    from handover.control.precompile import compile_kernels
+
+    _say(status, "control kernels: loading or compiling (once after an install or upgrade)")
+    _say(status, f"control kernels: {compile_kernels().summary()}")
 
 
 def _say(status: TextIO | None, text: str) -> None:
