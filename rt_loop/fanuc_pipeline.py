@@ -143,6 +143,9 @@ class FanucPipeline(Pipeline):
         self._commands = np.zeros((_MAX_CATCH_UP, self.nq))
         self._seqs = [0] * _MAX_CATCH_UP
         self._n_commands = 0
+        # (q, dq, ddq) after each step of this tick, and of the last command the robot took
+        self._states = np.zeros((_MAX_CATCH_UP, 3, self.nq))
+        self._sent = np.zeros((3, self.nq))
         # a whole catch-up tick and the steps before it
         self._trace = StepTrace(self.nq, depth=_MAX_CATCH_UP + 6)
         self._planners: dict[float, RuckigJPC | MinNormJPC] = {}
@@ -179,6 +182,7 @@ class FanucPipeline(Pipeline):
         self.q[:] = status.q
         self.dq[:] = 0.0
         self.ddq[:] = 0.0
+        self._sent[:] = (self.q, self.dq, self.ddq)
         self._publish_state()
 
     def finish(self) -> None:
@@ -253,6 +257,7 @@ class FanucPipeline(Pipeline):
                                self.dq, self.ddq)
                 self._trace.record(pending[k], kind, self.q, self.dq, self.ddq, self._jerk)
             self._commands[k] = self.q
+            self._states[k] = (self.q, self.dq, self.ddq)
             self._seqs[k] = pending[k]
         self._n_commands = n
         if exempt is not None and self._monitored is not None:
@@ -276,9 +281,11 @@ class FanucPipeline(Pipeline):
                 out.fault_code = int(result.outcome)
                 out.fault_text = f"command for seq {self._seqs[k]} not sent: {result.reason}"
                 self._explain_refusal(result, k)
+                self._back_to_last_sent(k)
                 self._n_commands = 0
                 return Result.ERROR
         if self._n_commands:
+            self._sent[:] = self._states[self._n_commands - 1]
             if self._gripper_target is not None and not self._gripper_carried_by:
                 self._gripper_carried_by = self._seqs[0]
             out.replied = True
@@ -287,10 +294,19 @@ class FanucPipeline(Pipeline):
         self._n_commands = 0
         return Result.OK
 
+    def _back_to_last_sent(self, k: int) -> None:
+        """Command ``k`` of this tick was refused: the commanded state goes back to the last
+        command the robot took (``k - 1``, or the previous tick's last). The FAULT's brake
+        then starts where the robot is; from the refused state every braking command was
+        refused again, the controller's buffer ran dry and it stopped the arm itself
+        (MOTN-603)."""
+        self._sent[:] = self._states[k - 1] if k > 0 else self._sent
+        self.q[:], self.dq[:], self.ddq[:] = self._sent
+
     def _explain_refusal(self, result, k: int) -> None:
         """The control steps up to a refused command, on stderr (the daemon's log): the
-        refusal ends the session, and only these steps can show where the sequence
-        jumped (``StepTrace``). FANUC axis n is URDF joint n - 1, except J3 = q3 - q2."""
+        refusal is a FAULT, and only these steps can show where the sequence jumped
+        (``StepTrace``). FANUC axis n is URDF joint n - 1, except J3 = q3 - q2."""
         violation = result.violation
         axis = violation.axis if violation is not None else 0
         trace = self._trace.describe(joint=axis - 1 if axis not in (0, 3) else None,

@@ -148,7 +148,9 @@ def test_fanuc_tracks_holds_on_stale_human_data_resumes_and_ends_cleanly(emulato
 
 def test_fanuc_a_refused_command_is_a_fault_explained_by_the_steps_before_it(emulator, capfd):
     """A jump in the commanded sequence (here made by hand) is refused by the client, the
-    loop faults, and stderr (the daemon's log) carries the control steps before it."""
+    loop faults, and stderr (the daemon's log) carries the control steps before it. The
+    brake starts from the last command the robot took: the arm comes to rest under our
+    commands, with no controller alarm, and the session ends cleanly."""
     _, pipeline, bridge, loop, daemon = fanuc_rig(emulator)
     try:
         pipeline.activate()
@@ -158,13 +160,15 @@ def test_fanuc_a_refused_command_is_a_fault_explained_by_the_steps_before_it(emu
         pipeline.q[1] += 0.002              # q2 jumps 2 mrad between two commands
         state = run_until(loop, daemon, lambda s: s["motion"] == Motion.FAULT, 200)
         assert state["motion"] == Motion.FAULT
+        state = run_until(loop, daemon, lambda s: np.abs(s["dq"]).max() < 1e-6, 3000)
+        assert np.abs(state["dq"]).max() < 1e-6 and pipeline.client.latest.sysrdy
     finally:
-        # the controller's buffer ran dry meanwhile: it stops the arm itself, and the
-        # session's end finds it alarmed (a RobotError, as in the field)
         with contextlib.suppress(RobotError):
             pipeline.finish()
         bridge.close()
         bridge.unlink()
+    report = emulator.finish()
+    assert report["alarms"] == [] and report["counters"]["underflows"] == 0
     err = capfd.readouterr().err
     line = next(x for x in err.splitlines() if "refused" in x)
     assert "not sent" not in line and "J2 " in line and "the steps up to it: seq " in line, line
