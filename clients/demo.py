@@ -279,12 +279,12 @@ def _play(run: _Run, options: DemoOptions, t_start: float) -> str:
     out, status = run.out, run.status
     scenario_path = _derived_scenario(options, out)
     scenario = load_scenario(scenario_path)
-    _compile_kernels(status)
     robot_id = ROBOTS[options.robot].profile
     if scenario.robot != robot_id:
         raise ValidationError(f"--scenario {scenario_path} is for {scenario.robot}, "
                               f"not for --robot {options.robot} ({robot_id})",
                               field="scenario", value=str(scenario_path))
+    _compile_kernels(status)
     address = run.start_robot(home_of(robot_id))
     profile_file = derived_profile(options.robot, address, out)
     name = load_profile(profile_file).robot.key_name

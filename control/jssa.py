@@ -75,7 +75,7 @@ class JSSA(SafeSetFilter):
                          fixed_rows)
         self.params = params
         self._brake = BrakingProfile(limits, dt)
-        # safety_index.jssa_index and jssa_constraint_terms: phi = m^2 - d^2 - k1 d' - k2 d'';
+        # safety_index.jssa_index and jssa_constraint_terms: phi = m^2 - d|d| - k1 d' - k2 d'';
         # L = -k2 n^T J, S = -eta + 2|d| d' + k1 d'' + k2 (d''' with zero jerk)
         self._phi_d1, self._phi_d2 = params.k1, params.k2
         self._row_gain, self._row_d2, self._row_d3 = params.k2, params.k1, params.k2

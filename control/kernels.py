@@ -639,6 +639,9 @@ def integrate_jerk(q, dq, ddq, u, dt, q_out, dq_out, ddq_out):
         ddq_out[j] = aj + uj * dt
 
 
+_POSITION_MISS = 2.0 / (9.0 * math.sqrt(3.0))   # next_state: largest position miss / (J dt^3)
+
+
 @kernel
 def next_state(u, u_plan, q_plan, dq_plan, ddq_plan, q, dq, ddq, j_max, dt, q_out, dq_out,
                ddq_out):
@@ -648,21 +651,21 @@ def next_state(u, u_plan, q_plan, dq_plan, ddq_plan, q, dq, ddq, j_max, dt, q_ou
     The planner's own sample when the filter kept its jerk, else the exact triple-
     integrator step from (q, dq, ddq) with the safe jerk u. A sample is taken only if it
     lies where some jerk within ``j_max`` over the cycle could have taken the joint: a
-    profile that switches jerk inside the cycle misses the constant-jerk step with the
-    same final acceleration by at most j_max dt^2 / 4 in velocity and j_max dt^3 / 8 in
-    position (bang-bang at mid-cycle; ruckig's samples measured within 1.03 of both).
-    Farther off, the sample is refused for the exact step with the planner's jerk: the
-    filter's rows, the jerk box and the robot's own check all assume one. (A sample 20 x
-    past the velocity bound once reached the FANUC, which refused the command for a J1
-    jerk of 7186 deg/s^3 and ran dry.)"""
+    profile with |j| <= J that ends on the same acceleration as the constant-jerk step
+    misses it by at most J dt^2 / 4 in velocity (bang-bang at mid-cycle, u = 0) and
+    2 / (9 sqrt 3) J dt^3 = 0.128 J dt^3 in position (-J for 0.42 dt, then +J); the bounds are those largest values over u, with 5 % for rounding
+    (ruckig's samples measured up to 0.128 J dt^3). Farther off, the sample is refused
+    for the exact step with the planner's jerk: the filter's rows, the jerk box and the
+    robot's own check all assume one. (A sample 20 x past the velocity bound once
+    reached the FANUC, which refused the command for a J1 jerk of 7186 deg/s^3.)"""
     for j in range(u.shape[0]):
         if u[j] != u_plan[j]:
             integrate_jerk(q, dq, ddq, u, dt, q_out, dq_out, ddq_out)
             return 1
     integrate_jerk(q, dq, ddq, u_plan, dt, q_out, dq_out, ddq_out)
     for j in range(u.shape[0]):
-        v_tol = 1.1 * j_max[j] * dt * dt / 4.0 + 1e-12
-        q_tol = 1.1 * j_max[j] * dt * dt * dt / 8.0 + 1e-12
+        v_tol = 1.05 * j_max[j] * dt * dt / 4.0 + 1e-12
+        q_tol = 1.05 * _POSITION_MISS * j_max[j] * dt * dt * dt + 1e-12
         if abs(dq_plan[j] - dq_out[j]) > v_tol or abs(q_plan[j] - q_out[j]) > q_tol:
             return 2
     q_out[:] = q_plan

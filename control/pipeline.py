@@ -194,7 +194,6 @@ class FanucTick(_Tick):
         from handover.control import kernels    # numba: loaded by the first tick built
         self._next_state = kernels.next_state
         self.sample_refused = False     # this step's planner sample was no jerk-limited step
-        self.refused_samples = 0        # ... how many so far (kernels.next_state)
         self.warm_up()
 
     def warm_up(self) -> None:
@@ -207,6 +206,7 @@ class FanucTick(_Tick):
 
     def step(self, inp: TickInput, out: TickOutput) -> SafetyResult:
         jin, jout = self._jin, self._jout
+        self.sample_refused = False
         jin.set_state(inp.q, inp.dq, inp.ddq)
         jin.goal[:] = inp.goal
         out.tracking = self.jpc.step(jin, jout)
@@ -223,7 +223,6 @@ class FanucTick(_Tick):
         step = self._next_state(out.u, jout.jerk, jout.q, jout.dq, jout.ddq, inp.q, inp.dq,
                                 inp.ddq, self.limits.j_max, self.dt, out.q, out.dq, out.ddq)
         self.sample_refused = step == 2
-        self.refused_samples += self.sample_refused
         self._report(out, dist)
         return out.safety
 

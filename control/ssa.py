@@ -58,7 +58,7 @@ class SSA(SafeSetFilter):
     def __init__(self, params: SSAParams, limits: JointLimits, dt: float, weights=None) -> None:
         super().__init__(limits, dt, params.max_pairs, params.slack_weight, params.margin, weights)
         self.params = params
-        # safety_index.ssa_index and ssa_constraint_terms: phi = m^2 - d^2 - k d';
+        # safety_index.ssa_index and ssa_constraint_terms: phi = m^2 - d|d| - k d';
         # L = -k n^T J, S = -eta + 2|d| d' + k (d'' with zero acceleration)
         self._phi_d1, self._phi_d2 = params.k, 0.0
         self._row_gain, self._row_d2, self._row_d3 = params.k, params.k, 0.0

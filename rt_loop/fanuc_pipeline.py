@@ -214,6 +214,7 @@ class FanucPipeline(Pipeline):
                 self.q[:] = status.q
                 self.dq[:] = 0.0
                 self.ddq[:] = 0.0
+                self._sent[:] = (self.q, self.dq, self.ddq)
                 self._publish_state()
             self.outputs.at_rest = not status.in_motion
             self.outputs.fault_code = 1
@@ -257,7 +258,8 @@ class FanucPipeline(Pipeline):
                                self.dq, self.ddq)
                 self._trace.record(pending[k], kind, self.q, self.dq, self.ddq, self._jerk)
             self._commands[k] = self.q
-            self._states[k] = (self.q, self.dq, self.ddq)
+            state = self._states[k]
+            state[0], state[1], state[2] = self.q, self.dq, self.ddq
             self._seqs[k] = pending[k]
         self._n_commands = n
         if exempt is not None and self._monitored is not None:
@@ -302,6 +304,8 @@ class FanucPipeline(Pipeline):
         (MOTN-603)."""
         self._sent[:] = self._states[k - 1] if k > 0 else self._sent
         self.q[:], self.dq[:], self.ddq[:] = self._sent
+        self._trace.drop(self._n_commands - k)      # the steps never sent
+        self._publish_state()
 
     def _explain_refusal(self, result, k: int) -> None:
         """The control steps up to a refused command, on stderr (the daemon's log): the

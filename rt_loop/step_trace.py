@@ -1,7 +1,7 @@
 """The last few FANUC control steps, kept so that a command the client refuses can be
 explained after the fact.
 
-Why: a refused command ends the session (the controller's buffer runs dry: MOTN-603),
+Why: a refused command is a FAULT (the arm brakes from the last command the robot took),
 and the refusal names only the rate that broke, e.g. "J2 jerk 1855 deg/s^3". Every
 control step stays inside the bounds the client checks, so such a refusal means the
 command sequence itself jumped, and only the steps before it can say where (a full
@@ -25,7 +25,8 @@ class StepTrace:
         self._seq = np.zeros(depth, dtype=np.int64)
         self._kind = [""] * depth
         self._state = np.zeros((depth, 4, nq))       # q, dq, ddq, jerk
-        self._count = 0
+        self._count = 0          # steps recorded (the newest is at (count - 1) % depth)
+        self._held = 0           # of them still in the ring (at most depth)
 
     def record(self, seq: int, kind: str, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray,
                jerk: np.ndarray) -> None:
@@ -35,6 +36,14 @@ class StepTrace:
         row = self._state[i]
         row[0], row[1], row[2], row[3] = q, dq, ddq, jerk
         self._count += 1
+        self._held = min(self._held + 1, self.depth)
+
+    def drop(self, n: int) -> None:
+        """Forget the newest ``n`` steps (computed, never sent: a refused command and the
+        catch-up after it), so that the brake's steps for the same seqs replace them."""
+        n = min(max(0, n), self._held)
+        self._count -= n
+        self._held -= n
 
     def describe(self, joint: int | None = None, pair: tuple[int, int] | None = None,
                  until: int | None = None) -> str:
@@ -44,7 +53,7 @@ class StepTrace:
         Positions with 9 decimals: the client's jerk is a third difference over 8 ms,
         and rounding to 1e-6 rad would be up to 8 rad/s^3 (450 deg/s^3) of it."""
         lines = []
-        for k in range(max(0, self._count - self.depth), self._count):
+        for k in range(self._count - self._held, self._count):
             i = k % self.depth
             lines.append(f"seq {self._seq[i]} {self._kind[i]}: "
                          f"{self._numbers(self._state[i], joint, pair)}")

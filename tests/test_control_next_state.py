@@ -57,3 +57,31 @@ def test_a_sample_no_jerk_limited_step_reaches_is_replaced_by_the_exact_step():
     assert code == 2
     assert dq1[0] == 0.01720 - 0.8601 * DT and ddq1[0] == -0.8601
     assert abs(q1[0] - (q[0] + 0.01720 * DT - 0.8601 * DT * DT / 2)) < 1e-15
+
+
+def _piecewise(state, jerks, durations):
+    """(q, dq, ddq) after holding each jerk for its duration (exact)."""
+    q, dq, ddq = (x.copy() for x in state)
+    for u, t in zip(jerks, durations):
+        integrate_jerk(q, dq, ddq, np.full(6, u), t, q, dq, ddq)
+    return q, dq, ddq
+
+
+def test_the_farthest_reach_of_a_jerk_limited_cycle_is_still_taken():
+    """The position bound's worst case: -J for 0.42 of the cycle, then +J, misses the
+    constant-jerk step by 2/(9 sqrt 3) J dt^3; a sample there is sent, one 20 % past it
+    is not."""
+    J = LIMITS.j_max[0]
+    state = (np.zeros(6), np.full(6, 0.2), np.zeros(6))
+    best, plan = 0.0, None
+    for tau in np.linspace(0.0, DT, 401):
+        q, dq, ddq = _piecewise(state, (-J, J), (tau, DT - tau))
+        u = (ddq - state[2]) / DT
+        q_exact = _piecewise(state, (u[0],), (DT,))[0]
+        assert _step(u, (q, dq, ddq, u), state, np.full(6, J))[0] == 0
+        if abs(q[0] - q_exact[0]) > best:
+            best, plan = abs(q[0] - q_exact[0]), (q, dq, ddq, u, q_exact)
+    assert best > 0.99 * 2 / (9 * np.sqrt(3)) * J * DT**3
+    q, dq, ddq, u, q_exact = plan
+    off = q_exact + 1.2 * (q - q_exact)
+    assert _step(u, (off, dq, ddq, u), state, np.full(6, J))[0] == 2

@@ -25,3 +25,17 @@ def test_a_pair_gives_the_difference_of_two_joints():
                  np.zeros(3), np.array([0.0, 10.0, 4.0]))
     assert trace.describe(pair=(2, 1)) == (
         "seq 7 track: q -1.250000000 dq +2.00000 ddq +0.0000 jerk -6.00")
+
+
+def test_dropped_steps_never_sent_are_replaced_by_the_ones_recorded_after():
+    """A refused command: its step and the catch-up after it were never sent; the brake's
+    steps for the same seqs take their place, and a wrapped ring shows no stale slot."""
+    trace = StepTrace(1, depth=3)
+    for seq in range(1, 6):
+        trace.record(seq, "track", np.full(1, seq), np.zeros(1), np.zeros(1), np.zeros(1))
+    trace.drop(2)                                   # seqs 4 and 5 never left
+    assert trace.describe() == "seq 3 track: jerk +0.00"
+    trace.record(4, "brake", np.full(1, 4.5), np.zeros(1), np.zeros(1), np.ones(1))
+    assert trace.describe(until=4) == "seq 3 track: jerk +0.00; seq 4 brake: jerk +1.00"
+    trace.drop(10)
+    assert trace.describe() == "no step recorded"
