@@ -653,8 +653,9 @@ def next_state(u, u_plan, q_plan, dq_plan, ddq_plan, q, dq, ddq, j_max, dt, q_ou
     lies where some jerk within ``j_max`` over the cycle could have taken the joint: a
     profile with |j| <= J that ends on the same acceleration as the constant-jerk step
     misses it by at most J dt^2 / 4 in velocity (bang-bang at mid-cycle, u = 0) and
-    2 / (9 sqrt 3) J dt^3 = 0.128 J dt^3 in position (-J for 0.42 dt, then +J); the bounds are those largest values over u, with 5 % for rounding
-    (ruckig's samples measured up to 0.128 J dt^3). Farther off, the sample is refused
+    2 / (9 sqrt 3) J dt^3 = 0.128 J dt^3 in position (-J for 0.42 dt, then +J); the
+    bounds are those largest values over u, with 5 % for rounding (ruckig's samples
+    measured up to 0.128 J dt^3). Farther off, the sample is refused
     for the exact step with the planner's jerk: the filter's rows, the jerk box and the
     robot's own check all assume one. (A sample 20 x past the velocity bound once
     reached the FANUC, which refused the command for a J1 jerk of 7186 deg/s^3.)"""
