@@ -300,6 +300,33 @@ def _settled_at_home(state) -> bool:
     return close_to(state.q, HOME, 0.04) and max(map(abs, state.dq)) < 0.1
 
 
+def _wait_rest(watcher: Watcher, t0: float, timeout_s: float, hold_s: float = 0.25):
+    """The first state after ``t0`` from which the arm stays at rest for ``hold_s`` (a
+    single slow state may be a velocity passing through zero)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        states = [s for s in list(watcher.states) if s.t > t0]
+        for i, s in enumerate(states):
+            if not _at_rest(s):
+                continue
+            after = states[i:]
+            if after[-1].t < s.t + hold_s:
+                break                      # at rest so far: wait for more states
+            if all(_at_rest(x) for x in after if x.t <= s.t + hold_s):
+                return s
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s:g} s waiting for the arm at rest "
+                         f"after the kill; last state: {watcher.last()}")
+
+
+def _moves_after(watcher: Watcher, t0: float, t1: float) -> str:
+    """The states between two times that moved: what held the arm from holding."""
+    moving = [s for s in _window(watcher, t0, t1).states if max(map(abs, s.dq)) >= 1e-4]
+    return "; ".join(f"t+{s.t - t0:.2f} s {s.motion.name} |dq| {max(map(abs, s.dq)):.3f} "
+                     f"rows {s.active_constraints} body {s.body_distance:.3f} m"
+                     for s in moving[:: max(1, len(moving) // 8)]) or "no moving state"
+
+
 def _window(watcher: Watcher, t0: float, t1: float) -> Watcher:
     """What the watcher saw between two state times (the fault's own span)."""
     return Watcher(states=[s for s in list(watcher.states) if t0 <= s.t <= t1],
@@ -319,14 +346,16 @@ def test_planner_sigkill_mid_delivery_then_a_new_planner_recovers_and_hands_over
     # No goal lease: the daemon keeps the last goal, so the arm finishes that motion and
     # rests there, the safety filter still at work (fresh human data, a distance in
     # every state), and holds.
-    rest = wait_state(w, lambda s: s.t > at_kill.t and _at_rest(s), REST_BOUND_S,
-                      "the arm at rest after the kill")
+    rest = _wait_rest(w, at_kill.t, REST_BOUND_S)
     assert rest.goal_id == at_kill.goal_id and close_to(rest.q, rest.goal_q)
     assert rest.motion in (Motion.IDLE, Motion.MOVING) and rest.gripper is True
     assert all(s.body_distance is not None and s.human_age_s is not None
                for s in _window(w, at_kill.t, rest.t).states)
     held = wait_state(w, lambda s: s.t > rest.t + 1.0, 5, "a second later")
-    assert close_to(held.q, rest.q, 1e-3), "the arm did not hold at the last goal"
+    assert close_to(held.q, rest.q, 1e-3), (
+        f"the arm did not hold at the last goal: q moved by "
+        f"{max(abs(a - b) for a, b in zip(held.q, rest.q)):.4f} rad in a second; after "
+        f"the rest: {_moves_after(w, rest.t, held.t)}")
 
     # A new planner: its status answers and matches the robot; it puts the tool back.
     n_before = len(rig.phases.since(0))
