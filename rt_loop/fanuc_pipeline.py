@@ -140,11 +140,11 @@ class FanucPipeline(Pipeline):
         self._lo = np.zeros(self.nq)
         self._hi = np.zeros(self.nq)
         self._status = None
-        self._commands = np.zeros((_MAX_CATCH_UP, self.nq))
+        # (q, dq, ddq) after each step of this tick (q is its command), and of the last
+        # command the robot took
+        self._states = np.zeros((_MAX_CATCH_UP, 3, self.nq))
         self._seqs = [0] * _MAX_CATCH_UP
         self._n_commands = 0
-        # (q, dq, ddq) after each step of this tick, and of the last command the robot took
-        self._states = np.zeros((_MAX_CATCH_UP, 3, self.nq))
         self._sent = np.zeros((3, self.nq))
         # a whole catch-up tick and the steps before it
         self._trace = StepTrace(self.nq, depth=_MAX_CATCH_UP + 6)
@@ -257,7 +257,6 @@ class FanucPipeline(Pipeline):
                 integrate_jerk(self.q, self.dq, self.ddq, self._jerk, self.dt, self.q,
                                self.dq, self.ddq)
                 self._trace.record(pending[k], kind, self.q, self.dq, self.ddq, self._jerk)
-            self._commands[k] = self.q
             state = self._states[k]
             state[0], state[1], state[2] = self.q, self.dq, self.ddq
             self._seqs[k] = pending[k]
@@ -278,7 +277,7 @@ class FanucPipeline(Pipeline):
     def write(self, t: float, period: float) -> Result:
         out = self.outputs
         for k in range(self._n_commands):
-            result = self.client.send_command(self._commands[k], seq=self._seqs[k])
+            result = self.client.send_command(self._states[k, 0], seq=self._seqs[k])
             if not result:
                 out.fault_code = int(result.outcome)
                 out.fault_text = f"command for seq {self._seqs[k]} not sent: {result.reason}"
@@ -302,7 +301,8 @@ class FanucPipeline(Pipeline):
         then starts where the robot is; from the refused state every braking command was
         refused again, the controller's buffer ran dry and it stopped the arm itself
         (MOTN-603)."""
-        self._sent[:] = self._states[k - 1] if k > 0 else self._sent
+        if k > 0:
+            self._sent[:] = self._states[k - 1]
         self.q[:], self.dq[:], self.ddq[:] = self._sent
         self._trace.drop(self._n_commands - k)      # the steps never sent
         self._publish_state()
