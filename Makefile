@@ -32,8 +32,14 @@ install: $(VENV)/.installed
 demo: install
 	$(BIN)/handover demo $(DEMO_ARGS)
 
+# The unit tests (CPU-bound; none starts a robot stand-in or a daemon) on two workers;
+# then the integration tests one at a time: each starts a real-time loop, a robot
+# stand-in and Zenoh peers that two at once on a 2-core machine would starve (a stalled
+# rt loop is MOTN-603 at the emulator). Both halves run; either failing fails.
 test: install system-deps
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m "not integration" -n 2; unit=$$?; \
+	$(BIN)/python -m pytest -q -m integration; integration=$$?; \
+	test $$unit = 0 && test $$integration = 0
 
 bench: install
 	for b in distance control stream kinova loop adapt qos; do $(BIN)/handover bench $$b --json; done

@@ -7,7 +7,8 @@ recorders and tools all reach one another through the daemon with no listening p
 their own (two peers without listeners would not see each other). On a secured
 deployment it logs in with a user and password taken from the arguments, a password file
 or the environment (``HANDOVER_ZENOH_USER`` / ``HANDOVER_ZENOH_PASSWORD``); nothing is
-stored in a file of the repository.
+stored in a file of the repository. ``HANDOVER_ZENOH_CONFIG`` names a Zenoh JSON5 file
+that every client process applies first (a shorter lease on a link that may be cut, TLS).
 """
 
 from __future__ import annotations
@@ -36,11 +37,12 @@ class Connection:
 
     @classmethod
     def from_env(cls, connect: tuple[str, ...] | None = None, **kw) -> Connection:
-        """Fill user and password from ``HANDOVER_ZENOH_USER`` / ``HANDOVER_ZENOH_PASSWORD``."""
-        env_user = os.environ.get("HANDOVER_ZENOH_USER")
-        env_password = os.environ.get("HANDOVER_ZENOH_PASSWORD")
-        kw.setdefault("user", env_user)
-        kw.setdefault("password", env_password)
+        """Fill user and password from ``HANDOVER_ZENOH_USER`` / ``HANDOVER_ZENOH_PASSWORD``
+        and the Zenoh config file from ``HANDOVER_ZENOH_CONFIG`` (arguments win)."""
+        for key, env in (("user", "HANDOVER_ZENOH_USER"), ("password", "HANDOVER_ZENOH_PASSWORD"),
+                         ("config_file", "HANDOVER_ZENOH_CONFIG")):
+            if kw.get(key) is None:
+                kw[key] = os.environ.get(env) or None
         return cls(connect=tuple(connect) if connect else (DEFAULT_ENDPOINT,), **kw)
 
     def resolved_password(self) -> str | None:

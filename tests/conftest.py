@@ -8,6 +8,19 @@ import socket
 import pytest
 
 
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Deselect (not skip) the ``full_run`` tests outside ``make reliability``: they are
+    the long runs of the full suite, not a condition this machine lacks."""
+    from handover.bench.reliability import full_run
+
+    if full_run():
+        return
+    deselected = [item for item in items if item.get_closest_marker("full_run")]
+    if deselected:
+        items[:] = [item for item in items if not item.get_closest_marker("full_run")]
+        config.hook.pytest_deselected(items=deselected)
+
+
 def pytest_collection_finish(session: pytest.Session) -> None:
     """Compile the control kernels before the first test that starts a process needing
     them. A cold cache costs 11-30 s of compilation inside the first daemon's rt process,

@@ -112,3 +112,18 @@ def test_state_iterator_and_wait_for_goal(server, client):
         stop.set()
         thread.join()
         pub.undeclare()
+
+
+def test_the_environment_fills_what_the_arguments_leave_out(monkeypatch, tmp_path):
+    """A Zenoh config file (``HANDOVER_ZENOH_CONFIG``) reaches every client process as
+    the credentials do; an argument wins over the environment."""
+    config = tmp_path / "lease.json5"
+    config.write_text('{"transport": {"link": {"tx": {"lease": 1000}}}}')
+    monkeypatch.setenv("HANDOVER_ZENOH_CONFIG", str(config))
+    monkeypatch.setenv("HANDOVER_ZENOH_USER", "viewer")
+    conn = Connection.from_env(("tcp/127.0.0.1:1",))
+    assert (conn.config_file, conn.user) == (str(config), "viewer")
+    conn = Connection.from_env(None, user="operator", config_file="other.json5")
+    assert (conn.config_file, conn.user) == ("other.json5", "operator")
+    monkeypatch.setenv("HANDOVER_ZENOH_CONFIG", "")
+    assert Connection.from_env(None).config_file is None

@@ -174,7 +174,9 @@ def test_the_same_goal_without_contact_parts_is_held_off_by_the_filter(rig):
     margin = profile.safety.margin_m
     daemon = Daemon(bridge, *hand_at_tool_tip(model))
     daemon.goal(GOAL, contact=False)
-    states = run(loop, daemon, 12000)
+    # at the margin after ~3500 ticks, then held off it for 3500 more (it slides along the
+    # margin at up to 0.3 rad/s, the goal's pull against the filter, and never arrives)
+    states = run(loop, daemon, 7000)
     stop(loop, daemon)
     final = states[-1]
     assert final["goal_reached"] == 0 and final["contact"] == 0

@@ -13,7 +13,7 @@ import sys
 import pytest
 
 from handover.bench.reliability import record
-from reliability.faults_support import FULL, LIMIT_ALARMS
+from reliability.faults_support import LIMIT_ALARMS
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(200)]
 
@@ -53,7 +53,7 @@ def test_a_short_soak_cycles_goals_and_reports_its_figures():
 
 # A whole handover cycle (~35 s with bring-up): in the full run (make reliability), where
 # the soak belongs; CI keeps the goal-cycling smoke above and the demo's own cycle.
-@pytest.mark.skipif(not FULL, reason="full reliability run only (HANDOVER_RELIABILITY=full)")
+@pytest.mark.full_run
 def test_a_short_soak_runs_a_handover_through_the_planner():
     result = _soak("--handovers", "1", timeout_s=180)
     handovers = result["handovers"]

@@ -18,6 +18,7 @@ explicit endpoints only. What must hold:
 from __future__ import annotations
 
 import json
+import os
 import queue
 import subprocess
 import sys
@@ -37,10 +38,10 @@ from reliability.rig import ROBOT, close_to, fanuc_profile
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(120)]
 
 _REASON = unavailable_reason()
-_LEASE_MS = 1000            # daemon and client notice a dead link within about a second
-# ``handover perception`` runs with Zenoh's default lease (10 s): the daemon drops the
-# dead perception session only once that lease has run out, as the peer's lease rules.
-_PERCEPTION_LEASE_S = 10.0
+# Every process of the test declares a 1 s lease (perception through
+# HANDOVER_ZENOH_CONFIG, as a deployment would): the daemon drops a dead session once
+# the *peer's* lease has run out, so with Zenoh's default (10 s) the cut waited 10 s.
+_LEASE_MS = 1000
 FAR = (1.0, 0.4, 0.3, 0.8, -1.0, 1.2)
 BACK = (0.1, 0.1, 0.0, 0.1, -0.6, 0.1)
 _HERE = Path(__file__).resolve().parent
@@ -68,10 +69,12 @@ duration_s = 3600.0
 class Remote:
     """A process on a test host whose stdout is JSON lines, read by a thread."""
 
-    def __init__(self, cmd: list[str], log: Path, stdin: bool = False) -> None:
+    def __init__(self, cmd: list[str], log: Path, stdin: bool = False,
+                 env: dict[str, str] | None = None) -> None:
         self._log = log.open("w")
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE if stdin else None,
-                                     stdout=subprocess.PIPE, stderr=self._log, text=True)
+                                     stdout=subprocess.PIPE, stderr=self._log, text=True,
+                                     env={**os.environ, **(env or {})})
         self.lines: queue.Queue = queue.Queue()
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -193,7 +196,8 @@ def test_links_cut_mid_motion_stop_safely_and_reconnect_by_themselves(hosts, tmp
             perception = Remote([sys.executable, "-m", "handover.clients.cli.main", "perception",
                                  "--source", "sim", "--scenario", str(scene), "--robot", ROBOT,
                                  "--connect", f"tcp/{perc_addr}:{port}"],
-                                tmp_path / "perception.log")
+                                tmp_path / "perception.log",
+                                env={"HANDOVER_ZENOH_CONFIG": str(zenoh_config)})
             cleanup.append(perception.close)
         with hosts.inside(client_host):
             client = Remote([sys.executable, str(_HERE / "netns_client.py"), ROBOT,
@@ -218,7 +222,7 @@ def test_links_cut_mid_motion_stop_safely_and_reconnect_by_themselves(hosts, tmp
         stopped = watch.state(lambda s: s["motion"] == "protective_stop" and _at_rest(s), 10,
                               "a protective stop at rest")
         assert not close_to(stopped["q"], FAR)
-        _wait(lambda: not peers(True), 2 * _PERCEPTION_LEASE_S,
+        _wait(lambda: not peers(True), 20 * _LEASE_MS / 1000,
               "the daemon to drop the dead perception session")
         held = watch.state(lambda s: True, 2, "a state while the link is down")
         assert held["motion"] == "protective_stop" and close_to(held["q"], stopped["q"], 1e-3)

@@ -10,7 +10,11 @@ into the reliability JSON report (kind ``scenario``) and against the scenario's
 where the hand is meant to be at the tool) unless the file allows otherwise, and
 completes (or not) as the file says.
 
-CI runs ``CI_SUBSET``; ``HANDOVER_RELIABILITY=full`` (``make reliability``) runs them all.
+They run in the full reliability run only (``make reliability``, marker ``full_run``):
+each is a whole handover cycle of 35-90 s. The normal suite plays the two shipped
+scenarios, each a whole cycle with a person walking in, through ``handover demo``
+(tests/test_demo.py); a third cycle there cost 37 s of a suite that must stay under ten
+minutes on two cores.
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ from pathlib import Path
 
 import pytest
 
-from handover.bench.reliability import full_run, record
+from handover.bench.reliability import record
 from handover.task.scenario import load_scenario
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
@@ -28,16 +32,12 @@ SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
 # handover cycles, and stay with the task tests).
 SUITE_PREFIXES = ("approach_", "reach_across_", "rest_arm_", "lean_in_", "leave_", "dark_",
                   "fanuc_tool_handover", "kinova_workpiece_handover")
-CI_SUBSET = ("approach_grab_front_v10_fanuc",)
 RUN_TIMEOUT_S = 120.0
 
 
-def suite(full: bool | None = None) -> list[Path]:
-    """The scenario files to run: all of the suite, or the CI subset."""
-    files = sorted(p for p in SCENARIO_DIR.glob("*.toml") if p.stem.startswith(SUITE_PREFIXES))
-    if full if full is not None else full_run():
-        return files
-    return [p for p in files if p.stem in CI_SUBSET]
+def suite() -> list[Path]:
+    """The scenario files of the suite."""
+    return sorted(p for p in SCENARIO_DIR.glob("*.toml") if p.stem.startswith(SUITE_PREFIXES))
 
 
 def run_scenario(path: Path, out: Path, *, timeout_s: float = RUN_TIMEOUT_S) -> dict:
@@ -70,7 +70,7 @@ def run_scenario(path: Path, out: Path, *, timeout_s: float = RUN_TIMEOUT_S) -> 
 
 def test_the_suite_covers_the_issue():
     """Every situation of issue 9 item 1 has its file, for both robots."""
-    stems = {p.stem for p in suite(full=True)}
+    stems = {p.stem for p in suite()}
     for phase in ("grab", "deliver", "return"):
         for side in ("front", "side"):
             for speed in ("05", "10", "16"):
@@ -79,10 +79,10 @@ def test_the_suite_covers_the_issue():
         assert any(s.startswith(situation) for s in stems), situation
     robots = {load_scenario(SCENARIO_DIR / f"{s}.toml").robot for s in stems}
     assert robots == {"fanuc_lrmate200id7l", "kinova_gen3_7dof"}
-    assert set(CI_SUBSET) <= stems
+    assert {"fanuc_tool_handover", "kinova_workpiece_handover"} <= stems   # the demo's
 
 
-@pytest.mark.parametrize("path", [p for p in suite(full=True) if load_scenario(p).expect.completed],
+@pytest.mark.parametrize("path", [p for p in suite() if load_scenario(p).expect.completed],
                          ids=lambda p: p.stem)
 def test_a_scenario_that_expects_a_cycle_leaves_the_arms_home_free(path):
     """The arm starts at home and ends there. A person whose body covers the home pose
@@ -114,6 +114,7 @@ def test_a_scenario_that_expects_a_cycle_leaves_the_arms_home_free(path):
 
 
 @pytest.mark.integration
+@pytest.mark.full_run
 @pytest.mark.timeout(RUN_TIMEOUT_S + 90)
 @pytest.mark.parametrize("path", suite(), ids=lambda p: p.stem)
 def test_scenario(path, tmp_path):

@@ -156,6 +156,7 @@ def _login(endpoint: str, user: str, password: str) -> HandoverClient:
                           timeout_s=3.0)
 
 
+@pytest.mark.integration
 def test_secured_daemon_obeys_its_acl_and_never_shows_a_secret(secured_daemon):
     daemon, endpoint, keep = secured_daemon
     operator = connect_when_listening(daemon,
@@ -190,6 +191,7 @@ def test_secured_daemon_obeys_its_acl_and_never_shows_a_secret(secured_daemon):
     record("security", "secured daemon: ACL and secrets", count=len(keep), outcome="clean")
 
 
+@pytest.mark.integration
 def test_kortex_credentials_stay_out_of_a_failing_daemons_output(tmp_path, monkeypatch):
     password = _secret("kortex")
     monkeypatch.setenv("HANDOVER_KORTEX_USERNAME", "admin")
@@ -230,6 +232,7 @@ def _udp_port_of(pid: int) -> int:
     return ports[0]
 
 
+@pytest.mark.integration
 def test_foreign_packets_at_the_running_rt_loop_change_nothing(fanuc_rig):
     rig = fanuc_rig
     status = rig.client.status()
@@ -308,6 +311,7 @@ def _ctl_status_json(endpoint: str) -> dict:
     return json.loads(proc.stdout.splitlines()[0])
 
 
+@pytest.mark.integration
 def test_malformed_and_stale_packets_from_the_robot_address_are_counted_in_the_state(fanuc_rig):
     rig = fanuc_rig
     raw = _raw_udp_socket()
