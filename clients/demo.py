@@ -188,6 +188,8 @@ class _Run(System):
         self.status = status
         self.watch: Watch | None = None
         self._printed_phase: str | None = None
+        self.recording = None          # the run's RunRecording, once read for the summary
+        self.clearance = None          # its true Clearance (record.clearance)
 
     def watch_robot(self, endpoint: str, robot_name: str) -> None:
         """Open the session, subscribe the ``Watch``, wait for the daemon's token."""
@@ -261,10 +263,10 @@ def run_demo(options: DemoOptions, status: TextIO | None = None) -> DemoResult:
     files = [out / "summary.json"]
     if interrupted:
         return DemoResult(summary, 130, out, files)
-    if (out / "demo.mcap").exists() and run.watch is not None and run.watch.states:
+    if run.recording is not None and run.watch is not None and run.watch.states:
         from handover.record.profile import render_figures
-        files += render_figures(out / "demo.mcap", out, robot_id=ROBOTS[options.robot].profile,
-                                margin=summary["margin_m"])
+        files += render_figures(run.recording, out, robot_id=ROBOTS[options.robot].profile,
+                                margin=summary["margin_m"], clearance=run.clearance)
         files.append(out / "demo.mcap")
     ok = summary["completed"] and not summary["margin_breached"] and not summary["robot_alarms"]
     return DemoResult(summary, 0 if ok else 1, out, files)
@@ -397,7 +399,8 @@ def _person_events(run: _Run) -> list[dict]:
 
 def _true_clearance(run: _Run, options: DemoOptions, margin: float) -> dict | None:
     """The run's clearance to the simulated person's true pose, from the recording (see
-    ``handover.record.clearance``); None without a recording or a true pose in it."""
+    ``handover.record.clearance``); None without a recording or a true pose in it. Keeps
+    the recording and the clearance on ``run`` for the figures."""
     from handover.record.clearance import true_clearance
     from handover.record.profile import load_run
 
@@ -405,11 +408,11 @@ def _true_clearance(run: _Run, options: DemoOptions, margin: float) -> dict | No
     if not path.exists():
         return None
     try:
-        recording = load_run(path)
+        run.recording = load_run(path)
     except HandoverError:
         return None
-    clearance = true_clearance(recording, ROBOTS[options.robot].profile)
-    return None if clearance is None else clearance.summary(margin)
+    run.clearance = true_clearance(run.recording, ROBOTS[options.robot].profile)
+    return None if run.clearance is None else run.clearance.summary(margin)
 
 
 def _person_verdict(events: list[dict]) -> str | None:

@@ -10,12 +10,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from handover.errors import HandoverError
 from handover.record.mcap_file import read_recording
 from handover.record.plot import BandSpan, Profile, plot_capsule_scene, plot_profile
+
+if TYPE_CHECKING:
+    from handover.record.clearance import Clearance
 
 __all__ = ["RunRecording", "load_run", "profile_of", "render_figures"]
 
@@ -74,8 +78,9 @@ def _bands(run: RunRecording, t0: float, t_end: float) -> list[BandSpan]:
 
 
 def profile_of(run: RunRecording, robot_id: str, margin: float, *,
-               max_points: int = 4000) -> Profile:
-    """The handover profile of ``run``; ``robot_id`` selects the kinematic model."""
+               max_points: int = 4000, clearance: Clearance | None = None) -> Profile:
+    """The handover profile of ``run``; ``robot_id`` selects the kinematic model.
+    ``clearance``: the run's true clearance if the caller has it (computed otherwise)."""
     from handover.models import load_robot
 
     robot = load_robot(robot_id)
@@ -105,14 +110,16 @@ def profile_of(run: RunRecording, robot_id: str, margin: float, *,
     return Profile(t=t, min_distance=distance, margin=margin, q=q, q_ref=q_ref, ee=ee,
                    ee_goal=ee_goal, bands=_bands(run, t0, states[-1]["t"]),
                    joint_names=robot.joint_names, title=f"{run.robot} ({robot_id})",
-                   true_distance=_true_distance(run, robot_id, t + t0))
+                   true_distance=_true_distance(run, robot_id, t + t0, clearance))
 
 
-def _true_distance(run: RunRecording, robot_id: str, t: np.ndarray) -> np.ndarray | None:
+def _true_distance(run: RunRecording, robot_id: str, t: np.ndarray,
+                   clearance: Clearance | None) -> np.ndarray | None:
     """The guarded distance to the true person at the profile's times (NaN outside)."""
-    from handover.record.clearance import true_clearance
+    if clearance is None and run.truths:
+        from handover.record.clearance import true_clearance
 
-    clearance = true_clearance(run, robot_id) if run.truths else None
+        clearance = true_clearance(run, robot_id)
     if clearance is None:
         return None
     return np.interp(t, clearance.t, clearance.guarded, left=np.nan, right=np.nan)
@@ -135,15 +142,19 @@ def _human_before(run: RunRecording, t: float):
     return np.asarray(human.segments), np.asarray(human.radii)
 
 
-def render_figures(path: str | Path, out_dir: str | Path, *, robot_id: str, margin: float,
-                   robot: str | None = None) -> list[Path]:
-    """Write ``profile.png`` and, when the run has an adaptation, ``capsules.png``."""
+def render_figures(source: str | Path | RunRecording, out_dir: str | Path, *, robot_id: str,
+                   margin: float, robot: str | None = None,
+                   clearance: Clearance | None = None) -> list[Path]:
+    """Write ``profile.png`` and, when the run has an adaptation, ``capsules.png``.
+    ``source``: an MCAP file, or a recording already read (the demo has read it for its
+    summary, as it has computed the true ``clearance``: neither is done twice)."""
     from handover.models import load_robot
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    run = load_run(path, robot)
-    written = [plot_profile(profile_of(run, robot_id, margin), out / "profile.png")]
+    run = source if isinstance(source, RunRecording) else load_run(source, robot)
+    written = [plot_profile(profile_of(run, robot_id, margin, clearance=clearance),
+                            out / "profile.png")]
     if run.adaptations:
         model = load_robot(robot_id)
         data = model.make_data()

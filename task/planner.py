@@ -14,6 +14,15 @@ the newest frame and a new goal is published. The planner never commands motion 
 through the daemon, whose rt loop keeps every command inside the robot's limits and the
 safety filter; a planner that dies leaves the robot at its last goal.
 
+Contact mode (a goal with ``contact_parts``: the receiving arm may touch the robot, at the
+daemon's contact speed cap) is for the tool at the hand. Carrying the tool back after a
+hand-back starts in it, since the hand is still at the tool; once every robot capsule is
+``contact_clear_m`` from the person for ``CONTACT_CLEAR_TICKS`` ticks, the same goal is
+sent again without contact parts: the full margin guards the receiving arm again and
+the cap is lifted. The retreat after a release stays in contact mode: the arm waits
+there for the tool to come back, the hand bringing it to the gripper (ended early, the
+filter met the returning hand at the resting wrist, 0.034 m, in a demo run).
+
 A planner decides nothing before it has seen the robot: until the first state arrives
 the state machine is not stepped and a handover request is refused as unavailable.
 With that state it recovers (``HandoverStateMachine.recover``): a gripper closed on the
@@ -52,6 +61,8 @@ __all__ = ["Planner", "palm_raised", "hand_offered", "hand_end", "default_home"]
 
 PRESENTED_S, PRESENTED_M = 0.5, 0.01   # the tool at rest this long, within this: presented
 SETTLED_RAD = 0.04                      # ... and this close to the goal: settled there
+CONTACT_CLEAR_TICKS = 3                 # the person clear of the arm this many ticks in a row
+_LEAVING_THE_HAND = (Phase.RETURN_TOOL,)   # not RETREAT: see the module docstring
 
 
 # ----------------------------------------------------------------------------- gestures
@@ -162,6 +173,8 @@ class Planner:
         self._following = False
         self._awaiting_goal = False
         self._goal_hand: np.ndarray | None = None
+        self._contact_q: tuple[float, ...] | None = None   # the goal, while it has contact parts
+        self._clear_ticks = 0
         self._tool_point: np.ndarray | None = None
         self._tool_track: deque = deque()          # (t, tool point) over PRESENTED_S
         self._seq = {"phase": 0, "adaptation": 0}
@@ -332,6 +345,19 @@ class Planner:
             self._act(action, frame, state)
         if self._following and phase in (Phase.DELIVER, Phase.RECEIVE) and frame is not None:
             self._refresh_delivery(frame, state)
+        if phase in _LEAVING_THE_HAND:
+            self._end_contact_when_clear(state)
+
+    def _end_contact_when_clear(self, state: RobotState | None) -> None:
+        """The contact goal again without contact parts, once the arm is clear of the
+        person (``min_distance``: every pair, the receiving arm's included)."""
+        if self._contact_q is None or state is None or state.goal_id != self._goal_id:
+            self._clear_ticks = 0
+            return
+        clear = state.min_distance is not None and state.min_distance >= self.config.contact_clear_m
+        self._clear_ticks = self._clear_ticks + 1 if clear else 0
+        if self._clear_ticks >= CONTACT_CLEAR_TICKS:
+            self._publish_goal(self._contact_q)
 
     def _decide(self, now: float, frame, state: RobotState) -> list:
         """The state machine's actions for this tick; on the first tick with a robot
@@ -511,6 +537,8 @@ class Planner:
     def _publish_goal(self, q, contact_parts: tuple[str, ...] = ()) -> None:
         self._goal_id += 1
         self._awaiting_goal = False
+        self._contact_q = tuple(float(x) for x in q) if contact_parts else None
+        self._clear_ticks = 0
         goal = JointGoal(goal_id=self._goal_id, t_sent=time.monotonic(), q=tuple(float(x) for x in q),
                          speed_scale=self.config.speed_scale, source="planner",
                          contact_parts=contact_parts)

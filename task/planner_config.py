@@ -94,6 +94,7 @@ class TaskConfig(_Section):
     take_reach_m: Positive = 0.30          # ... unless it closes in on the tool within this
     clearance_step_m: Positive = 0.03      # delivery point moved out by this per try ...
     clearance_max_m: NonNegative = 0.15    # ... up to this, until the arm keeps the margin
+    contact_clear_m: Positive = 0.15       # leaving the hand: contact mode ends this far away
     hand_window: Annotated[int, msgspec.Meta(ge=1, le=100)] = 10
     human_max_age_s: Positive = 0.5         # older frames are not used for goals
     speed_scale: Annotated[float, msgspec.Meta(gt=0.0, le=1.0)] = 1.0

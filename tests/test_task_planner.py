@@ -98,6 +98,8 @@ class StandInDaemon:
         self.q = np.array(q, dtype=float)
         self.goal_id, self.goal_q, self.goal_t = -1, self.q.copy(), 0.0
         self.goals: list[np.ndarray] = []
+        self.contact_parts: list[tuple[str, ...]] = []    # of each goal
+        self.min_distance = 0.3
         self.gripper: list[bool] = []
         self.stops = 0
         self._stop = threading.Event()
@@ -117,6 +119,7 @@ class StandInDaemon:
         with self._lock:
             self.goal_id, self.goal_q, self.goal_t = goal.goal_id, np.array(goal.q), time.monotonic()
             self.goals.append(self.goal_q)
+            self.contact_parts.append(tuple(goal.contact_parts))
 
     def _on_gripper(self, query) -> None:
         from handover.proto.rpc import GripperRequest  # the daemon's gripper verb
@@ -141,7 +144,8 @@ class StandInDaemon:
                 state = RobotState(seq=seq, t=time.monotonic(), lifecycle=Lifecycle.ACTIVE,
                                    motion=Motion.MOVING if moving else Motion.IDLE,
                                    q=tuple(float(x) for x in self.q), dq=(0.0,) * 6, ddq=(0.0,) * 6,
-                                   min_distance=0.3, goal_id=self.goal_id, goal_reached=not moving,
+                                   min_distance=self.min_distance, goal_id=self.goal_id,
+                                   goal_reached=not moving,
                                    gripper=gripper)
             self._pub.put(codec.STATE.encode(state))
             seq += 1
@@ -229,6 +233,42 @@ def test_a_full_cycle_driven_by_the_person(bus):
     _wait_phase(planner, "idle", timeout_s=20.0)
     assert planner.fsm.completed_cycles == 1
     assert daemon.gripper == [False, True, False, False, True, False]
+    # the tool's way back starts in contact mode and leaves it once the person is clear
+    # (the stand-in reports 0.3 m): the same goal again, without parts; the retreat
+    # (home, waiting for the hand-back) stays in it
+    left = [i for i in range(1, len(daemon.goals)) if daemon.contact_parts[i - 1]
+            and not daemon.contact_parts[i] and np.allclose(daemon.goals[i], daemon.goals[i - 1])]
+    drill = planner.fsm.config.objects["drill"]
+    assert len(left) == 1 and np.allclose(daemon.goals[left[0]], drill), \
+        list(zip(daemon.contact_parts, daemon.goals))
+
+
+def _state(goal_id: int, min_distance: float | None) -> RobotState:
+    return RobotState(seq=1, t=time.monotonic(), lifecycle=Lifecycle.ACTIVE, motion=Motion.MOVING,
+                      q=(0.0,) * 6, dq=(0.0,) * 6, ddq=(0.0,) * 6, min_distance=min_distance,
+                      goal_id=goal_id, goal_reached=False)
+
+
+def test_contact_mode_ends_only_once_the_arm_is_clear_for_three_ticks(bus):
+    planner, daemon, _person, _client = bus
+    goal = (0.1, 0.2, -0.1, 0.0, -1.0, 0.0)
+    planner._publish_goal(goal, contact_parts=planner._contact_parts())
+    first = planner._goal_id
+    clear = planner.config.contact_clear_m
+    for d in (clear - 0.01, None, clear, clear, clear - 0.01, clear, clear):
+        planner._end_contact_when_clear(_state(first, d))
+    assert planner._goal_id == first                     # never three clear ticks in a row
+    planner._end_contact_when_clear(_state(first + 7, clear))      # another goal's state
+    planner._end_contact_when_clear(_state(first, clear))
+    assert planner._goal_id == first, "a state of another goal counted"
+    planner._end_contact_when_clear(_state(first, clear))
+    planner._end_contact_when_clear(_state(first, clear))
+    assert planner._goal_id == first + 1
+    _wait_until(lambda: len(daemon.goals) >= 2 and daemon.contact_parts[-1] == ())
+    assert np.allclose(daemon.goals[-1], goal) and daemon.contact_parts[-2]
+    for _ in range(5):                                   # once only: no contact goal left
+        planner._end_contact_when_clear(_state(first + 1, 1.0))
+    assert planner._goal_id == first + 1
 
 
 def test_handover_rpc_and_cancel_from_the_client(bus):
@@ -297,8 +337,11 @@ def test_a_planner_waits_for_the_robot_then_puts_back_a_tool_left_in_the_gripper
         phases = [tr.target.value for tr in planner.fsm.history]
         assert phases == ["return_tool", "place", "home", "idle"]
         drill = planner.fsm.config.objects["drill"]
-        np.testing.assert_allclose(daemon.goals[0], drill)          # first move: its place
-        np.testing.assert_allclose(daemon.goals[1], planner.fsm.config.home)
+        np.testing.assert_allclose(daemon.goals[0], drill)          # first move: its place,
+        assert daemon.contact_parts[0]                # in contact mode (a hand may be there)
+        np.testing.assert_allclose(daemon.goals[1], drill)          # left once clear
+        assert daemon.contact_parts[1] == ()
+        np.testing.assert_allclose(daemon.goals[2], planner.fsm.config.home)
         assert daemon.gripper == [False]          # opened once, at the place, not before
         assert planner.fsm.completed_cycles == 0 and not planner.fsm.holding
         handle = client.handover()                # a new cycle starts as ever
