@@ -170,7 +170,9 @@ def _jumping(rig: FaultRig, name: str, close, away) -> tuple[dict, dict]:
     rig.person.alternate(close, away)
     for goal in motions:
         goal_id = rig.client.move(goal, speed_scale=1.0).goal_id
-        deadline = time.monotonic() + 12
+        # 8 s: an unhindered motion takes 2-3 s; one the jittering person blocks ends
+        # there, counted as not arrived (the bar is the distance, not the arrival)
+        deadline = time.monotonic() + 8
         while time.monotonic() < deadline:
             last = w.last()
             if last.goal_id == goal_id and max(abs(a - b) for a, b in zip(last.q, goal)) < 0.02:
