@@ -41,6 +41,8 @@ class Connection:
         and the Zenoh config file from ``HANDOVER_ZENOH_CONFIG`` (arguments win)."""
         for key, env in (("user", "HANDOVER_ZENOH_USER"), ("password", "HANDOVER_ZENOH_PASSWORD"),
                          ("config_file", "HANDOVER_ZENOH_CONFIG")):
+            if key == "password" and kw.get("password_file"):
+                continue                   # a password file given as an argument wins
             if kw.get(key) is None:
                 kw[key] = os.environ.get(env) or None
         return cls(connect=tuple(connect) if connect else (DEFAULT_ENDPOINT,), **kw)

@@ -17,7 +17,8 @@ safety filter; a planner that dies leaves the robot at its last goal.
 Contact mode (a goal with ``contact_parts``: the receiving arm may touch the robot, at the
 daemon's contact speed cap) is for the tool at the hand. Carrying the tool back after a
 hand-back starts in it, since the hand is still at the tool; once every robot capsule is
-``contact_clear_m`` from the person for ``CONTACT_CLEAR_TICKS`` ticks, the same goal is
+``contact_clear_m`` from the person in ``CONTACT_CLEAR_TICKS`` new states in a row (read
+on planner ticks), the same goal is
 sent again without contact parts: the full margin guards the receiving arm again and
 the cap is lifted. The retreat after a release stays in contact mode: the arm waits
 there for the tool to come back, the hand bringing it to the gripper (ended early, the
@@ -61,7 +62,7 @@ __all__ = ["Planner", "palm_raised", "hand_offered", "hand_end", "default_home"]
 
 PRESENTED_S, PRESENTED_M = 0.5, 0.01   # the tool at rest this long, within this: presented
 SETTLED_RAD = 0.04                      # ... and this close to the goal: settled there
-CONTACT_CLEAR_TICKS = 3                 # the person clear of the arm this many ticks in a row
+CONTACT_CLEAR_TICKS = 3                 # the person clear of the arm in this many new states
 _LEAVING_THE_HAND = (Phase.RETURN_TOOL,)   # not RETREAT: see the module docstring
 
 
@@ -174,7 +175,8 @@ class Planner:
         self._awaiting_goal = False
         self._goal_hand: np.ndarray | None = None
         self._contact_q: tuple[float, ...] | None = None   # the goal, while it has contact parts
-        self._clear_ticks = 0
+        self._clear_ticks = 0              # states in a row with the arm clear of the person
+        self._clear_seq: int | None = None
         self._tool_point: np.ndarray | None = None
         self._tool_track: deque = deque()          # (t, tool point) over PRESENTED_S
         self._seq = {"phase": 0, "adaptation": 0}
@@ -354,6 +356,9 @@ class Planner:
         if self._contact_q is None or state is None or state.goal_id != self._goal_id:
             self._clear_ticks = 0
             return
+        if state.seq == self._clear_seq:
+            return                         # no new state since the last tick: nothing new seen
+        self._clear_seq = state.seq
         clear = state.min_distance is not None and state.min_distance >= self.config.contact_clear_m
         self._clear_ticks = self._clear_ticks + 1 if clear else 0
         if self._clear_ticks >= CONTACT_CLEAR_TICKS:

@@ -127,3 +127,8 @@ def test_the_environment_fills_what_the_arguments_leave_out(monkeypatch, tmp_pat
     assert (conn.config_file, conn.user) == ("other.json5", "operator")
     monkeypatch.setenv("HANDOVER_ZENOH_CONFIG", "")
     assert Connection.from_env(None).config_file is None
+    monkeypatch.setenv("HANDOVER_ZENOH_PASSWORD", "from-env")
+    secret = tmp_path / "password"
+    secret.write_text("from-file\n")
+    assert Connection.from_env(None, password_file=str(secret)).resolved_password() == "from-file"
+    assert Connection.from_env(None).resolved_password() == "from-env"

@@ -7,6 +7,7 @@ motion, and answers the gripper and stop RPCs. The person is a stream of HumanFr
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 
@@ -185,7 +186,7 @@ class Person:
 def bus(zenoh_endpoint):
     hub = zenoh_peer(listen=[zenoh_endpoint])
     planner_session = zenoh_client([zenoh_endpoint])
-    daemon = StandInDaemon(hub)
+    daemon = StandInDaemon(hub, motion_s=0.5)   # leaves a contact goal 3 states to end it
     person = Person(hub)
     config = TaskConfig(take_timeout_s=30.0, grasp_s=0.2, release_s=0.2, intention_hold_s=0.3)
     planner = Planner(planner_session, ROBOT, ROBOT_ID, config)
@@ -243,8 +244,12 @@ def test_a_full_cycle_driven_by_the_person(bus):
         list(zip(daemon.contact_parts, daemon.goals))
 
 
-def _state(goal_id: int, min_distance: float | None) -> RobotState:
-    return RobotState(seq=1, t=time.monotonic(), lifecycle=Lifecycle.ACTIVE, motion=Motion.MOVING,
+_SEQ = itertools.count(1)
+
+
+def _state(goal_id: int, min_distance: float | None, seq: int | None = None) -> RobotState:
+    seq = next(_SEQ) if seq is None else seq
+    return RobotState(seq=seq, t=time.monotonic(), lifecycle=Lifecycle.ACTIVE, motion=Motion.MOVING,
                       q=(0.0,) * 6, dq=(0.0,) * 6, ddq=(0.0,) * 6, min_distance=min_distance,
                       goal_id=goal_id, goal_reached=False)
 
@@ -261,7 +266,10 @@ def test_contact_mode_ends_only_once_the_arm_is_clear_for_three_ticks(bus):
     planner._end_contact_when_clear(_state(first + 7, clear))      # another goal's state
     planner._end_contact_when_clear(_state(first, clear))
     assert planner._goal_id == first, "a state of another goal counted"
-    planner._end_contact_when_clear(_state(first, clear))
+    repeated = _state(first, clear)
+    planner._end_contact_when_clear(repeated)
+    planner._end_contact_when_clear(repeated)             # the same state read again
+    assert planner._goal_id == first, "a state read twice counted twice"
     planner._end_contact_when_clear(_state(first, clear))
     assert planner._goal_id == first + 1
     _wait_until(lambda: len(daemon.goals) >= 2 and daemon.contact_parts[-1] == ())
@@ -332,7 +340,7 @@ def test_a_planner_waits_for_the_robot_then_puts_back_a_tool_left_in_the_gripper
             client.handover()                     # no robot state yet: nothing decided
         assert refused.value.code.value == "unavailable"
         assert planner.fsm.phase.value == "idle" and not planner.fsm.history
-        daemon = StandInDaemon(hub, q=DELIVERY_Q, gripper=True)   # closed on the tool
+        daemon = StandInDaemon(hub, q=DELIVERY_Q, gripper=True, motion_s=0.6)   # closed on the tool
         _wait_until(lambda: planner.fsm.history and planner.fsm.phase.value == "idle")
         phases = [tr.target.value for tr in planner.fsm.history]
         assert phases == ["return_tool", "place", "home", "idle"]

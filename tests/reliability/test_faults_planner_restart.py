@@ -324,7 +324,7 @@ def _moves_after(watcher: Watcher, t0: float, t1: float) -> str:
     """The states between two times that moved: what held the arm from holding."""
     moving = [s for s in _window(watcher, t0, t1).states if max(map(abs, s.dq)) >= 1e-4]
     return "; ".join(f"t+{s.t - t0:.2f} s {s.motion.name} |dq| {max(map(abs, s.dq)):.3f} "
-                     f"rows {s.active_constraints} body {s.body_distance:.3f} m"
+                     f"rows {s.active_constraints} body {_metres(s.body_distance)}"
                      for s in moving[:: max(1, len(moving) // 8)]) or "no moving state"
 
 
@@ -346,6 +346,10 @@ def _check_held(watcher: Watcher, rest, held) -> None:
     assert worst < HOLD_EASE_RAD, (
         f"the arm did not hold at the last goal: {worst:.4f} rad off it within a second; "
         f"after the rest: {_moves_after(watcher, rest.t, held.t)}")
+
+
+def _metres(d: float | None) -> str:
+    return "--" if d is None else f"{d:.3f} m"
 
 
 def _window(watcher: Watcher, t0: float, t1: float) -> Watcher:

@@ -222,7 +222,8 @@ def test_links_cut_mid_motion_stop_safely_and_reconnect_by_themselves(hosts, tmp
         stopped = watch.state(lambda s: s["motion"] == "protective_stop" and _at_rest(s), 10,
                               "a protective stop at rest")
         assert not close_to(stopped["q"], FAR)
-        _wait(lambda: not peers(True), 20 * _LEASE_MS / 1000,
+        # within a few leases of perception's own (1 s; Zenoh's default would be 10 s)
+        _wait(lambda: not peers(True), 5 * _LEASE_MS / 1000,
               "the daemon to drop the dead perception session")
         held = watch.state(lambda s: True, 2, "a state while the link is down")
         assert held["motion"] == "protective_stop" and close_to(held["q"], stopped["q"], 1e-3)

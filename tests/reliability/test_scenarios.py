@@ -79,7 +79,17 @@ def test_the_suite_covers_the_issue():
         assert any(s.startswith(situation) for s in stems), situation
     robots = {load_scenario(SCENARIO_DIR / f"{s}.toml").robot for s in stems}
     assert robots == {"fanuc_lrmate200id7l", "kinova_gen3_7dof"}
-    assert {"fanuc_tool_handover", "kinova_workpiece_handover"} <= stems   # the demo's
+    assert {"fanuc_tool_handover", "kinova_workpiece_handover"} <= stems   # the demos'
+
+
+def test_the_demos_scenarios_are_the_suites_copies():
+    """``make test`` plays the shipped demo scenarios (tests/test_demo.py) in place of the
+    suite's full runs of them: the two must be the same files."""
+    from handover.clients.system import ROBOTS, default_scenario
+
+    for robot, demo in ROBOTS.items():
+        shipped = default_scenario(robot).read_text(encoding="utf-8")
+        assert (SCENARIO_DIR / demo.scenario).read_text(encoding="utf-8") == shipped, robot
 
 
 @pytest.mark.parametrize("path", [p for p in suite() if load_scenario(p).expect.completed],
