@@ -15,10 +15,10 @@ through the daemon, whose rt loop keeps every command inside the robot's limits 
 safety filter; a planner that dies leaves the robot at its last goal.
 
 Contact mode (a goal with ``contact_parts``: the receiving arm may touch the robot, at the
-daemon's contact speed cap) is for the tool at the hand. Carrying the tool back after a
-hand-back starts in it, since the hand is still at the tool; once every robot capsule is
-``contact_clear_m`` from the person in ``CONTACT_CLEAR_TICKS`` new states in a row (read
-on planner ticks), the same goal is
+daemon's contact speed cap) is for the tool at the hand. Carrying the tool back (after a
+hand-back, a take that did not come, or a restart) starts in it, since a hand may still
+be at the tool; once every robot capsule is ``contact_clear_m`` from the person in
+``CONTACT_CLEAR_TICKS`` new states in a row (read on planner ticks), the same goal is
 sent again without contact parts: the full margin guards the receiving arm again and
 the cap is lifted. The retreat after a release stays in contact mode: the arm waits
 there for the tool to come back, the hand bringing it to the gripper (ended early, the

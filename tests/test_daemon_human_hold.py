@@ -181,13 +181,17 @@ def test_a_late_delivery_cannot_make_a_held_keypoint_younger():
 
 @settings(max_examples=60, deadline=None)
 @given(layout_case=st.sampled_from([("kinect_v2", HANDOVER), ("body_25", DARK_REALSENSE)]),
-       seed=st.integers(0, 2**32 - 1), frames=st.integers(2, 12),
+       seed=st.integers(0, 2**32 - 1), frames=st.integers(2, round(HOLD_S / DT)),
        drop_rate=st.floats(0.05, 0.6))
 def test_held_capsules_contain_the_true_body_whenever_it_moves_within_human_speed(
         layout_case, seed, frames, drop_rate):
     """Every keypoint moves up to SPEED x DT a frame in any direction, keypoints drop at
     random; each part the hold builds as a capsule contains the true part (the capsule of
-    the true keypoints), the extrapolated hand of body_25 included."""
+    the true keypoints), the extrapolated hand of body_25 included. Within the hold
+    (HOLD_S): past it a keypoint is no longer held, and a Kinect hand then ends at the
+    next source (HandLeft for a lost HandTipLeft), which this test's keypoints, moving
+    independently, may have carried anywhere (hypothesis found a tip 0.13 m from its
+    palm after 10 frames lost)."""
     layout, scenario = layout_case
     rng = np.random.default_rng(seed)
     truth = _body(scenario)
