@@ -542,9 +542,10 @@ class Planner:
     def _publish_goal(self, q, contact_parts: tuple[str, ...] = ()) -> None:
         self._goal_id += 1
         self._awaiting_goal = False
-        self._contact_q = tuple(float(x) for x in q) if contact_parts else None
+        q = tuple(float(x) for x in q)
+        self._contact_q = q if contact_parts else None
         self._clear_ticks = 0
-        goal = JointGoal(goal_id=self._goal_id, t_sent=time.monotonic(), q=tuple(float(x) for x in q),
+        goal = JointGoal(goal_id=self._goal_id, t_sent=time.monotonic(), q=q,
                          speed_scale=self.config.speed_scale, source="planner",
                          contact_parts=contact_parts)
         self._goal_pub.put(codec.GOAL.encode(goal))

@@ -247,14 +247,14 @@ def test_a_full_cycle_driven_by_the_person(bus):
 _SEQ = itertools.count(1)
 
 
-def _state(goal_id: int, min_distance: float | None, seq: int | None = None) -> RobotState:
-    seq = next(_SEQ) if seq is None else seq
-    return RobotState(seq=seq, t=time.monotonic(), lifecycle=Lifecycle.ACTIVE, motion=Motion.MOVING,
+def _state(goal_id: int, min_distance: float | None) -> RobotState:
+    """A new state (its own seq) of ``goal_id``."""
+    return RobotState(seq=next(_SEQ), t=time.monotonic(), lifecycle=Lifecycle.ACTIVE, motion=Motion.MOVING,
                       q=(0.0,) * 6, dq=(0.0,) * 6, ddq=(0.0,) * 6, min_distance=min_distance,
                       goal_id=goal_id, goal_reached=False)
 
 
-def test_contact_mode_ends_only_once_the_arm_is_clear_for_three_ticks(bus):
+def test_contact_mode_ends_only_once_the_arm_is_clear_in_three_new_states(bus):
     planner, daemon, _person, _client = bus
     goal = (0.1, 0.2, -0.1, 0.0, -1.0, 0.0)
     planner._publish_goal(goal, contact_parts=planner._contact_parts())
@@ -262,7 +262,7 @@ def test_contact_mode_ends_only_once_the_arm_is_clear_for_three_ticks(bus):
     clear = planner.config.contact_clear_m
     for d in (clear - 0.01, None, clear, clear, clear - 0.01, clear, clear):
         planner._end_contact_when_clear(_state(first, d))
-    assert planner._goal_id == first                     # never three clear ticks in a row
+    assert planner._goal_id == first                     # never three clear states in a row
     planner._end_contact_when_clear(_state(first + 7, clear))      # another goal's state
     planner._end_contact_when_clear(_state(first, clear))
     assert planner._goal_id == first, "a state of another goal counted"
