@@ -4,7 +4,8 @@ The body is a stick figure scaled by height (segment lengths as fractions of bod
 the usual anthropometric proportions, documented in docs/task.md); arms are placed by a
 two-link inverse kinematics with the elbow hanging down and out. The timeline's actions
 (task/scenario.py) change a ``Pose``; between two poses the keypoints blend with a
-smoothstep over ``TRANSITION_S``, walks move the feet linearly at the given speed.
+smoothstep over ``TRANSITION_S``; walks move the feet linearly at the given speed (a step
+in speed at either end) and the posture blends on top.
 
 The sensor model is the paper's (Table 1): i.i.d. Gaussian noise per frame with the
 per-axis std of the chosen sensor and lighting, applied in the *camera* axes (x right,
@@ -354,12 +355,16 @@ class SimulatedPerson:
     def truth(self, t: float) -> tuple[np.ndarray, bool]:
         """(K, 3) true keypoints of the layout at ``t`` and whether the person is in view."""
         seg = self.segment_at(t)
-        end = seg.end
-        if seg.walk:  # the feet move linearly; the posture blends as for any action
+        start, end = seg.start, seg.end
+        if seg.walk:
+            # The feet move linearly at the walk's speed and the posture blends on top, at
+            # the feet's current place. Blending the translation too (start pose to the
+            # moving end pose) multiplied the walk by the smoothstep's ramp: a person told
+            # to walk at 1.6 m/s peaked at 2.7 m/s.
             s = min(max((t - seg.t0) / (seg.t1 - seg.t0), 0.0), 1.0)
-            end = _moved(end, tuple(np.add(np.multiply(seg.start.xy, 1 - s),
-                                           np.multiply(seg.end.xy, s))))
-        a, b = body_points(seg.start), body_points(end)
+            xy = tuple(np.add(np.multiply(start.xy, 1 - s), np.multiply(end.xy, s)))
+            start, end = _moved(start, xy), _moved(end, xy)
+        a, b = body_points(start), body_points(end)
         blend_s = seg.blend_s if seg.blend_s is not None else min(TRANSITION_S, seg.t1 - seg.t0)
         blend = _smoothstep((t - seg.t0) / blend_s)
         pts = {k: a[k] + (b[k] - a[k]) * blend for k in a}

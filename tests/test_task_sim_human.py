@@ -114,3 +114,18 @@ def test_walking_with_the_arms_kept_carries_the_offered_hand_along():
     middle = _point(person, "RWrist", 1.3)
     assert end[0] < middle[0] < start[0]
     assert middle[2] == pytest.approx(start[2], abs=0.01)      # held out all the way
+
+
+@pytest.mark.parametrize("path", sorted(SCENARIOS.glob("*.toml")), ids=lambda p: p.stem)
+def test_a_walking_person_never_outpaces_the_walks_speed(path):
+    """The scenario's speed is the person's: the hips move at the walk's speed throughout
+    (the posture's blend on top may move the arms, not the body along the floor)."""
+    person = SimulatedPerson(sc.load_scenario(path))
+    hips = "MidHip" if person.layout == "body_25" else "SpineBase"
+    walks = [seg for seg in person._timeline.segments if seg.walk and np.isfinite(seg.t1)]
+    for seg in walks:
+        speed = np.hypot(*np.subtract(seg.end.xy, seg.start.xy)) / (seg.t1 - seg.t0)
+        t = np.linspace(seg.t0, seg.t1, max(int((seg.t1 - seg.t0) / 0.01), 2))
+        xy = np.array([_point(person, hips, ti)[:2] for ti in t])
+        moved = np.linalg.norm(np.diff(xy, axis=0), axis=1) / np.diff(t)
+        assert moved.max() <= speed * 1.001 + 1e-9, (seg.action, seg.t0, moved.max(), speed)
