@@ -34,7 +34,7 @@ TORSO = [[1.2, 0.6, 0.0], [1.2, 0.6, 1.6]]        # the rest of the person, clea
 HAND_RADIUS = 0.05
 FOREARM_RADIUS = 0.05
 GAP = 0.01                                         # hand surface to tool surface at GOAL (m)
-CONTACT_SPEED = 0.3                                # the shipped safety.contact_speed_scale
+CONTACT_SPEED = 0.2                                # the shipped safety.contact_speed_scale
 
 
 def _unit(v):

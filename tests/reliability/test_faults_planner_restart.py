@@ -117,9 +117,9 @@ duration_s = 600.0
 """
 RECOVERY = ["return_tool", "place", "home", "idle"]
 # After the kill the arm finishes the motion under way, capped at [safety]
-# contact_speed_scale (0.3): the whole delivery from the drill's place to the offered
-# hand took 2.2 s from rest to rest (peak 1.1 rad/s), so what is left of it at the kill
-# is shorter. The bound allows the safety filter to slow it to well under half that
+# contact_speed_scale (0.2; at 0.3 the whole delivery from the drill's place to the
+# offered hand took 2.2 s from rest to rest, peak 1.1 rad/s), so what is left of it at
+# the kill is shorter. The bound allows the safety filter to slow it to well under half that
 # speed; the time measured on the daemon's clock is recorded.
 REST_BOUND_S = 6.0
 
