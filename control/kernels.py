@@ -96,6 +96,8 @@ def jerk_box(q, dq, ddq, j_max, a_max, v_max, vpad, top, bottom, dt, lo_out, hi_
         lo = max(-J, (-A - ai) / dt, -_velocity_bound(-vi, -ai, J, V, vpad[i], dt))
         if hi < J or lo > -J:
             binding = True
+        if lo > hi:
+            lo = hi = _back_under_speed_limit(vi, ai, J, A, V, dt)
         t = top[i]
         if t < math.inf and reach(qi, vi, ai, A, J, dt) > t \
                 and peak_after_cycle(qi, vi, ai, hi, dt, A, J) > t:
@@ -106,12 +108,29 @@ def jerk_box(q, dq, ddq, j_max, a_max, v_max, vpad, top, bottom, dt, lo_out, hi_
                 and peak_after_cycle(-qi, -vi, -ai, -lo, dt, A, J) > -b:
             lo = -_largest_viable_joint(-qi, -vi, -ai, -hi, -lo, -b, A, J, dt)
             binding = True
-        if lo > hi:       # outside the viable set: brake as hard as possible
-            lo = hi = -J if vi > 0 else J
+        if lo > hi:       # past a position bound's braking curve: brake as hard as the
+            # jerk and the acceleration bound allow
+            lo = hi = max(-J, (-A - ai) / dt) if vi > 0 else min(J, (A - ai) / dt)
             binding = True
         lo_out[i] = lo
         hi_out[i] = hi
     return binding
+
+
+@kernel
+def _back_under_speed_limit(v, a, J, A, V, dt):
+    """The jerk for a joint faster than its speed limit (a speed scale lowered under a
+    moving joint): brake within the acceleration bound while the velocity at which the
+    acceleration could next be ramped back to zero, v + a|a|/(2J), is above the limit,
+    then ramp it back, so that the joint lands at the limit instead of swinging past
+    zero (braking by the velocity's sign alone oscillated between +-v and drove the
+    acceleration past a_max, which the FANUC client refuses)."""
+    settle = v + a * abs(a) / (2.0 * J)
+    if settle > V:
+        return max(-J, (-A - a) / dt)
+    if settle < -V:
+        return min(J, (A - a) / dt)
+    return min(J, max(-J, -a / dt))
 
 
 @kernel

@@ -33,6 +33,25 @@ def test_jerk_box_keeps_every_limit(seed, push):
 
 
 @SETTINGS
+@given(v0=st.floats(0.3, 1.0), a0=st.floats(-10.0, 10.0), scale=st.floats(0.05, 0.9))
+def test_a_speed_limit_lowered_under_a_moving_joint_is_met_inside_the_acceleration_bound(
+        v0, a0, scale):
+    """A lower speed scale (speed and separation) can leave a joint faster than its new
+    limit: the box then brakes it, never past a_max, down to the new limit."""
+    slow = JointLimits(q_lower=[-np.inf], q_upper=[np.inf], v_max=[1.0 * scale],
+                       a_max=[10.0], j_max=[50.0])
+    box = JerkBox(slow, 0.008)
+    q, dq, ddq = np.zeros(1), np.array([v0]), np.array([a0])
+    lo, hi = np.zeros(1), np.zeros(1)
+    for _ in range(200):
+        box.compute(q, dq, ddq, lo, hi)
+        assert lo[0] <= hi[0] + 1e-12
+        integrate_jerk(q, dq, ddq, hi, 0.008, q, dq, ddq)
+        assert abs(ddq[0]) <= 10.0 + 1e-9
+    assert dq[0] <= scale + 1e-6
+
+
+@SETTINGS
 @given(seed=st.integers(0, 2**32 - 1), push=st.floats(0.0, 1.0))
 def test_accel_box_keeps_every_limit(seed, push):
     rng = np.random.default_rng(seed)
