@@ -85,6 +85,10 @@ class SafetyConfig(_Section):
     walking speed (daemon/human_hold.py).
     ``contact_speed_scale``: the speed scale a contact goal (one with ``contact_parts``,
     a delivery to the hand) is capped at.
+    ``separation_slow_m``, ``separation_min_scale``: speed and separation (FANUC rt loop,
+    ``rt_loop/separation.py``): below this surface distance to the person the goal's
+    speed scale falls linearly to ``separation_min_scale`` at the margin; 0 turns it off,
+    otherwise it must exceed ``margin_m``.
     ``human_noise_sigmas``: the safety filter sees every human capsule grown by this many
     standard deviations of its measured jitter, up to ``human_noise_max_m``
     (rt_loop/human_feed.py; 0 turns it off).
@@ -109,6 +113,8 @@ class SafetyConfig(_Section):
     keypoint_hold_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.3
     human_speed_mps: Annotated[float, msgspec.Meta(ge=1.6, le=10.0)] = 2.0
     contact_speed_scale: Fraction = 0.3
+    separation_slow_m: Annotated[float, msgspec.Meta(ge=0.0, le=3.0)] = 0.0
+    separation_min_scale: Fraction = 0.1
     human_noise_sigmas: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 2.0
     human_noise_max_m: Annotated[float, msgspec.Meta(ge=0.0, le=0.2)] = 0.03
     track_max_speed_mps: Annotated[float, msgspec.Meta(ge=1.6, le=10.0)] = 3.0
@@ -246,6 +252,10 @@ def _checked(profile: RobotProfile, path: Path, text: str) -> RobotProfile:
                           f"remove the [{other}] section")
     if profile.robot.home is not None and not all(math.isfinite(x) for x in profile.robot.home):
         raise fail("robot.home", f"home {profile.robot.home} must be finite angles (rad)")
+    safety = profile.safety
+    if 0.0 < safety.separation_slow_m <= safety.margin_m:
+        raise fail("safety.separation_slow_m", f"separation_slow_m = {safety.separation_slow_m} must "
+                                        f"exceed margin_m = {safety.margin_m} (or be 0: off)")
     if profile.robot.id.startswith("kinova") and profile.tracking.planner != "pd":
         raise fail("tracking.planner", f"the Gen3 is tracked by 'pd', not "
                                        f"'{profile.tracking.planner}'")

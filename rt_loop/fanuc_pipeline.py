@@ -11,6 +11,9 @@ Every tick (1 ms):
   the newest human capsules (one FK pass, ``robot_human_distance``);
 - ``write``: the command answering that status leaves in the same tick.
 
+The goal's speed scale is lowered further near the person (``SeparationSpeed``: speed
+and separation, from the distance the margin applies to).
+
 Contact mode (``inputs.contact``, a delivery to the hand): FanucTick's JSSA leaves out
 the pairs with the goal's contact capsules (``TickInput.contact``) and keeps the whole
 robot off the rest of the body; after
@@ -48,6 +51,7 @@ from handover.control.integrator import integrate_jerk
 from handover.control.joint_bounds import JerkBox, JointLimits
 from handover.control.jpc import BrakingProfile, JPCInput, JPCOutput, MinNormJPC, RuckigJPC
 from handover.control.jssa import JSSAParams
+from handover.rt_loop.separation import SeparationSpeed
 from handover.control.pipeline import FanucTick, TickInput, TickOutput
 from handover.control.safe_set import SafetyResult
 from handover.errors import ConfigError
@@ -122,6 +126,8 @@ class FanucPipeline(Pipeline):
                                       candidates=max(6, safety.max_constraints))
         self.dt = client.config.period_s
         self.outputs = TickOutputs(self.nq)
+        self.separation = SeparationSpeed(safety.margin_m, safety.separation_slow_m,
+                                          safety.separation_min_scale)
         self.human = HumanFeed(human_max_age_s, noise_sigmas=safety.human_noise_sigmas,
                                noise_max_m=safety.human_noise_max_m)
         self.contact = ContactMonitor(model)
@@ -174,6 +180,8 @@ class FanucPipeline(Pipeline):
         self.limits = command_limits(client, self.model)
         self._brake = BrakingProfile(self.limits, self.dt)
         self._box = JerkBox(self.limits, self.dt)
+        for level in self.separation.levels():     # no planner is built inside a tick
+            self._planner(level)
         self._tick = FanucTick(self.model, jpc=self._planner(1.0), params=self.jssa_params,
                                dt=self.dt, limits=self.limits)
         self._tick_in = TickInput(self.nq, self.human.state)
@@ -379,7 +387,8 @@ class FanucPipeline(Pipeline):
         """One FanucTick: JPC toward the goal, d(q, E), JSSA, the next commanded state;
         the pairs with the capsules ``exempt`` marks (contact mode) are left out of d(q, E)."""
         tick, tin, tout = self._tick, self._tick_in, self._tick_out
-        tick.jpc = self._planner(inputs.speed_scale)
+        tick.jpc = self._planner(min(inputs.speed_scale,
+                                     self.separation.scale(self.outputs.body_distance)))
         tin.q[:] = self.q
         tin.dq[:] = self.dq
         tin.ddq[:] = self.ddq

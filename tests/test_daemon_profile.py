@@ -109,6 +109,13 @@ def test_a_value_outside_its_bound_is_refused(tmp_path):
         load_profile(_fanuc_with(tmp_path, "keypoint_hold_s = 0.3", "keypoint_hold_s = 2.0"))
 
 
+def test_a_slow_down_distance_inside_the_margin_is_refused(tmp_path):
+    """Speed and separation must start slowing outside the margin (0 turns it off)."""
+    path = _fanuc_with(tmp_path, "separation_slow_m = 0.5", "separation_slow_m = 0.04")
+    with pytest.raises(ConfigError, match=r"robot.toml:[0-9]+: field .safety.separation_slow_m.*must exceed"):
+        load_profile(path)
+
+
 def test_an_unknown_robot_lists_the_known_ones(tmp_path):
     path = _fanuc_with(tmp_path, 'id = "fanuc_lrmate200id7l"', 'id = "ur5e"')
     with pytest.raises(ConfigError, match="field 'robot.id'.*fanuc_lrmate200id7l.*kinova"):
