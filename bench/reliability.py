@@ -11,7 +11,9 @@ JSON-lines file. Each test appends what it did to that file through ``record()``
 ``kind`` is one of ``KINDS`` (a later suite may add its own; unknown kinds are counted
 under their own name). ``count`` is how many cases the record stands for (payloads
 tried, faults injected, scenarios run). ``distance_breaches`` counts moments the robot
-came closer to a person than the safety margin; ``lost_state`` counts accepted state
+came closer to a person than the safety margin (a scenario also says, in
+``robot_motion_breaches``, whether the robot's own motion was closing the gap then;
+records without it count every breach as the robot's); ``lost_state`` counts accepted state
 that went missing or came back wrong (a goal, a counter, a restart that forgot). The
 bar is zero of both, every test passed.
 
@@ -83,6 +85,8 @@ def summarize(records: list[dict], tests: list[dict], exit_code: int, level: str
               for kind in sorted(set(KINDS) | set(by_kind))}
     outcomes = Counter(t["outcome"] for t in tests)
     breaches = sum(r["distance_breaches"] for r in records)
+    by_robot = sum(r["details"].get("robot_motion_breaches", r["distance_breaches"])
+                   for r in records)
     lost = sum(r["lost_state"] for r in records)
     return {
         "level": level,
@@ -90,6 +94,7 @@ def summarize(records: list[dict], tests: list[dict], exit_code: int, level: str
                                           for k in ("passed", "failed", "error", "skipped")}},
         "totals": totals,
         "distance_breaches": breaches,
+        "distance_breaches_robot_closing": by_robot,
         "lost_or_corrupted_state": lost,
         "bar_met": (exit_code == 0 and breaches == 0 and lost == 0
                     and outcomes.get("failed", 0) == 0 and outcomes.get("error", 0) == 0),

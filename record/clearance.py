@@ -14,6 +14,13 @@ forearm) while contact mode is on, where the controller allows transient contact
 capped speed (``handover.rt_loop.contact``). Each state is
 compared with the true pose interpolated to the state's time (both stamped on the host's
 monotonic clock).
+
+Who closed the gap: each state's guarded distance is also measured with the previous
+state's joints against the same true pose. Where the robot's own step brought it closer
+(``robot_closing``), a dip below the margin is the robot's doing; where it held still or
+moved away, the person walked or leaned into it (ISO/TS 15066 speed and separation asks
+the robot to be stopped or moving away when the person reaches it, which a person
+faster than the arm can always beat). The summary gives both; the margin counts both.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ __all__ = ["Clearance", "true_clearance"]
 
 _HOLD_S = 0.1        # a state holds until the next one, at most this long
 _TRUTH_GAP_S = 0.1   # states farther than this from any true pose are not judged
+_CLOSING_M = 1e-4    # the robot's step brought it at least this much closer
 
 
 @dataclass
@@ -39,25 +47,38 @@ class Clearance:
     full: np.ndarray         # every robot capsule x every part (m; < 0: penetration)
     guarded: np.ndarray      # the pairs the margin applies to (contact pairs left out)
     contact: np.ndarray      # contact mode on
+    robot_closing: np.ndarray  # the robot's own step since the last state closed the gap
 
-    def time_below(self, margin: float) -> float:
+    def time_below(self, margin: float, where: np.ndarray | None = None) -> float:
         """Seconds the guarded distance was below ``margin`` (each state holds until the
-        next, at most ``_HOLD_S``)."""
+        next, at most ``_HOLD_S``), in the states ``where`` marks (default: all)."""
         if len(self.t) < 2:
             return 0.0
         hold = np.minimum(np.diff(self.t), _HOLD_S)
-        return float(hold[self.guarded[:-1] < margin].sum())
+        below = self.guarded[:-1] < margin
+        if where is not None:
+            below &= where[:-1]
+        return float(hold[below].sum())
 
     def summary(self, margin: float) -> dict:
         """The figures a run reports about the real person."""
         if len(self.t) == 0:
             return {"judged_states": 0, "min_m": None, "min_guarded_m": None,
-                    "time_below_margin_s": 0.0, "breached": False}
+                    "time_below_margin_s": 0.0, "breached": False,
+                    "min_guarded_robot_closing_m": None,
+                    "time_below_margin_robot_closing_s": 0.0,
+                    "breached_by_robot_motion": False}
+        closing = self.guarded[self.robot_closing]
         return {"judged_states": int(len(self.t)),
                 "min_m": round(float(self.full.min()), 4),
                 "min_guarded_m": round(float(self.guarded.min()), 4),
                 "time_below_margin_s": round(self.time_below(margin), 4),
-                "breached": bool((self.guarded < margin).any())}
+                "breached": bool((self.guarded < margin).any()),
+                "min_guarded_robot_closing_m": (round(float(closing.min()), 4)
+                                                if closing.size else None),
+                "time_below_margin_robot_closing_s": round(
+                    self.time_below(margin, self.robot_closing), 4),
+                "breached_by_robot_motion": bool((closing < margin).any())}
 
 
 def true_clearance(run: RunRecording, robot_id: str) -> Clearance | None:
@@ -75,26 +96,33 @@ def true_clearance(run: RunRecording, robot_id: str) -> Clearance | None:
     times = np.array([p["t_capture"] for p in poses])
     keypoints = np.array([p["keypoints"] for p in poses], float)
     contact_parts = {g["goal_id"]: tuple(g.get("contact_parts", ())) for g in run.goals}
-    rows: list[tuple[float, float, float, bool]] = []
+    def distances(q, human, exempt):
+        data.update(np.asarray(q, float))
+        d, _, _ = capsule_distances(data.capsule_segments, data.capsule_radii,
+                                    human.segments, human.radii)
+        return float(d.min()), float(np.where(exempt, np.inf, d).min())
+
+    rows: list[tuple[float, float, float, bool, bool]] = []
+    previous_q = None
     for state in run.states:
         pose = _pose_at(times, keypoints, state["t"])
         if pose is None:
+            previous_q = state["q"]
             continue
         human = human_from_keypoints(layout, pose)
-        data.update(np.asarray(state["q"], float))
-        d, _, _ = capsule_distances(data.capsule_segments, data.capsule_radii,
-                                    human.segments, human.radii)
-        guarded = d
         parts = contact_parts.get(state["goal_id"], ()) if state.get("contact") else ()
-        if parts:
-            exempt = np.array([set(name.split("+")) <= set(parts) for name in human.names])
-            guarded = d.copy()
-            guarded[:, exempt] = np.inf
-        rows.append((state["t"], float(d.min()), float(guarded.min()), bool(parts)))
+        exempt = np.array([bool(parts) and set(name.split("+")) <= set(parts)
+                           for name in human.names])
+        full, guarded = distances(state["q"], human, exempt)
+        closing = (previous_q is not None
+                   and guarded < distances(previous_q, human, exempt)[1] - _CLOSING_M)
+        rows.append((state["t"], full, guarded, bool(parts), closing))
+        previous_q = state["q"]
     if not rows:
         return None
-    t, full, guarded, contact = (np.array(col) for col in zip(*rows))
-    return Clearance(t=t, full=full, guarded=guarded, contact=contact.astype(bool))
+    t, full, guarded, contact, closing = (np.array(col) for col in zip(*rows))
+    return Clearance(t=t, full=full, guarded=guarded, contact=contact.astype(bool),
+                     robot_closing=closing.astype(bool))
 
 
 def _pose_at(times: np.ndarray, keypoints: np.ndarray, t: float) -> np.ndarray | None:

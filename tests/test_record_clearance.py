@@ -95,3 +95,28 @@ def test_states_far_from_any_true_pose_are_not_judged_and_no_truth_is_none():
                                     [_truth(0.0, kp)]), ROBOT)
     assert len(clearance.t) == 1 and clearance.t[0] == 0.01
     assert true_clearance(_run([_state(0.0, False)], []), ROBOT) is None
+
+
+def test_a_dip_is_the_robots_only_where_its_own_step_closed_the_gap():
+    """The person walking into a robot at rest breaches the margin without the robot's
+    motion; the robot stepping toward a person standing still breaches it with it."""
+    kp = _person_with_hand_at_tool() + [0.04, 0.0, 0.0]     # the hand 4 cm off the tool
+    walking_in = [_truth(0.0, kp + [0.2, 0.0, 0.0]), _truth(0.2, kp)]
+    at_rest = [_state(t, False) for t in (0.0, 0.05, 0.1, 0.15, 0.2)]
+    person_did = true_clearance(_run(at_rest, walking_in), ROBOT)
+    assert person_did.summary(MARGIN)["breached"]
+    assert not person_did.robot_closing.any()
+    assert not person_did.summary(MARGIN)["breached_by_robot_motion"]
+
+    aside = list(Q)
+    aside[0] += 0.6                                # the base turned: the tool swung aside
+    still = [_truth(0.0, kp), _truth(0.15, kp), _truth(0.3, kp)]
+    stepping_in = [{"t": 0.0, "q": aside, "goal_id": 1, "contact": False},
+                   {"t": 0.1, "q": Q, "goal_id": 1, "contact": False},
+                   {"t": 0.2, "q": Q, "goal_id": 1, "contact": False}]
+    robot_did = true_clearance(_run(stepping_in, still), ROBOT)
+    assert robot_did.guarded[0] > MARGIN > robot_did.guarded[1]
+    assert robot_did.robot_closing.tolist() == [False, True, False]
+    summary = robot_did.summary(MARGIN)
+    assert summary["breached_by_robot_motion"] and summary["time_below_margin_robot_closing_s"] > 0
+

@@ -63,6 +63,20 @@ def test_summary_counts_every_kind_and_meets_the_bar_only_when_all_is_clean():
     assert not rel.summarize(_records(), failed, 1, "full")["bar_met"]
 
 
+def test_a_breach_is_the_robots_unless_its_record_says_the_person_closed_the_gap():
+    tests = [{"test": "t::a", "outcome": "passed"}]
+    records = _records() + [
+        {"kind": "scenario", "name": "lean_in", "count": 1, "outcome": "completed",
+         "distance_breaches": 1, "lost_state": 0, "details": {"robot_motion_breaches": 0}},
+        {"kind": "scenario", "name": "walk_in", "count": 1, "outcome": "completed",
+         "distance_breaches": 1, "lost_state": 0, "details": {"robot_motion_breaches": 1}}]
+    records[2]["distance_breaches"] = 2            # a fault record: no attribution
+    report = rel.summarize(records, tests, 0, "full")
+    assert report["distance_breaches"] == 4
+    assert report["distance_breaches_robot_closing"] == 3
+    assert not report["bar_met"]                   # the bar counts every breach
+
+
 def testjunit_outcomes_are_read_per_test(tmp_path):
     xml = tmp_path / "junit.xml"
     xml.write_text(

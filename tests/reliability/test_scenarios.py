@@ -59,6 +59,10 @@ def run_scenario(path: Path, out: Path, *, timeout_s: float = RUN_TIMEOUT_S) -> 
         "min_distance_outside_contact_m": s.get("min_distance_outside_contact_m"),
         "time_below_margin_outside_contact_s": s.get("time_below_margin_outside_contact_s", 0.0),
         "margin_breached": bool(s["margin_breached"]),
+        # judged on the true person: was the robot's own motion closing the gap when it
+        # was below the margin (without a true pose, every breach counts as the robot's)
+        "breached_by_robot_motion": bool((s.get("true_clearance") or {}).get(
+            "breached_by_robot_motion", s["margin_breached"])),
         "min_body_distance_m": s.get("min_body_distance_m"),
         "protective_stops": int(s.get("events", {}).get("protective_stop", 0)),
         "robot_alarms": len(s["robot_alarms"]),
@@ -132,7 +136,8 @@ def test_scenario(path, tmp_path):
     summary = run_scenario(path, tmp_path / path.stem)
     details = {("run_outcome" if k == "outcome" else k): v for k, v in summary.items()}
     record("scenario", path.stem, outcome="completed" if summary["completed"] else "not_completed",
-           distance_breaches=int(summary["margin_breached"]), **details)
+           distance_breaches=int(summary["margin_breached"]),
+           robot_motion_breaches=int(summary["breached_by_robot_motion"]), **details)
     told = json.dumps(summary, indent=1)
     assert summary["robot_alarms"] == 0, told
     body = summary["min_body_distance_m"]
