@@ -85,8 +85,8 @@ class SafetyConfig(_Section):
     walking speed (daemon/human_hold.py).
     ``contact_speed_scale``: the speed scale a contact goal (one with ``contact_parts``,
     a delivery to the hand) is capped at.
-    ``separation_slow_m``, ``separation_min_scale``: speed and separation (FANUC rt loop,
-    ``rt_loop/separation.py``): below this surface distance to the person the goal's
+    ``separation_slow_m``, ``separation_min_scale``: speed and separation
+    (``rt_loop/separation.py``): below this surface distance to the person the goal's
     speed scale falls linearly to ``separation_min_scale`` at the margin; 0 turns it off,
     otherwise it must exceed ``margin_m``.
     ``human_noise_sigmas``: the safety filter sees every human capsule grown by this many

@@ -56,6 +56,7 @@ from handover.rt_loop.bridge import GripperState
 from handover.rt_loop.contact import ContactMonitor
 from handover.rt_loop.human_feed import HumanFeed
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs, TickOutputs
+from handover.rt_loop.separation import SeparationSpeed
 
 __all__ = ["KinovaPipeline", "make_backend"]
 
@@ -174,6 +175,8 @@ class KinovaPipeline(Pipeline):
                                noise_sigmas=safety.human_noise_sigmas,
                                noise_max_m=safety.human_noise_max_m)
         self.contact = ContactMonitor(model)
+        self.separation = SeparationSpeed(safety.margin_m, safety.separation_slow_m,
+                                          safety.separation_min_scale)
         self._exempt: np.ndarray | None = None
         self.outputs = TickOutputs(self.nq)
         self._estopped = False
@@ -269,8 +272,10 @@ class KinovaPipeline(Pipeline):
         self.path.human = self.human.state
         self.path.contact = self._exempt
         track = inputs.mode == Mode.TRACK and inputs.goal_active and fresh
-        if track:     # the goal's speed scale (the daemon caps contact goals with it)
-            self.path.update(inputs.goal_q, inputs.speed_scale)
+        if track:     # the goal's speed scale (the daemon caps contact goals with it),
+            # lowered near the person (speed and separation, from the last published state)
+            self.path.update(inputs.goal_q, min(inputs.speed_scale, self.separation.scale(
+                self.outputs.body_distance)))
         else:
             self.path.update(None)
         return Result.OK

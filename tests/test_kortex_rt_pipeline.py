@@ -40,7 +40,7 @@ def model(profile):
                       tool=profile.robot.tool)
 
 
-def _make(profile, model, speed_scale: float = 1.0, **kortex):
+def _make(profile, model, speed_scale: float = 1.0, person=FAR_AWAY, **kortex):
     """A pipeline on a fake Gen3 in simulated time, tracking GOAL with a person far away.
     An injected timeout costs no simulated time: the relink thread makes calls that time
     out while the test owns the clock."""
@@ -56,7 +56,7 @@ def _make(profile, model, speed_scale: float = 1.0, **kortex):
     inputs.goal_q[:] = GOAL
     inputs.speed_scale = speed_scale
     inputs.human_n = 1
-    inputs.human_segments[0] = FAR_AWAY
+    inputs.human_segments[0] = person
     inputs.human_radii[0] = 0.15
     return pipeline, arm, clock, inputs
 
@@ -75,9 +75,9 @@ def _tick(pipeline, clock, inputs, period) -> list[Result]:
     return results
 
 
-def _run(profile, model, speed_scale: float, seconds: float = 12.0):
+def _run(profile, model, speed_scale: float, seconds: float = 12.0, person=FAR_AWAY):
     """Track GOAL at ``speed_scale``; (peak commanded joint speed per joint, reached)."""
-    pipeline, arm, clock, inputs = _make(profile, model, speed_scale)
+    pipeline, arm, clock, inputs = _make(profile, model, speed_scale, person)
     period = profile.rt.period
     peak = np.zeros(model.nq)
     reached = False
@@ -100,6 +100,21 @@ def test_a_full_speed_goal_goes_faster_than_the_contact_cap(profile, model):
     peak, reached, v_max = _run(profile, model, 1.0)
     assert reached
     assert peak[0] > 0.3 * v_max[0] * 1.5
+
+
+def test_near_the_person_speed_and_separation_slows_the_approach(profile, model):
+    """With ``separation_slow_m`` set, a person within it lowers the goal's speed scale
+    (the SSA still evades at the full limits); the goal is still reached."""
+    safety = msgspec.structs.replace(profile.safety, separation_slow_m=2.0,
+                                     separation_min_scale=0.1)
+    near = msgspec.structs.replace(profile, safety=safety)
+    nearby = [[0.0, 1.0, 0.0], [0.0, 1.0, 1.6]]     # beside the arm, clear of its path
+    free, reached_free, v_max = _run(near, model, 1.0)
+    slowed, reached_slowed, _ = _run(near, model, 1.0, seconds=30.0, person=nearby)
+    assert reached_free and reached_slowed
+    assert slowed[0] < 0.8 * free[0]
+    off, _, _ = _run(profile, model, 1.0, person=nearby)     # the shipped Gen3: off
+    assert off[0] > 0.9 * free[0]
 
 
 def _wait_for(predicate, what: str, timeout_s: float = 10.0) -> None:
