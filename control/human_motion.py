@@ -30,10 +30,18 @@ quadratic: 0.7 m/s^2 median) kept the Gen3 from settling; a 10-frame slope is th
 quiet estimate there.
 
 Below ``still_speed`` (default 0.12 m/s, the p95 of that noise for a person standing
-still) an endpoint counts as still: velocity and acceleration zero. JSSA's index
+still), or below ``still_sigmas`` (4) standard deviations of the slope that the measured
+``noise`` gives (the velocity is linear in the frames: the slope's weights less t_mean
+times the curvature's; 0.127 m/s per axis for 1 cm of white jitter), at most ``still_speed_max`` (0.3 m/s: a noisy track must not hide a walking
+person), an endpoint counts as still: velocity and acceleration zero. The second
+threshold is the measured one: a person standing 0.1 m from the FANUC's home pose read as
+moving at 0.14-0.33 m/s now and then (the Kinect model's jitter), each reading woke the
+JSSA, and the arm hunted around its home for 10 s and more instead of settling (a replay
+with the velocity zeroed settled exactly, and so did one with this threshold at 4
+sigmas; at 3 it still hunted). JSSA's index
 anticipates (k1 = 2 s): with the noise alone it read a person standing 14 cm from the
 tool as approaching, and jerked the tool away from the hand closing on it. A person who
-sets off is past the threshold within 0.06 s at 2 m/s^2; one creeping slower than it is
+sets off at 2 m/s^2 is past 0.12 m/s within 0.06 s and past 0.3 m/s within 0.15 s; one creeping slower than it is
 still kept out of the margin by the filter's distance term.
 
 The position itself is the newest measurement (no smoothing lag on the quantity that
@@ -81,7 +89,8 @@ class HumanMotionEstimator:
 
     def __init__(self, n_capsules: int, *, window: int = 6, accel_window: int = 10,
                  max_age: float = 0.2, max_speed: float = 3.0, max_acceleration: float = 30.0,
-                 forgetting: float = 1.0, still_speed: float = 0.12,
+                 forgetting: float = 1.0, still_speed: float = 0.12, still_sigmas: float = 4.0,
+                 still_speed_max: float = 0.3,
                  with_acceleration: bool = True, noise_decay_s: float = 1.0) -> None:
         if window < 2:
             raise ConfigError(f"window = {window} must be >= 2 frames (a straight-line fit)", field="window")
@@ -99,6 +108,14 @@ class HumanMotionEstimator:
         if not (math.isfinite(still_speed) and still_speed >= 0.0):
             raise ConfigError(f"still_speed = {still_speed} must be finite and >= 0", field="still_speed")
         self.still_speed = float(still_speed)
+        if not (math.isfinite(still_sigmas) and still_sigmas >= 0.0):
+            raise ConfigError(f"still_sigmas = {still_sigmas} must be finite and >= 0",
+                              field="still_sigmas")
+        self.still_sigmas = float(still_sigmas)
+        if not (math.isfinite(still_speed_max) and still_speed_max >= still_speed):
+            raise ConfigError(f"still_speed_max = {still_speed_max} must be finite and >= "
+                              f"still_speed = {still_speed}", field="still_speed_max")
+        self.still_speed_max = float(still_speed_max)
         self.with_acceleration = bool(with_acceleration)
         if not (math.isfinite(noise_decay_s) and noise_decay_s > 0.0):
             raise ConfigError(f"noise_decay_s = {noise_decay_s} must be finite and > 0",
@@ -115,6 +132,7 @@ class HumanMotionEstimator:
         self.velocity = np.zeros((self.m, 2, 3))
         self.acceleration = np.zeros((self.m, 2, 3))
         self.noise = np.zeros((self.m, 2))
+        self._accel_weights = np.zeros(depth)   # the last curvature, as weights on frames
 
     def reset(self) -> None:
         self._count = 0
@@ -157,14 +175,22 @@ class HumanMotionEstimator:
         t_mean = float(w @ tau) / float(w.sum())
         dt = tau - t_mean
         mean = (w @ y) / w.sum()
-        slope = (w * dt) @ (y - mean) / float(w @ (dt * dt))
+        spread = float(w @ (dt * dt))
+        slope = (w * dt) @ (y - mean) / spread
         self._noise(kv, w, y - mean - np.outer(dt, slope), float(self._t[-1] - self._t[-2]))
         vel = slope - acc * t_mean          # the slope is the velocity at t_mean (<= 0)
         self.velocity[:] = vel.reshape(self.m, 2, 3)
         self.acceleration[:] = acc.reshape(self.m, 2, 3)
         self._cap(self.velocity, self.max_speed)
         self._cap(self.acceleration, self.max_acceleration)
-        still = np.linalg.norm(self.velocity, axis=2) < self.still_speed
+        # the velocity's own noise per unit position noise: it is linear in the frames,
+        # the slope's weights less t_mean times the curvature's (exact for white noise)
+        weights = self._accel_weights * -t_mean
+        weights[-kv:] += (w * dt) / spread
+        gain = float(np.sqrt(weights @ weights))
+        threshold = np.clip(self.still_sigmas * gain * self.noise,
+                            self.still_speed, self.still_speed_max)
+        still = np.linalg.norm(self.velocity, axis=2) < threshold
         self.velocity[still] = 0.0
         self.acceleration[still] = 0.0
 
@@ -181,12 +207,15 @@ class HumanMotionEstimator:
     def _curvature(self, k: int) -> np.ndarray:
         """Acceleration of every coordinate: the quadratic fit over the last ``k`` frames
         (zero with fewer than 3)."""
+        self._accel_weights[:] = 0.0
         if k < 3:
             return np.zeros(self.m * 6)
         tau = self._t[-k:] - self._t[-1]
         X = np.stack([np.ones(k), tau, 0.5 * tau * tau], axis=1)
         XtW = X.T * self._w[-k:]
-        return np.linalg.solve(XtW @ X, XtW @ self._y[-k:])[2]
+        # the curvature as weights on the last k frames (kept for the velocity's noise)
+        self._accel_weights[-k:] = np.linalg.solve(XtW @ X, XtW)[2]
+        return self._accel_weights[-k:] @ self._y[-k:]
 
     @staticmethod
     def _cap(x: np.ndarray, limit: float) -> None:

@@ -114,3 +114,30 @@ def test_below_the_noise_floor_an_endpoint_is_still_and_a_walk_is_not():
     assert np.median(errors) < 0.08 and max(errors) < 0.25     # the walk is untouched
     with pytest.raises(Exception, match="still_speed"):
         HumanMotionEstimator(2, still_speed=-1.0)
+
+
+def test_the_still_threshold_follows_the_measured_jitter_but_never_hides_a_walk():
+    """4 mm of jitter: a person standing still reads as moving faster than the fixed
+    0.12 m/s floor in 44 % of the frames; 4 sigmas of the velocity's own noise keep every
+    endpoint still. A walk at 0.5 m/s under three times that jitter is still read (the
+    threshold stops at 0.3 m/s, so no noisy track hides a walk)."""
+    rng = np.random.default_rng(3)
+    floor_only = HumanMotionEstimator(2, still_sigmas=0.0)
+    measured = HumanMotionEstimator(2)
+    walking = HumanMotionEstimator(2)
+    v = np.array([-0.5, 0.0, 0.0])
+    moving_floor, moving_measured, walk_read = 0, 0, 0
+    for k in range(300):
+        jitter = rng.normal(scale=0.004, size=(2, 2, 3))
+        floor_only.update(k / 30, _segments(0.0, np.zeros(3), np.zeros(3)) + jitter)
+        measured.update(k / 30, _segments(0.0, np.zeros(3), np.zeros(3)) + jitter)
+        walking.update(k / 30, _segments(k / 30, v, np.zeros(3)) + 3 * jitter)
+        if k >= 15:
+            moving_floor += int(np.linalg.norm(floor_only.velocity, axis=2).astype(bool).any())
+            moving_measured += int(np.linalg.norm(measured.velocity, axis=2).astype(bool).any())
+            walk_read += int(np.linalg.norm(walking.velocity[0, 0]) > 0.0)
+    assert moving_floor > 0.3 * 285
+    assert moving_measured < 0.02 * 285
+    assert walk_read > 0.9 * 285
+    with pytest.raises(Exception, match="still_speed_max"):
+        HumanMotionEstimator(2, still_speed=0.2, still_speed_max=0.1)
