@@ -30,15 +30,18 @@ quadratic: 0.7 m/s^2 median) kept the Gen3 from settling; a 10-frame slope is th
 quiet estimate there.
 
 Below ``still_speed`` (default 0.12 m/s, the p95 of that noise for a person standing
-still), or below ``still_sigmas`` (4) standard deviations of the slope that the measured
-``noise`` gives (the velocity is linear in the frames: the slope's weights less t_mean
-times the curvature's; 0.127 m/s per axis for 1 cm of white jitter), at most ``still_speed_max`` (0.3 m/s: a noisy track must not hide a walking
-person), an endpoint counts as still: velocity and acceleration zero. The second
+still), or below ``still_sigmas`` standard deviations of the velocity that the measured
+``noise`` gives (0: not used; the FANUC tick uses 4; the velocity is linear in the
+frames, the slope's weights less t_mean times the curvature's: 0.127 m/s per axis for
+1 cm of white jitter), at most ``still_speed_max`` (0.3 m/s: a noisy track must not hide
+a walking person), an endpoint counts as still: velocity and acceleration zero. The second
 threshold is the measured one: a person standing 0.1 m from the FANUC's home pose read as
 moving at 0.14-0.33 m/s now and then (the Kinect model's jitter), each reading woke the
 JSSA, and the arm hunted around its home for 10 s and more instead of settling (a replay
 with the velocity zeroed settled exactly, and so did one with this threshold at 4
-sigmas; at 3 it still hunted). JSSA's index
+sigmas; at 3 it still hunted). The Gen3 does without it: with it, a delivery to a hand
+held out slowly stalled once for 60 s, arm at rest short of the goal (one run of
+``leave_during_grab_kinova``; without it the same run completed). JSSA's index
 anticipates (k1 = 2 s): with the noise alone it read a person standing 14 cm from the
 tool as approaching, and jerked the tool away from the hand closing on it. A person who
 sets off at 2 m/s^2 is past 0.12 m/s within 0.06 s and past 0.3 m/s within 0.15 s; one creeping slower than it is
@@ -89,7 +92,7 @@ class HumanMotionEstimator:
 
     def __init__(self, n_capsules: int, *, window: int = 6, accel_window: int = 10,
                  max_age: float = 0.2, max_speed: float = 3.0, max_acceleration: float = 30.0,
-                 forgetting: float = 1.0, still_speed: float = 0.12, still_sigmas: float = 4.0,
+                 forgetting: float = 1.0, still_speed: float = 0.12, still_sigmas: float = 0.0,
                  still_speed_max: float = 0.3,
                  with_acceleration: bool = True, noise_decay_s: float = 1.0) -> None:
         if window < 2:

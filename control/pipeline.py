@@ -176,6 +176,9 @@ class FanucTick(_Tick):
     (default: the robot's own, ``linear_limits_for``); a ``jpc`` built without them is
     kept inside them by the projection here."""
 
+    # the person's stillness judged on the measured jitter too (control/human_motion.py)
+    HUMAN_ESTIMATE = {"still_sigmas": 4.0}
+
     def __init__(self, robot, *, jpc=None, params: JSSAParams | None = None, safety: bool = True,
                  dt: float = FANUC_CYCLE_S, limits: JointLimits | None = None,
                  linear: tuple[LinearLimit, ...] | None = None) -> None:

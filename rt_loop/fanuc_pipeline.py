@@ -128,7 +128,8 @@ class FanucPipeline(Pipeline):
         self.outputs = TickOutputs(self.nq)
         self.separation = SeparationSpeed(safety.margin_m, safety.separation_slow_m,
                                           safety.separation_min_scale)
-        self.human = HumanFeed(human_max_age_s, noise_sigmas=safety.human_noise_sigmas,
+        self.human = HumanFeed(human_max_age_s, FanucTick.HUMAN_ESTIMATE,
+                               noise_sigmas=safety.human_noise_sigmas,
                                noise_max_m=safety.human_noise_max_m)
         self.contact = ContactMonitor(model)
         self._data = model.make_data()

@@ -122,9 +122,9 @@ def test_the_still_threshold_follows_the_measured_jitter_but_never_hides_a_walk(
     endpoint still. A walk at 0.5 m/s under three times that jitter is still read (the
     threshold stops at 0.3 m/s, so no noisy track hides a walk)."""
     rng = np.random.default_rng(3)
-    floor_only = HumanMotionEstimator(2, still_sigmas=0.0)
-    measured = HumanMotionEstimator(2)
-    walking = HumanMotionEstimator(2)
+    floor_only = HumanMotionEstimator(2)                  # the default: the floor alone
+    measured = HumanMotionEstimator(2, still_sigmas=4.0)  # as the FANUC tick has it
+    walking = HumanMotionEstimator(2, still_sigmas=4.0)
     v = np.array([-0.5, 0.0, 0.0])
     moving_floor, moving_measured, walk_read = 0, 0, 0
     for k in range(300):
