@@ -254,8 +254,9 @@ def _checked(profile: RobotProfile, path: Path, text: str) -> RobotProfile:
         raise fail("robot.home", f"home {profile.robot.home} must be finite angles (rad)")
     safety = profile.safety
     if 0.0 < safety.separation_slow_m <= safety.margin_m:
-        raise fail("safety.separation_slow_m", f"separation_slow_m = {safety.separation_slow_m} must "
-                                        f"exceed margin_m = {safety.margin_m} (or be 0: off)")
+        raise fail("safety.separation_slow_m",
+                   f"separation_slow_m = {safety.separation_slow_m} must exceed "
+                   f"margin_m = {safety.margin_m} (or be 0: off)")
     if profile.robot.id.startswith("kinova") and profile.tracking.planner != "pd":
         raise fail("tracking.planner", f"the Gen3 is tracked by 'pd', not "
                                        f"'{profile.tracking.planner}'")

@@ -51,7 +51,6 @@ from handover.control.integrator import integrate_jerk
 from handover.control.joint_bounds import JerkBox, JointLimits
 from handover.control.jpc import BrakingProfile, JPCInput, JPCOutput, MinNormJPC, RuckigJPC
 from handover.control.jssa import JSSAParams
-from handover.rt_loop.separation import SeparationSpeed
 from handover.control.pipeline import FanucTick, TickInput, TickOutput
 from handover.control.safe_set import SafetyResult
 from handover.errors import ConfigError
@@ -60,6 +59,7 @@ from handover.rt_loop.bridge import GripperState
 from handover.rt_loop.contact import ContactMonitor
 from handover.rt_loop.human_feed import HumanFeed
 from handover.rt_loop.pipeline import Mode, Pipeline, Result, TickInputs, TickOutputs
+from handover.rt_loop.separation import SeparationSpeed
 from handover.rt_loop.step_trace import StepTrace
 
 __all__ = ["FanucPipeline", "command_limits"]
@@ -126,8 +126,7 @@ class FanucPipeline(Pipeline):
                                       candidates=max(6, safety.max_constraints))
         self.dt = client.config.period_s
         self.outputs = TickOutputs(self.nq)
-        self.separation = SeparationSpeed(safety.margin_m, safety.separation_slow_m,
-                                          safety.separation_min_scale)
+        self.separation = SeparationSpeed.from_safety(safety)
         self.human = HumanFeed(human_max_age_s, FanucTick.HUMAN_ESTIMATE,
                                noise_sigmas=safety.human_noise_sigmas,
                                noise_max_m=safety.human_noise_max_m)

@@ -175,8 +175,7 @@ class KinovaPipeline(Pipeline):
                                noise_sigmas=safety.human_noise_sigmas,
                                noise_max_m=safety.human_noise_max_m)
         self.contact = ContactMonitor(model)
-        self.separation = SeparationSpeed(safety.margin_m, safety.separation_slow_m,
-                                          safety.separation_min_scale)
+        self.separation = SeparationSpeed.from_safety(safety)
         self._exempt: np.ndarray | None = None
         self.outputs = TickOutputs(self.nq)
         self._estopped = False

@@ -4,7 +4,7 @@ The safety filter alone cannot keep the margin against a person standing in the 
 path when the arm arrives fast: its index wakes at a distance that grows with the
 closing speed (the lab's FANUC gains: 0.3 m at 1 m/s), while the jerk-limited arm needs
 about as much to stop (J1-J3 jerk bounds of 17-32 rad/s^3: 0.45 s and 0.2-0.3 m of
-tool travel from 1.5 rad/s). A run drove the gripper 4 cm into the torso of a person
+tool travel from 1.5 rad/s). A run drove the gripper to 5 mm of the torso of a person
 leaning over the arm's way home. ISO/TS 15066 answers this with speed and separation
 monitoring: the closer the person, the slower the robot. Here the tracking speed scale
 falls linearly from 1 at ``slow_m`` of surface distance to ``min_scale`` at the margin,
@@ -32,6 +32,11 @@ class SeparationSpeed:
         self.slow_m = float(slow_m)
         self.min_scale = float(min_scale)
         self.enabled = self.slow_m > self.margin_m
+
+    @classmethod
+    def from_safety(cls, safety) -> SeparationSpeed:
+        """From a profile's ``[safety]`` (``daemon.profile.SafetyConfig``)."""
+        return cls(safety.margin_m, safety.separation_slow_m, safety.separation_min_scale)
 
     def levels(self) -> list[float]:
         """Every scale ``scale`` can return."""
