@@ -14,6 +14,7 @@ constant speed and stops at its destination with a finite deceleration.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -100,9 +101,12 @@ class SimLog:
 
 
 def simulate(tick, q0, goal, human: LinearApproach, duration: float, *,
-             human_rate_hz: float = 30.0, goal_time: float = 0.0) -> SimLog:
+             human_rate_hz: float = 30.0, goal_time: float = 0.0,
+             before_step: Callable[[object], None] | None = None) -> SimLog:
     """Run ``tick`` (``FanucTick``/``KinovaTick``) for ``duration`` s from rest at ``q0``;
-    the goal is ``q0`` until ``goal_time``, then ``goal``."""
+    the goal is ``q0`` until ``goal_time``, then ``goal``. ``before_step(tick)`` runs
+    before every step (what the rt loop does around the tick, e.g. speed and separation
+    choosing the planner)."""
     robot = tick.robot
     n = robot.nq
     dt = tick.dt
@@ -133,6 +137,8 @@ def simulate(tick, q0, goal, human: LinearApproach, duration: float, *,
             next_frame += frame_dt
         if not est.state_at(t, hs.segments, hs.velocity, hs.acceleration):
             raise RuntimeError(f"simulated perception is stale at t = {t:.3f} s")
+        if before_step is not None:
+            before_step(tick)
         tick.step(inp, out)
         inp.q[:] = out.q
         inp.dq[:] = out.dq

@@ -85,10 +85,12 @@ class SafetyConfig(_Section):
     walking speed (daemon/human_hold.py).
     ``contact_speed_scale``: the speed scale a contact goal (one with ``contact_parts``,
     a delivery to the hand) is capped at.
-    ``separation_slow_m``, ``separation_min_scale``: speed and separation
-    (``rt_loop/separation.py``): below this surface distance to the person the goal's
-    speed scale falls linearly to ``separation_min_scale`` at the margin; 0 turns it off,
-    otherwise it must exceed ``margin_m``.
+    ``separation_slow_m``, ``separation_min_scale``, ``separation_reaction_s``,
+    ``separation_decel_mps2``: speed and separation (``rt_loop/separation.py``): every
+    robot/human pair nearer than ``separation_slow_m`` bounds the goal's speed scale so
+    that the fastest the arm could close it is a speed from which it stops before the
+    margin (that reaction time, then that deceleration), down to
+    ``separation_min_scale``; 0 turns it off, otherwise it must exceed ``margin_m``.
     ``human_noise_sigmas``: the safety filter sees every human capsule grown by this many
     standard deviations of its measured jitter, up to ``human_noise_max_m``
     (rt_loop/human_feed.py; 0 turns it off).
@@ -115,6 +117,8 @@ class SafetyConfig(_Section):
     contact_speed_scale: Fraction = 0.3
     separation_slow_m: Annotated[float, msgspec.Meta(ge=0.0, le=3.0)] = 0.0
     separation_min_scale: Fraction = 0.1
+    separation_reaction_s: Annotated[float, msgspec.Meta(ge=0.0, le=1.0)] = 0.1
+    separation_decel_mps2: Annotated[float, msgspec.Meta(gt=0.0, le=20.0)] = 2.0
     human_noise_sigmas: Annotated[float, msgspec.Meta(ge=0.0, le=5.0)] = 2.0
     human_noise_max_m: Annotated[float, msgspec.Meta(ge=0.0, le=0.2)] = 0.03
     track_max_speed_mps: Annotated[float, msgspec.Meta(ge=1.6, le=10.0)] = 3.0

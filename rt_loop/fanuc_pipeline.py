@@ -12,7 +12,8 @@ Every tick (1 ms):
 - ``write``: the command answering that status leaves in the same tick.
 
 The goal's speed scale is lowered further near the person (``SeparationSpeed``: speed
-and separation, from the distance the margin applies to).
+and separation, so that the arm can stop before the margin on every pair the filter
+guards).
 
 Contact mode (``inputs.contact``, a delivery to the hand): FanucTick's JSSA leaves out
 the pairs with the goal's contact capsules (``TickInput.contact``) and keeps the whole
@@ -180,6 +181,7 @@ class FanucPipeline(Pipeline):
         self.limits = command_limits(client, self.model)
         self._brake = BrakingProfile(self.limits, self.dt)
         self._box = JerkBox(self.limits, self.dt)
+        self._planned_v_max = self.limits.v_max * self.tracking.velocity_scale
         for level in self.separation.levels():     # no planner is built inside a tick
             self._planner(level)
         self._tick = FanucTick(self.model, jpc=self._planner(1.0), params=self.jssa_params,
@@ -387,8 +389,9 @@ class FanucPipeline(Pipeline):
         """One FanucTick: JPC toward the goal, d(q, E), JSSA, the next commanded state;
         the pairs with the capsules ``exempt`` marks (contact mode) are left out of d(q, E)."""
         tick, tin, tout = self._tick, self._tick_in, self._tick_out
+        # speed and separation from the filter's pairs of the step before
         tick.jpc = self._planner(min(inputs.speed_scale,
-                                     self.separation.scale(self.outputs.body_distance)))
+                                     self.separation.scale(tick.pairs, self._planned_v_max)))
         tin.q[:] = self.q
         tin.dq[:] = self.dq
         tin.ddq[:] = self.ddq

@@ -272,9 +272,10 @@ class KinovaPipeline(Pipeline):
         self.path.contact = self._exempt
         track = inputs.mode == Mode.TRACK and inputs.goal_active and fresh
         if track:     # the goal's speed scale (the daemon caps contact goals with it),
-            # lowered near the person (speed and separation, from the last published state)
+            # lowered near the person (speed and separation, from the filter's last pairs)
+            tick = self.path.tick
             self.path.update(inputs.goal_q, min(inputs.speed_scale, self.separation.scale(
-                self.outputs.body_distance)))
+                tick.pairs, tick.limits.v_max)))
         else:
             self.path.update(None)
         return Result.OK

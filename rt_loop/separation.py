@@ -1,23 +1,36 @@
-"""Speed and separation: the goal's speed scale lowered as the arm nears the person.
+"""Speed and separation: the goal's speed scale bounded so that the arm can stop in time.
 
 The safety filter alone cannot keep the margin against a person standing in the arm's
 path when the arm arrives fast: its index wakes at a distance that grows with the
 closing speed (the lab's FANUC gains: 0.3 m at 1 m/s), while the jerk-limited arm needs
 about as much to stop (J1-J3 jerk bounds of 17-32 rad/s^3: 0.45 s and 0.2-0.3 m of
-tool travel from 1.5 rad/s). A run drove the gripper to 5 mm of the torso of a person
-leaning over the arm's way home. ISO/TS 15066 answers this with speed and separation
-monitoring: the closer the person, the slower the robot. Here the tracking speed scale
-falls linearly from 1 at ``slow_m`` of surface distance to ``min_scale`` at the margin,
-so the arm is already slow where the filter takes over; the filter still decides.
+tool travel from 1.5 rad/s). ISO/TS 15066 answers this with speed and separation
+monitoring: the robot moves no faster than it can stop within the separation it has.
 
-The distance is the one the margin applies to (``TickOutputs.body_distance``: every
-pair but a delivery's contact parts), from the update before. The scale is quantised
-to ``STEP`` so that the planners of every level can be built before the first tick.
+Per robot/human pair within ``slow_m``, the speed it may close at is the one from which
+it stops before the margin: ``v T + v^2 / (2 b) <= d - margin`` (reaction time ``T``,
+deceleration ``b`` of the closing point). The fastest it could close at speed scale
+``s`` is ``s * sum_j |n^T J|_j v_max_j``: every joint at its scaled limit, each in the
+direction that closes the pair, so the bound holds whichever way the planner moves. The
+scale is the smallest such bound over the pairs (at least ``min_scale``); the filter
+still decides.
+
+Why not a scale linear in the distance (the first version): it ignored how fast the
+arm can close a pair. On the way home past a person's torso it still allowed 0.58 of
+full speed at 0.29 m, the forearm reached 1.5 rad/s on J1 toward the torso and the lab's
+gains woke only at 0.1 m: 0.027 m of true clearance. The bound here allowed 0.3 there,
+0.1 from 0.1 m, and the same scenario kept 0.085 m (docs/reliability.md).
+
+The pairs are the filter's own (``PairKinematics`` of the tick before: distance with
+the perceived jitter's growth, ``n^T J``). The scale is quantised down to ``STEP`` so
+that the planners of every level can be built before the first tick.
 """
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
 
 __all__ = ["SeparationSpeed"]
 
@@ -25,18 +38,28 @@ STEP = 0.05
 
 
 class SeparationSpeed:
-    """``scale(distance)``: the speed scale the separation allows (1.0 when off)."""
+    """``scale(pairs, v_max)``: the speed scale the separation allows (1.0 when off).
 
-    def __init__(self, margin_m: float, slow_m: float, min_scale: float) -> None:
+    ``margin_m``: the filter's margin; ``slow_m``: pairs farther than this do not bound
+    (0, or not outside the margin: off); ``min_scale``: the lowest scale it returns;
+    ``reaction_s`` and ``decel_mps2``: the stopping model above.
+    """
+
+    def __init__(self, margin_m: float, slow_m: float, min_scale: float,
+                 reaction_s: float = 0.1, decel_mps2: float = 2.0) -> None:
         self.margin_m = float(margin_m)
         self.slow_m = float(slow_m)
         self.min_scale = float(min_scale)
+        self.reaction_s = float(reaction_s)
+        self.decel_mps2 = float(decel_mps2)
         self.enabled = self.slow_m > self.margin_m
+        self._gain = np.zeros(0)           # |n^T J| of one pair (no allocation per tick)
 
     @classmethod
     def from_safety(cls, safety) -> SeparationSpeed:
         """From a profile's ``[safety]`` (``daemon.profile.SafetyConfig``)."""
-        return cls(safety.margin_m, safety.separation_slow_m, safety.separation_min_scale)
+        return cls(safety.margin_m, safety.separation_slow_m, safety.separation_min_scale,
+                   safety.separation_reaction_s, safety.separation_decel_mps2)
 
     def levels(self) -> list[float]:
         """Every scale ``scale`` can return."""
@@ -45,15 +68,36 @@ class SeparationSpeed:
         lowest = self._quantise(self.min_scale)
         return [round(lowest + i * STEP, 2) for i in range(round((1.0 - lowest) / STEP) + 1)]
 
-    def scale(self, distance: float) -> float:
-        if not self.enabled or distance >= self.slow_m:
+    def allowed_speed(self, distance: float) -> float:
+        """The closing speed (m/s) from which the arm stops before the margin."""
+        room = distance - self.margin_m
+        if not room > 0.0:                 # NaN counts as no room
+            return 0.0
+        t, b = self.reaction_s, self.decel_mps2
+        return b * (math.sqrt(t * t + 2.0 * room / b) - t)
+
+    def scale(self, pairs, v_max: np.ndarray) -> float:
+        """The scale for the ``pairs.count`` pairs of ``pairs`` (``distance``, ``nJ``) at
+        the unscaled joint speed limits ``v_max``."""
+        if not self.enabled:
             return 1.0
-        if not math.isfinite(distance) or distance <= self.margin_m:
-            return self._quantise(self.min_scale)      # NaN counts as close
-        fraction = (distance - self.margin_m) / (self.slow_m - self.margin_m)
-        return self._quantise(self.min_scale + (1.0 - self.min_scale) * fraction)
+        bound = 1.0
+        gain = self._gain
+        if gain.shape != v_max.shape:
+            gain = self._gain = np.zeros(v_max.shape)
+        for i in range(pairs.count):
+            d = float(pairs.distance[i])
+            if d >= self.slow_m:
+                continue
+            np.abs(pairs.nJ[i], out=gain)
+            closing = float(gain @ v_max)                    # m/s at scale 1
+            if not math.isfinite(d) or not math.isfinite(closing):
+                return self._quantise(self.min_scale)
+            if closing > 0.0:
+                bound = min(bound, self.allowed_speed(d) / closing)
+        return self._quantise(max(bound, self.min_scale))
 
     @staticmethod
     def _quantise(scale: float) -> float:
-        """Down to the next ``STEP`` (never faster than the line), at least one step."""
+        """Down to the next ``STEP`` (never faster than the bound), at least one step."""
         return round(max(math.floor(scale / STEP + 1e-9) * STEP, STEP), 2)

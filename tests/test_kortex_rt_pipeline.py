@@ -103,18 +103,16 @@ def test_a_full_speed_goal_goes_faster_than_the_contact_cap(profile, model):
 
 
 def test_near_the_person_speed_and_separation_slows_the_approach(profile, model):
-    """With ``separation_slow_m`` set, a person within it lowers the goal's speed scale
-    (the SSA still evades at the full limits); the goal is still reached."""
+    """With ``separation_slow_m`` set, a person near the links that move lowers the goal's
+    speed scale (the SSA still evades at the full limits); the goal is still reached."""
     safety = msgspec.structs.replace(profile.safety, separation_slow_m=2.0,
                                      separation_min_scale=0.1)
     near = msgspec.structs.replace(profile, safety=safety)
-    nearby = [[0.0, 1.0, 0.0], [0.0, 1.0, 1.6]]     # beside the arm, clear of its path
-    free, reached_free, v_max = _run(near, model, 1.0)
+    nearby = [[0.5, 0.0, 0.0], [0.5, 0.0, 1.6]]     # standing close in front of the arm
     slowed, reached_slowed, _ = _run(near, model, 1.0, seconds=30.0, person=nearby)
-    assert reached_free and reached_slowed
-    assert slowed[0] < 0.8 * free[0]
-    off, _, _ = _run(profile, model, 1.0, person=nearby)     # the shipped Gen3: off
-    assert off[0] > 0.9 * free[0]
+    off, reached_off, _ = _run(profile, model, 1.0, seconds=30.0, person=nearby)  # shipped: off
+    assert reached_slowed and reached_off
+    assert slowed[0] < 0.7 * off[0]
 
 
 def _wait_for(predicate, what: str, timeout_s: float = 10.0) -> None:

@@ -1,43 +1,147 @@
-"""Speed and separation: the tracking speed scale falls with the distance to the person."""
+"""Speed and separation: the speed scale lets the arm stop before the margin on every pair."""
 
 import math
 
+import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from handover.control.jpc import RuckigJPC
+from handover.control.joint_bounds import JointLimits
+from handover.control.jssa import JSSAParams
+from handover.control.pipeline import FanucTick
+from handover.control.relative_kinematics import PairKinematics
+from handover.control.sim import LinearApproach, simulate
+from handover.models import load_robot
 from handover.rt_loop.separation import STEP, SeparationSpeed
 
-SEPARATION = SeparationSpeed(margin_m=0.05, slow_m=0.5, min_scale=0.1)
+SEPARATION = SeparationSpeed(margin_m=0.05, slow_m=0.5, min_scale=0.1, reaction_s=0.2,
+                             decel_mps2=2.0)
+V_MAX = np.array([3.75, 1.79, 2.37, 5.59, 5.54, 10.16])      # the FANUC client's, rad/s
 
 
-def test_full_speed_from_the_slow_down_distance_on_and_with_nobody_there():
-    assert SEPARATION.scale(0.5) == 1.0
-    assert SEPARATION.scale(2.0) == 1.0
-    assert SEPARATION.scale(math.inf) == 1.0
+def _pairs(*rows: tuple[float, list[float]]) -> PairKinematics:
+    """Pairs of (distance, n^T J) rows."""
+    pairs = PairKinematics(6, 6)
+    pairs.count = len(rows)
+    for i, (d, nJ) in enumerate(rows):
+        pairs.distance[i] = d
+        pairs.nJ[i] = nJ
+    return pairs
 
 
-def test_the_scale_falls_linearly_to_the_minimum_at_the_margin_never_above_the_line():
-    previous = 1.0
-    for i in range(1, 46):
-        d = 0.5 - i * 0.01
-        scale = SEPARATION.scale(d)
-        line = 0.1 + 0.9 * (d - 0.05) / 0.45
-        assert scale <= line + 1e-9 and scale > line - STEP - 1e-9
-        assert scale <= previous
-        previous = scale
-    assert SEPARATION.scale(0.05) == pytest.approx(0.1)
+FOREARM = [0.5, 0.3, 0.3, 0.05, 0.05, 0.0]      # a forearm pair: J1 at 0.5 m of lever
+
+
+def test_the_stopping_model_stops_exactly_at_the_margin():
+    for d in (0.06, 0.1, 0.3, 0.5, 1.0):
+        v = SEPARATION.allowed_speed(d)
+        assert v * 0.2 + v * v / (2 * 2.0) == pytest.approx(d - 0.05)
+    assert SEPARATION.allowed_speed(0.05) == 0.0
+    assert SEPARATION.allowed_speed(-0.1) == 0.0
+    assert SEPARATION.allowed_speed(math.nan) == 0.0
+
+
+def test_full_speed_with_nobody_near_or_nobody_there():
+    assert SEPARATION.scale(_pairs(), V_MAX) == 1.0
+    assert SEPARATION.scale(_pairs((0.5, FOREARM), (2.0, FOREARM)), V_MAX) == 1.0
+    assert SEPARATION.scale(_pairs((math.inf, FOREARM)), V_MAX) == 1.0
+
+
+def test_a_pair_the_joints_cannot_close_does_not_slow_the_arm():
+    assert SEPARATION.scale(_pairs((0.1, [0.0] * 6)), V_MAX) == 1.0
+
+
+@settings(max_examples=300, deadline=None)
+@given(d=st.floats(0.0, 0.6), nJ=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6))
+def test_closing_at_its_fastest_at_the_scale_the_arm_still_stops_before_the_margin(d, nJ):
+    scale = SEPARATION.scale(_pairs((d, nJ)), V_MAX)
+    fastest = float(np.abs(nJ) @ V_MAX)
+    if d >= 0.5 or fastest == 0.0:
+        assert scale == 1.0
+        return
+    allowed = SEPARATION.allowed_speed(d)
+    if scale > 0.1 + 1e-9:                      # above the floor the bound holds...
+        assert scale * fastest <= allowed + 1e-9
+    if scale < 1.0:                             # ...and is not more than a step too slow
+        assert (scale + STEP) * fastest > allowed - 1e-9 or scale == pytest.approx(0.1)
+
+
+def test_the_nearest_or_fastest_closing_pair_decides():
+    near_slow = (0.15, [0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
+    far_fast = (0.4, FOREARM)
+    both = SEPARATION.scale(_pairs(near_slow, far_fast), V_MAX)
+    assert both == min(SEPARATION.scale(_pairs(near_slow), V_MAX),
+                       SEPARATION.scale(_pairs(far_fast), V_MAX))
 
 
 @pytest.mark.parametrize("d", [0.0, -0.2, math.nan, -math.inf])
 def test_inside_the_margin_or_unknown_is_the_minimum(d):
-    assert SEPARATION.scale(d) == pytest.approx(0.1)
+    assert SEPARATION.scale(_pairs((d, FOREARM)), V_MAX) == pytest.approx(0.1)
 
 
 def test_every_scale_it_returns_is_one_of_its_levels():
     levels = set(SEPARATION.levels())
-    assert {SEPARATION.scale(i / 1000) for i in range(-100, 700)} <= levels
+    wrist = [0.1, 0.05, 0.05, 0.0, 0.0, 0.0]      # slow to close: every level on the way
+    got = {SEPARATION.scale(_pairs((i / 1000, wrist)), V_MAX) for i in range(-100, 700)}
+    assert got == levels
     assert min(levels) == pytest.approx(0.1) and max(levels) == 1.0
 
 
 def test_off_when_the_slow_down_distance_is_not_outside_the_margin():
     off = SeparationSpeed(margin_m=0.05, slow_m=0.0, min_scale=0.1)
-    assert not off.enabled and off.levels() == [1.0] and off.scale(0.0) == 1.0
+    assert not off.enabled and off.levels() == [1.0]
+    assert off.scale(_pairs((0.0, FOREARM)), V_MAX) == 1.0
+
+
+# -- closed loop: a long sweep home past a person standing beside the way ---------------
+
+# The arm swings home from far round on J1 (it is at 2 rad/s when it passes) past a person
+# standing 0.75 m from the base, 0.6 rad off the home direction, clear of the home pose.
+START_Q = [-1.5, 0.6, -0.2, 0.3, -1.0, 0.0]
+HOME_Q = [0.0, 0.0, 0.0, 0.0, -1.2, 0.0]
+PERSON_AT = 0.75 * np.array([math.cos(-0.6), math.sin(-0.6), 0.0])
+PERSON = {   # capsule: (segment from the person's feet axis, radius); a standing adult
+    "head": ([[0.0, 0.0, 0.679], [-0.035, 0.0, 0.819]], 0.12),
+    "torso": ([[0.0, 0.0, 0.679], [0.0, 0.0, 0.127]], 0.22),
+    "upper_arm_left": ([[0.0, -0.192, 0.632], [0.0, -0.202, 0.306]], 0.10),
+    "upper_arm_right": ([[0.0, 0.192, 0.632], [0.0, 0.202, 0.306]], 0.10),
+    "forearm_left": ([[0.0, -0.202, 0.306], [-0.03, -0.202, 0.05]], 0.07),
+    "forearm_right": ([[0.0, 0.202, 0.306], [-0.03, 0.202, 0.05]], 0.07),
+}
+LAB_GAINS = JSSAParams(margin=0.05, k1=0.1, k2=0.001, eta=0.1, max_pairs=4)   # the profile's
+
+
+def _sweep_home(separation: SeparationSpeed | None):
+    robot = load_robot("fanuc_lrmate200id7l")
+    limits = JointLimits.from_robot(robot)
+    planners = {}
+
+    def planner(scale: float) -> RuckigJPC:
+        if scale not in planners:
+            planners[scale] = RuckigJPC(JointLimits(
+                q_lower=limits.q_lower, q_upper=limits.q_upper, v_max=limits.v_max * scale,
+                a_max=limits.a_max, j_max=limits.j_max))
+        return planners[scale]
+
+    def slow_near_the_person(tick: FanucTick) -> None:
+        tick.jpc = planner(separation.scale(tick.pairs, limits.v_max))
+
+    tick = FanucTick(robot, jpc=planner(1.0), params=LAB_GAINS)
+    person = LinearApproach(np.array([s for s, _ in PERSON.values()]) + PERSON_AT,
+                            np.array([r for _, r in PERSON.values()]),
+                            direction=[0, 1, 0], speed=1.0, distance=0.0)     # standing
+    log = simulate(tick, np.array(START_Q), np.array(HOME_Q), person, 6.0,
+                   before_step=None if separation is None else slow_near_the_person)
+    j1_speed = np.abs(np.diff(log.q[:, 0])).max() / tick.dt
+    return log, j1_speed
+
+
+def test_past_a_person_on_the_way_home_the_arm_slows_enough_to_keep_the_margin():
+    slowed, slowed_j1 = _sweep_home(SEPARATION)
+    assert slowed.worst_distance >= 0.05
+    assert np.abs(slowed.final_q - HOME_Q).max() < 1e-3          # and it got home
+    unslowed, unslowed_j1 = _sweep_home(None)
+    assert unslowed.worst_distance < 0.0        # the lab's gains alone wake too late
+    assert slowed_j1 < 0.5 * unslowed_j1
