@@ -102,10 +102,10 @@ class SimLog:
 
 def simulate(tick, q0, goal, human: LinearApproach, duration: float, *,
              human_rate_hz: float = 30.0, goal_time: float = 0.0,
-             before_step: Callable[[object], None] | None = None) -> SimLog:
+             before_step: Callable[[object, TickInput], None] | None = None) -> SimLog:
     """Run ``tick`` (``FanucTick``/``KinovaTick``) for ``duration`` s from rest at ``q0``;
-    the goal is ``q0`` until ``goal_time``, then ``goal``. ``before_step(tick)`` runs
-    before every step (what the rt loop does around the tick, e.g. speed and separation
+    the goal is ``q0`` until ``goal_time``, then ``goal``. ``before_step(tick, inp)`` runs
+    before every step, with the input it will take (what the rt loop does around the tick, e.g. speed and separation
     choosing the planner)."""
     robot = tick.robot
     n = robot.nq
@@ -138,7 +138,7 @@ def simulate(tick, q0, goal, human: LinearApproach, duration: float, *,
         if not est.state_at(t, hs.segments, hs.velocity, hs.acceleration):
             raise RuntimeError(f"simulated perception is stale at t = {t:.3f} s")
         if before_step is not None:
-            before_step(tick)
+            before_step(tick, inp)
         tick.step(inp, out)
         inp.q[:] = out.q
         inp.dq[:] = out.dq

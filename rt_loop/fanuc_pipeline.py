@@ -390,8 +390,8 @@ class FanucPipeline(Pipeline):
         the pairs with the capsules ``exempt`` marks (contact mode) are left out of d(q, E)."""
         tick, tin, tout = self._tick, self._tick_in, self._tick_out
         # speed and separation from the filter's pairs of the step before
-        tick.jpc = self._planner(min(inputs.speed_scale,
-                                     self.separation.scale(tick.pairs, self._planned_v_max)))
+        tick.jpc = self._planner(min(inputs.speed_scale, self.separation.scale(
+            tick.pairs, self._planned_v_max, self.dq, self.ddq)))
         tin.q[:] = self.q
         tin.dq[:] = self.dq
         tin.ddq[:] = self.ddq

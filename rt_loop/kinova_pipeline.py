@@ -273,9 +273,9 @@ class KinovaPipeline(Pipeline):
         track = inputs.mode == Mode.TRACK and inputs.goal_active and fresh
         if track:     # the goal's speed scale (the daemon caps contact goals with it),
             # lowered near the person (speed and separation, from the filter's last pairs)
-            tick = self.path.tick
+            rep = self.path.report           # the last command: joint speed, acceleration
             self.path.update(inputs.goal_q, min(inputs.speed_scale, self.separation.scale(
-                tick.pairs, tick.limits.v_max)))
+                self.path.tick.pairs, self.path.tick.limits.v_max, rep.dq_command, rep.u)))
         else:
             self.path.update(None)
         return Result.OK

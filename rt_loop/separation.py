@@ -15,6 +15,13 @@ direction that closes the pair, so the bound holds whichever way the planner mov
 scale is the smallest such bound over the pairs (at least ``min_scale``); the filter
 still decides.
 
+``d`` is the pair's distance one reaction time ahead at the arm's present closing speed
+and acceleration (``n^T J dq``, ``n^T J ddq``): a jerk-limited joint that is
+accelerating when its limit drops keeps gaining speed until its acceleration has turned
+(J1 at 7.7 rad/s^2 and 30 rad/s^3: 1 rad/s more over 0.25 s). In the simulator, an arm
+swinging home hard past a person 0.3 m from its base reached 1.9 rad/s on J1 with the
+distance now, and cut 0.034 m into the torso; with the distance ahead it kept the margin.
+
 Why not a scale linear in the distance (the first version): it ignored how fast the
 arm can close a pair. On the way home past a person's torso it still allowed 0.58 of
 full speed at 0.29 m, the forearm reached 1.5 rad/s on J1 toward the torso and the lab's
@@ -76,9 +83,9 @@ class SeparationSpeed:
         t, b = self.reaction_s, self.decel_mps2
         return b * (math.sqrt(t * t + 2.0 * room / b) - t)
 
-    def scale(self, pairs, v_max: np.ndarray) -> float:
+    def scale(self, pairs, v_max: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> float:
         """The scale for the ``pairs.count`` pairs of ``pairs`` (``distance``, ``nJ``) at
-        the unscaled joint speed limits ``v_max``."""
+        the unscaled joint speed limits ``v_max``, the arm moving at ``dq``, ``ddq``."""
         if not self.enabled:
             return 1.0
         bound = 1.0
@@ -86,16 +93,23 @@ class SeparationSpeed:
         if gain.shape != v_max.shape:
             gain = self._gain = np.zeros(v_max.shape)
         for i in range(pairs.count):
-            d = float(pairs.distance[i])
+            nJ = pairs.nJ[i]
+            d = self._ahead(float(pairs.distance[i]), float(nJ @ dq), float(nJ @ ddq))
             if d >= self.slow_m:
                 continue
-            np.abs(pairs.nJ[i], out=gain)
+            np.abs(nJ, out=gain)
             closing = float(gain @ v_max)                    # m/s at scale 1
             if not math.isfinite(d) or not math.isfinite(closing):
                 return self._quantise(self.min_scale)
             if closing > 0.0:
                 bound = min(bound, self.allowed_speed(d) / closing)
         return self._quantise(max(bound, self.min_scale))
+
+    def _ahead(self, d: float, rate: float, accel: float) -> float:
+        """The pair's distance one reaction time ahead, the arm closing it as it does now
+        (only the closing parts of its rate and acceleration: opening counts for nothing)."""
+        t = self.reaction_s
+        return d + min(rate, 0.0) * t + 0.5 * min(accel, 0.0) * t * t
 
     @staticmethod
     def _quantise(scale: float) -> float:

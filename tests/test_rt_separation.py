@@ -19,6 +19,7 @@ from handover.rt_loop.separation import STEP, SeparationSpeed
 SEPARATION = SeparationSpeed(margin_m=0.05, slow_m=0.5, min_scale=0.1, reaction_s=0.2,
                              decel_mps2=2.0)
 V_MAX = np.array([3.75, 1.79, 2.37, 5.59, 5.54, 10.16])      # the FANUC client's, rad/s
+AT_REST = np.zeros(6)
 
 
 def _pairs(*rows: tuple[float, list[float]]) -> PairKinematics:
@@ -34,6 +35,10 @@ def _pairs(*rows: tuple[float, list[float]]) -> PairKinematics:
 FOREARM = [0.5, 0.3, 0.3, 0.05, 0.05, 0.0]      # a forearm pair: J1 at 0.5 m of lever
 
 
+def _at_rest(pairs: PairKinematics) -> float:
+    return SEPARATION.scale(pairs, V_MAX, AT_REST, AT_REST)
+
+
 def test_the_stopping_model_stops_exactly_at_the_margin():
     for d in (0.06, 0.1, 0.3, 0.5, 1.0):
         v = SEPARATION.allowed_speed(d)
@@ -44,19 +49,19 @@ def test_the_stopping_model_stops_exactly_at_the_margin():
 
 
 def test_full_speed_with_nobody_near_or_nobody_there():
-    assert SEPARATION.scale(_pairs(), V_MAX) == 1.0
-    assert SEPARATION.scale(_pairs((0.5, FOREARM), (2.0, FOREARM)), V_MAX) == 1.0
-    assert SEPARATION.scale(_pairs((math.inf, FOREARM)), V_MAX) == 1.0
+    assert _at_rest(_pairs()) == 1.0
+    assert _at_rest(_pairs((0.5, FOREARM), (2.0, FOREARM))) == 1.0
+    assert _at_rest(_pairs((math.inf, FOREARM))) == 1.0
 
 
 def test_a_pair_the_joints_cannot_close_does_not_slow_the_arm():
-    assert SEPARATION.scale(_pairs((0.1, [0.0] * 6)), V_MAX) == 1.0
+    assert _at_rest(_pairs((0.1, [0.0] * 6))) == 1.0
 
 
 @settings(max_examples=300, deadline=None)
 @given(d=st.floats(0.0, 0.6), nJ=st.lists(st.floats(-1.0, 1.0), min_size=6, max_size=6))
 def test_closing_at_its_fastest_at_the_scale_the_arm_still_stops_before_the_margin(d, nJ):
-    scale = SEPARATION.scale(_pairs((d, nJ)), V_MAX)
+    scale = _at_rest(_pairs((d, nJ)))
     fastest = float(np.abs(nJ) @ V_MAX)
     if d >= 0.5 or fastest == 0.0:
         assert scale == 1.0
@@ -68,23 +73,36 @@ def test_closing_at_its_fastest_at_the_scale_the_arm_still_stops_before_the_marg
         assert (scale + STEP) * fastest > allowed - 1e-9 or scale == pytest.approx(0.1)
 
 
+def test_an_arm_already_closing_in_is_judged_where_it_will_be_a_reaction_time_on():
+    pairs = _pairs((0.4, FOREARM))
+    closing = -np.array([1.0, 0, 0, 0, 0, 0])           # J1 at 1 rad/s: 0.5 m/s closing
+    speeding_up = -np.array([4.0, 0, 0, 0, 0, 0])      # and accelerating at 4 rad/s^2
+    now = SEPARATION.scale(pairs, V_MAX, closing, AT_REST)
+    assert now == _at_rest(_pairs((0.4 - 0.5 * 0.2, FOREARM))) < _at_rest(pairs)
+    ahead = 0.4 - 0.5 * 0.2 - 0.5 * 2.0 * 0.2 ** 2
+    assert SEPARATION.scale(pairs, V_MAX, closing, speeding_up) == _at_rest(
+        _pairs((ahead, FOREARM)))
+    # opening the gap counts for nothing: the arm may turn back at any time
+    assert SEPARATION.scale(pairs, V_MAX, -closing, -speeding_up) == _at_rest(pairs)
+
+
 def test_the_nearest_or_fastest_closing_pair_decides():
     near_slow = (0.15, [0.05, 0.0, 0.0, 0.0, 0.0, 0.0])
     far_fast = (0.4, FOREARM)
-    both = SEPARATION.scale(_pairs(near_slow, far_fast), V_MAX)
-    assert both == min(SEPARATION.scale(_pairs(near_slow), V_MAX),
-                       SEPARATION.scale(_pairs(far_fast), V_MAX))
+    both = _at_rest(_pairs(near_slow, far_fast))
+    assert both == min(_at_rest(_pairs(near_slow)),
+                       _at_rest(_pairs(far_fast)))
 
 
 @pytest.mark.parametrize("d", [0.0, -0.2, math.nan, -math.inf])
 def test_inside_the_margin_or_unknown_is_the_minimum(d):
-    assert SEPARATION.scale(_pairs((d, FOREARM)), V_MAX) == pytest.approx(0.1)
+    assert _at_rest(_pairs((d, FOREARM))) == pytest.approx(0.1)
 
 
 def test_every_scale_it_returns_is_one_of_its_levels():
     levels = set(SEPARATION.levels())
     wrist = [0.1, 0.05, 0.05, 0.0, 0.0, 0.0]      # slow to close: every level on the way
-    got = {SEPARATION.scale(_pairs((i / 1000, wrist)), V_MAX) for i in range(-100, 700)}
+    got = {_at_rest(_pairs((i / 1000, wrist))) for i in range(-100, 700)}
     assert got == levels
     assert min(levels) == pytest.approx(0.1) and max(levels) == 1.0
 
@@ -92,16 +110,16 @@ def test_every_scale_it_returns_is_one_of_its_levels():
 def test_off_when_the_slow_down_distance_is_not_outside_the_margin():
     off = SeparationSpeed(margin_m=0.05, slow_m=0.0, min_scale=0.1)
     assert not off.enabled and off.levels() == [1.0]
-    assert off.scale(_pairs((0.0, FOREARM)), V_MAX) == 1.0
+    assert off.scale(_pairs((0.0, FOREARM)), V_MAX, AT_REST, AT_REST) == 1.0
 
 
 # -- closed loop: a long sweep home past a person standing beside the way ---------------
 
-# The arm swings home from far round on J1 (it is at 2 rad/s when it passes) past a person
-# standing 0.75 m from the base, 0.6 rad off the home direction, clear of the home pose.
+# The arm swings home from far round on J1 (at 3 rad/s when it passes, unslowed) past a
+# person standing 0.8 m from the base, 0.5 rad off the home direction, clear of home.
 START_Q = [-1.5, 0.6, -0.2, 0.3, -1.0, 0.0]
 HOME_Q = [0.0, 0.0, 0.0, 0.0, -1.2, 0.0]
-PERSON_AT = 0.75 * np.array([math.cos(-0.6), math.sin(-0.6), 0.0])
+PERSON_AT = 0.8 * np.array([math.cos(-0.5), math.sin(-0.5), 0.0])
 PERSON = {   # capsule: (segment from the person's feet axis, radius); a standing adult
     "head": ([[0.0, 0.0, 0.679], [-0.035, 0.0, 0.819]], 0.12),
     "torso": ([[0.0, 0.0, 0.679], [0.0, 0.0, 0.127]], 0.22),
@@ -125,8 +143,8 @@ def _sweep_home(separation: SeparationSpeed | None):
                 a_max=limits.a_max, j_max=limits.j_max))
         return planners[scale]
 
-    def slow_near_the_person(tick: FanucTick) -> None:
-        tick.jpc = planner(separation.scale(tick.pairs, limits.v_max))
+    def slow_near_the_person(tick: FanucTick, state) -> None:
+        tick.jpc = planner(separation.scale(tick.pairs, limits.v_max, state.dq, state.ddq))
 
     tick = FanucTick(robot, jpc=planner(1.0), params=LAB_GAINS)
     person = LinearApproach(np.array([s for s, _ in PERSON.values()]) + PERSON_AT,
