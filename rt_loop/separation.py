@@ -28,8 +28,8 @@ full speed at 0.29 m, the forearm reached 1.5 rad/s on J1 toward the torso and t
 gains woke only at 0.1 m: 0.027 m of true clearance. The bound here allowed 0.3 there,
 0.1 from 0.1 m, and the same scenario kept 0.085 m (docs/reliability.md).
 
-The pairs are the filter's own (``PairKinematics`` of the tick before: distance with
-the perceived jitter's growth, ``n^T J``). The scale is quantised down to ``STEP`` so
+The pairs are the filter's own (``PairKinematics`` of the tick before: its closest
+candidates, distance with the perceived jitter's growth, ``n^T J``). The scale is quantised down to ``STEP`` so
 that the planners of every level can be built before the first tick.
 """
 
@@ -45,7 +45,8 @@ STEP = 0.05
 
 
 class SeparationSpeed:
-    """``scale(pairs, v_max)``: the speed scale the separation allows (1.0 when off).
+    """``scale(pairs, v_max, dq, ddq)``: the speed scale the separation allows (1.0 when
+    off).
 
     ``margin_m``: the filter's margin; ``slow_m``: pairs farther than this do not bound
     (0, or not outside the margin: off); ``min_scale``: the lowest scale it returns;
