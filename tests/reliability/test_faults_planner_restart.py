@@ -289,8 +289,9 @@ def rig(tmp_path):
 
 def _delivering(state) -> bool:
     """Well under way to the hand with the tool: a contact-mode goal, the arm moving at
-    about half its peak speed (a FANUC delivery peaks near 1.1 rad/s)."""
-    return state.contact and state.motion is Motion.MOVING and max(map(abs, state.dq)) > 0.5
+    about half its peak speed (a FANUC delivery peaks at 0.5-1.1 rad/s: the lower with
+    the torso near, where speed and separation slows it)."""
+    return state.contact and state.motion is Motion.MOVING and max(map(abs, state.dq)) > 0.25
 
 
 def _at_rest(state) -> bool:
