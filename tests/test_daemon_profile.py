@@ -116,6 +116,13 @@ def test_a_slow_down_distance_inside_the_margin_is_refused(tmp_path):
         load_profile(path)
 
 
+def test_a_separation_that_could_never_stop_is_refused(tmp_path):
+    """The stopping model needs a deceleration (speed and separation would divide by 0)."""
+    path = _fanuc_with(tmp_path, "separation_decel_mps2 = 2.0", "separation_decel_mps2 = 0.0")
+    with pytest.raises(ConfigError, match="field 'safety.separation_decel_mps2'.*> 0"):
+        load_profile(path)
+
+
 def test_an_unknown_robot_lists_the_known_ones(tmp_path):
     path = _fanuc_with(tmp_path, 'id = "fanuc_lrmate200id7l"', 'id = "ur5e"')
     with pytest.raises(ConfigError, match="field 'robot.id'.*fanuc_lrmate200id7l.*kinova"):
