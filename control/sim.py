@@ -105,8 +105,8 @@ def simulate(tick, q0, goal, human: LinearApproach, duration: float, *,
              before_step: Callable[[object, TickInput], None] | None = None) -> SimLog:
     """Run ``tick`` (``FanucTick``/``KinovaTick``) for ``duration`` s from rest at ``q0``;
     the goal is ``q0`` until ``goal_time``, then ``goal``. ``before_step(tick, inp)`` runs
-    before every step, with the input it will take (what the rt loop does around the tick, e.g. speed and separation
-    choosing the planner)."""
+    before every step, with the input it will take (what the rt loop does around the
+    tick, e.g. speed and separation choosing the planner)."""
     robot = tick.robot
     n = robot.nq
     dt = tick.dt

@@ -29,8 +29,9 @@ gains woke only at 0.1 m: 0.027 m of true clearance. The bound here allowed 0.3 
 0.1 from 0.1 m, and the same scenario kept 0.085 m (docs/reliability.md).
 
 The pairs are the filter's own (``PairKinematics`` of the tick before: its closest
-candidates, distance with the perceived jitter's growth, ``n^T J``). The scale is quantised down to ``STEP`` so
-that the planners of every level can be built before the first tick.
+candidates, distance with the perceived jitter's growth, ``n^T J``). The scale is
+quantised down to ``STEP`` so that the planners of every level can be built before the
+first tick.
 """
 
 from __future__ import annotations
