@@ -289,8 +289,8 @@ def rig(tmp_path):
 
 def _delivering(state) -> bool:
     """Well under way to the hand with the tool: a contact-mode goal, the arm moving at
-    about half its peak speed (a FANUC delivery peaks at 0.5-1.1 rad/s: the lower with
-    the torso near, where speed and separation slows it)."""
+    a fair part of its peak speed (a FANUC delivery peaked near 1.1 rad/s; with speed and
+    separation slowing it near the torso, one run here never passed 0.5 rad/s)."""
     return state.contact and state.motion is Motion.MOVING and max(map(abs, state.dq)) > 0.25
 
 
