@@ -64,33 +64,27 @@ def test_fanuc_demo_keeps_the_margin(fanuc_demo):
     drops whenever the keypoint hold grows a part over a dropout, which is not the person
     moving (summary ``perceived_margin_breached`` reports that view)."""
     _out, _proc, summary = fanuc_demo
-    truth = summary["true_clearance"]
-    assert summary["margin_judged_on"] == "true person" and truth["judged_states"] > 0
-    if summary["margin_breached"]:
-        pytest.xfail(f"known: the arm came to {truth['min_guarded_m']:.3f} m of the person "
-                     f"(margin {summary['margin_m']} m) for {truth['time_below_margin_s']} s; "
-                     f"issue 8 stays open")
-    assert truth["min_guarded_m"] >= summary["margin_m"] and truth["time_below_margin_s"] == 0.0
+    _check_margin(summary)
 
 
-def test_kinova_demo_completes_a_handover(tmp_path):
+def test_kinova_demo_completes_a_handover_and_keeps_the_margin(tmp_path):
     out = tmp_path / "demo-kinova"
     proc, summary = _run_demo("kinova", out)
-    if not summary["completed"]:
-        # completed in every run since the slope estimate and the settle rule (2 of 2 on
-        # 2026-12-14); an incomplete run still has to leave everything below
-        _check_artifacts("kinova", out, summary)
-        pytest.xfail(f"known: the Gen3 cycle does not complete ({summary['outcome']}); "
-                     f"issue 8 stays open")
     _check_completed_run("kinova", out, proc, summary)
+    _check_margin(summary)
+
+
+def _check_margin(summary: dict) -> None:
+    truth = summary["true_clearance"]
+    assert summary["margin_judged_on"] == "true person" and truth["judged_states"] > 0
+    assert not summary["margin_breached"], (
+        f"the arm came to {truth['min_guarded_m']:.3f} m of the person (margin "
+        f"{summary['margin_m']} m) for {truth['time_below_margin_s']} s")
+    assert truth["min_guarded_m"] >= summary["margin_m"] and truth["time_below_margin_s"] == 0.0
 
 
 def _check_completed_run(robot: str, out: Path, proc, summary: dict) -> None:
     _check_artifacts(robot, out, summary)
-    if not summary["completed"]:
-        # the FANUC cycle completed in the last 14 runs (2026-12-14); before the take and
-        # contact-mode rules about one in four did not: a failure is reported, not hidden
-        pytest.xfail(f"known: the cycle did not complete: {summary['outcome']}")
     assert summary["outcome"] == "completed", f"{summary['outcome']}\n{proc.stderr[-3000:]}"
     assert summary["elapsed_s"] < 120.0
     done = summary["phases_completed"]
