@@ -15,6 +15,15 @@ direction that closes the pair, so the bound holds whichever way the planner mov
 scale is the smallest such bound over the pairs (at least ``min_scale``); the filter
 still decides.
 
+The person's own approach counts as in ISO/TS 15066's protective separation distance
+(its S_h): a body part closing the pair at ``u`` m/s takes ``u T`` of it during the
+reaction and ``u v / b`` more while the arm brakes from ``v``, so the arm may close at
+the ``v`` with ``v T + v^2 / (2 b) + u v / b <= d - u T - margin``. ``u`` is the part of
+the pair's rate ``n . v_rel`` that is not the arm's (``n^T J dq``), closing only: the
+estimate the filter uses, which already drops a phantom retreat. Without it a person
+walking at 0.5 m/s into the FANUC's delivery met an arm still at the arm-only bound's
+speed and came to 0.031 m of it; with it 0.078 and 0.081 m (docs/reliability.md).
+
 ``d`` is the pair's distance one reaction time ahead at the arm's present closing speed
 and acceleration (``n^T J dq``, ``n^T J ddq``): a jerk-limited joint that is
 accelerating when its limit drops keeps gaining speed until its acceleration has turned
@@ -77,13 +86,16 @@ class SeparationSpeed:
         lowest = self._quantise(self.min_scale)
         return [round(lowest + i * STEP, 2) for i in range(round((1.0 - lowest) / STEP) + 1)]
 
-    def allowed_speed(self, distance: float) -> float:
-        """The closing speed (m/s) from which the arm stops before the margin."""
+    def allowed_speed(self, distance: float, approach: float = 0.0) -> float:
+        """The closing speed (m/s) from which the arm stops before the margin, the person
+        closing the pair at ``approach`` m/s while it brakes (``distance`` is the one a
+        reaction time ahead: the person's part of that is already in it)."""
         room = distance - self.margin_m
         if not room > 0.0:                 # NaN counts as no room
             return 0.0
-        t, b = self.reaction_s, self.decel_mps2
-        return b * (math.sqrt(t * t + 2.0 * room / b) - t)
+        b = self.decel_mps2
+        c = self.reaction_s + approach / b
+        return b * (math.sqrt(c * c + 2.0 * room / b) - c)
 
     def scale(self, pairs, v_max: np.ndarray, dq: np.ndarray, ddq: np.ndarray) -> float:
         """The scale for the ``pairs.count`` pairs of ``pairs`` (``distance``, ``nJ``) at
@@ -96,7 +108,9 @@ class SeparationSpeed:
             gain = self._gain = np.zeros(v_max.shape)
         for i in range(pairs.count):
             nJ = pairs.nJ[i]
-            d = self._ahead(float(pairs.distance[i]), float(nJ @ dq), float(nJ @ ddq))
+            rate = float(nJ @ dq)
+            approach = _person_approach(pairs.p[i], pairs.v[i], rate)
+            d = self._ahead(float(pairs.distance[i]), rate, float(nJ @ ddq), approach)
             if d >= self.slow_m:
                 continue
             np.abs(nJ, out=gain)
@@ -104,16 +118,30 @@ class SeparationSpeed:
             if not math.isfinite(d) or not math.isfinite(closing):
                 return self._quantise(self.min_scale)
             if closing > 0.0:
-                bound = min(bound, self.allowed_speed(d) / closing)
+                bound = min(bound, self.allowed_speed(d, approach) / closing)
         return self._quantise(max(bound, self.min_scale))
 
-    def _ahead(self, d: float, rate: float, accel: float) -> float:
+    def _ahead(self, d: float, rate: float, accel: float, approach: float) -> float:
         """The pair's distance one reaction time ahead, the arm closing it as it does now
-        (only the closing parts of its rate and acceleration: opening counts for nothing)."""
+        (only the closing parts of its rate and acceleration: opening counts for nothing)
+        and the person at ``approach``."""
         t = self.reaction_s
-        return d + min(rate, 0.0) * t + 0.5 * min(accel, 0.0) * t * t
+        return d + (min(rate, 0.0) - approach) * t + 0.5 * min(accel, 0.0) * t * t
 
     @staticmethod
     def _quantise(scale: float) -> float:
         """Down to the next ``STEP`` (never faster than the bound), at least one step."""
         return round(max(math.floor(scale / STEP + 1e-9) * STEP, STEP), 2)
+
+
+def _person_approach(p: np.ndarray, v: np.ndarray, arm_rate: float) -> float:
+    """How fast (m/s, >= 0) the person closes a pair: its rate ``p . v / |p|`` (relative
+    witness position and velocity) less the arm's part ``arm_rate``. ``arm_rate`` is at the
+    arm's present speed, the pair's rate at the step before's: one step's change of the
+    arm's speed (a few cm/s) is the error. A pair with no normal (|p| = 0 or not finite)
+    gives 0; a non-finite velocity gives NaN, which ``scale`` turns into its floor."""
+    norm = math.sqrt(float(p @ p))
+    if not 1e-9 < norm < math.inf:
+        return 0.0
+    rate = float(p @ v) / norm
+    return max(arm_rate - rate, 0.0) if math.isfinite(rate) else math.nan

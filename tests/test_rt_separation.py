@@ -48,6 +48,45 @@ def test_the_stopping_model_stops_exactly_at_the_margin():
     assert SEPARATION.allowed_speed(math.nan) == 0.0
 
 
+@pytest.mark.parametrize("approach", [0.5, 1.6, 2.0])
+def test_with_the_person_coming_on_the_arm_still_stops_exactly_at_the_margin(approach):
+    for d in (0.06, 0.1, 0.3, 0.5, 1.0):
+        v = SEPARATION.allowed_speed(d, approach)
+        # the reaction, the arm's stop, and the person coming on while it brakes
+        assert v * 0.2 + v * v / (2 * 2.0) + approach * v / 2.0 == pytest.approx(d - 0.05)
+        assert v < SEPARATION.allowed_speed(d)
+
+
+def _walking(d: float, nJ: list[float], person_velocity: list[float]) -> PairKinematics:
+    """A pair at ``d`` whose person point (on the -x side of the arm's) moves at
+    ``person_velocity``: the relative velocity is -v_h with the arm at rest."""
+    pairs = _pairs((d, nJ))
+    pairs.p[0] = [d + 0.2, 0.0, 0.0]                  # witness gap: d + the radii
+    pairs.v[0] = -np.asarray(person_velocity, float)
+    return pairs
+
+
+def test_a_person_walking_in_slows_the_arm_as_if_nearer_and_still_coming():
+    standing = _at_rest(_walking(0.45, FOREARM, [0.0, 0.0, 0.0]))
+    walking_in = _at_rest(_walking(0.45, FOREARM, [1.6, 0.0, 0.0]))
+    fastest = float(np.abs(FOREARM) @ V_MAX)
+    expected = SEPARATION.allowed_speed(0.45 - 1.6 * 0.2, 1.6) / fastest
+    assert walking_in == _quantised(expected) < standing
+    # walking away or past earns nothing and costs nothing
+    assert _at_rest(_walking(0.45, FOREARM, [-1.6, 0.0, 0.0])) == standing
+    assert _at_rest(_walking(0.45, FOREARM, [0.0, 1.6, 0.0])) == standing
+    # farther than the slow-down distance, but there within a reaction time: it counts
+    assert _at_rest(_walking(0.6, FOREARM, [1.6, 0.0, 0.0])) < 1.0
+
+
+def test_a_person_moving_at_an_unknown_speed_is_the_minimum():
+    assert _at_rest(_walking(0.45, FOREARM, [math.nan, 0.0, 0.0])) == pytest.approx(0.1)
+
+
+def _quantised(scale: float) -> float:
+    return round(max(math.floor(scale / STEP + 1e-9) * STEP, 0.1), 2)
+
+
 def test_full_speed_with_nobody_near_or_nobody_there():
     assert _at_rest(_pairs()) == 1.0
     assert _at_rest(_pairs((0.5, FOREARM), (2.0, FOREARM))) == 1.0
