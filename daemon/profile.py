@@ -89,7 +89,8 @@ class SafetyConfig(_Section):
     ``separation_decel_mps2``: speed and separation (``rt_loop/separation.py``): every
     robot/human pair nearer than ``separation_slow_m`` bounds the goal's speed scale so
     that the fastest the arm could close it is a speed from which it stops before the
-    margin (that reaction time, then that deceleration), down to
+    margin (that reaction time, then that deceleration) while the person keeps coming at
+    the speed measured on that pair, down to
     ``separation_min_scale``; 0 turns it off, otherwise it must exceed ``margin_m``.
     ``human_noise_sigmas``: the safety filter sees every human capsule grown by this many
     standard deviations of its measured jitter, up to ``human_noise_max_m``
