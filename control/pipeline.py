@@ -29,7 +29,7 @@ import numpy as np
 
 from handover.control.integrator import integrate_accel
 from handover.control.jpc import FANUC_CYCLE_S, JPCInput, JPCOutput, JPCResult, RuckigJPC
-from handover.control.joint_bounds import JointLimits
+from handover.control.joint_bounds import JerkBox, JointLimits
 from handover.control.jssa import JSSA, JSSAParams
 from handover.control.linear_limits import LinearJerkRows, LinearLimit, linear_limits_for
 from handover.control.pd import KINOVA_CYCLE_S, PDInput, PDOutput, PDResult, PDTracker
@@ -174,7 +174,12 @@ class FanucTick(_Tick):
     """JPC + distance + JSSA at 8 ms; ``safety=False`` runs the same tick unfiltered (the
     box and the linear limits still hold). ``linear``: limits on joint combinations
     (default: the robot's own, ``linear_limits_for``); a ``jpc`` built without them is
-    kept inside them by the projection here."""
+    kept inside them by the projection here.
+
+    ``filter_box``: the viable jerk box the filter may use, when it is to be wider than
+    the planner's own (``jpc.box``: the rt loop slows the planner near the person, and a
+    retreat from a person coming on should not be held to that). It must contain the
+    planner's box: same limits, a speed limit at least as high."""
 
     # the person's stillness judged on the measured jitter too (control/human_motion.py)
     HUMAN_ESTIMATE = {"still_sigmas": 4.0}
@@ -197,6 +202,9 @@ class FanucTick(_Tick):
         from handover.control import kernels    # numba: loaded by the first tick built
         self._next_state = kernels.next_state
         self.sample_refused = False     # this step's planner sample was no jerk-limited step
+        self.filter_box: JerkBox | None = None
+        self._lo = np.zeros(self.n)
+        self._hi = np.zeros(self.n)
         self.warm_up()
 
     def warm_up(self) -> None:
@@ -217,11 +225,13 @@ class FanucTick(_Tick):
         if out.tracking == JPCResult.ERROR_INPUT:
             return self._bad_state(out)
         dist = self._distance(inp, inp.ddq)
-        self.rows.compute(inp.q, inp.dq, inp.ddq, jout.jerk_lower, jout.jerk_upper,
-                          self.s_in.row_lo, self.s_in.row_hi)
+        lo, hi = jout.jerk_lower, jout.jerk_upper
+        if self.filter_box is not None:
+            lo, hi = self._lo, self._hi
+            self.filter_box.compute(inp.q, inp.dq, inp.ddq, lo, hi)
+        self.rows.compute(inp.q, inp.dq, inp.ddq, lo, hi, self.s_in.row_lo, self.s_in.row_hi)
         # a refused goal gives a braking jerk: it is filtered like any other nominal jerk
-        self._filter(self.jssa, inp, inp.ddq, jout.jerk,
-                     jout.jerk_lower, jout.jerk_upper, out)
+        self._filter(self.jssa, inp, inp.ddq, jout.jerk, lo, hi, out)
         # the filter changed the jerk: the robot goes where the safe jerk takes it
         step = self._next_state(out.u, jout.jerk, jout.q, jout.dq, jout.ddq, inp.q, inp.dq,
                                 inp.ddq, self.limits.j_max, self.dt, out.q, out.dq, out.ddq)

@@ -13,7 +13,11 @@ Every tick (1 ms):
 
 The goal's speed scale is lowered further near the person (``SeparationSpeed``: speed
 and separation, so that the arm can stop before the margin on every pair the filter
-guards).
+guards). In contact mode the filter's jerk box stays at the goal's own cap (0.2 for a
+delivery) while the planner is slowed: a person leaning in over the delivery came on at
+0.35 m/s, and the arm's retreat, held to the separation's floor of 0.1, was slower.
+Outside contact mode the filter's box is the slowed planner's: a box at the full limits
+flung the arm at 4.6 rad/s beside the person (docs/reliability.md).
 
 Contact mode (``inputs.contact``, a delivery to the hand): FanucTick's JSSA leaves out
 the pairs with the goal's contact capsules (``TickInput.contact``) and keeps the whole
@@ -392,6 +396,9 @@ class FanucPipeline(Pipeline):
         # speed and separation from the filter's pairs of the step before
         tick.jpc = self._planner(min(inputs.speed_scale, self.separation.scale(
             tick.pairs, self._planned_v_max, self.dq, self.ddq)))
+        # in a delivery the filter may retreat at the goal's own cap, not the slower one
+        # speed and separation gives the approach (see the module docstring)
+        tick.filter_box = self._planner(inputs.speed_scale).box if exempt is not None else None
         tin.q[:] = self.q
         tin.dq[:] = self.dq
         tin.ddq[:] = self.ddq

@@ -202,3 +202,50 @@ def test_past_a_person_on_the_way_home_the_arm_slows_enough_to_keep_the_margin()
     unslowed, unslowed_j1 = _sweep_home(None)
     assert unslowed.worst_distance < 0.0        # the lab's gains alone wake too late
     assert slowed_j1 < 0.5 * unslowed_j1
+
+
+# -- closed loop: a person coming on at an arm that holds still in contact mode ----------
+
+HOLD_Q = np.array([0.0, 0.3, -0.3, 0.0, -1.0, 0.0])
+
+
+def _person_coming_on(speed: float, overlap: float) -> LinearApproach:
+    """The standing adult walking in along -x at ``speed`` to a pose ``overlap`` m inside
+    the arm's capsules at HOLD_Q (where it stops), from 0.6 m back."""
+    from handover.models.distance import capsule_distances
+
+    robot = load_robot("fanuc_lrmate200id7l")
+    data = robot.make_data()
+    data.update(HOLD_Q)
+    segments = np.array([s for s, _ in PERSON.values()])
+    radii = np.array([r for _, r in PERSON.values()])
+    for x in np.arange(0.3, 1.5, 0.005):
+        d, _, _ = capsule_distances(data.capsule_segments, data.capsule_radii,
+                                    segments + [x, 0.0, 0.0], radii)
+        if d.min() >= -overlap:
+            break
+    return LinearApproach(segments + [x, 0.0, 0.0], radii, direction=[-1, 0, 0],
+                          speed=speed, distance=0.6, start_time=0.5)
+
+
+def _hold_against(person: LinearApproach, filter_scale: float | None) -> float:
+    robot = load_robot("fanuc_lrmate200id7l")
+    limits = JointLimits.from_robot(robot)
+
+    def planner(scale: float) -> RuckigJPC:
+        return RuckigJPC(JointLimits(q_lower=limits.q_lower, q_upper=limits.q_upper,
+                                     v_max=limits.v_max * scale, a_max=limits.a_max,
+                                     j_max=limits.j_max))
+
+    tick = FanucTick(robot, jpc=planner(0.1), params=LAB_GAINS)   # the separation's floor
+    tick.filter_box = None if filter_scale is None else planner(filter_scale).box
+    return simulate(tick, HOLD_Q, HOLD_Q, person, 4.0).worst_distance
+
+
+def test_a_retreat_from_a_person_coming_on_is_not_held_to_the_slowed_planner():
+    """What the FANUC pipeline does in contact mode: the planner at the separation's floor
+    (0.1), the filter's box at the delivery's cap (0.2). Held to the floor, the arm cannot
+    get away from a person coming on at 0.8 m/s; at the cap it keeps the margin."""
+    person = _person_coming_on(0.8, overlap=0.15)
+    assert _hold_against(person, None) < 0.0
+    assert _hold_against(person, 0.2) >= 0.05
