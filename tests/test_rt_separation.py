@@ -170,6 +170,13 @@ PERSON = {   # capsule: (segment from the person's feet axis, radius); a standin
 LAB_GAINS = JSSAParams(margin=0.05, k1=0.1, k2=0.001, eta=0.1, max_pairs=4)   # the profile's
 
 
+def _slowed(limits: JointLimits, scale: float) -> RuckigJPC:
+    """A planner at ``scale`` of the speed limits (what the FANUC pipeline builds per level)."""
+    return RuckigJPC(JointLimits(q_lower=limits.q_lower, q_upper=limits.q_upper,
+                                 v_max=limits.v_max * scale, a_max=limits.a_max,
+                                 j_max=limits.j_max))
+
+
 def _sweep_home(separation: SeparationSpeed | None):
     robot = load_robot("fanuc_lrmate200id7l")
     limits = JointLimits.from_robot(robot)
@@ -177,9 +184,7 @@ def _sweep_home(separation: SeparationSpeed | None):
 
     def planner(scale: float) -> RuckigJPC:
         if scale not in planners:
-            planners[scale] = RuckigJPC(JointLimits(
-                q_lower=limits.q_lower, q_upper=limits.q_upper, v_max=limits.v_max * scale,
-                a_max=limits.a_max, j_max=limits.j_max))
+            planners[scale] = _slowed(limits, scale)
         return planners[scale]
 
     def slow_near_the_person(tick: FanucTick, state) -> None:
@@ -231,14 +236,8 @@ def _person_coming_on(speed: float, overlap: float) -> LinearApproach:
 def _hold_against(person: LinearApproach, filter_scale: float | None) -> float:
     robot = load_robot("fanuc_lrmate200id7l")
     limits = JointLimits.from_robot(robot)
-
-    def planner(scale: float) -> RuckigJPC:
-        return RuckigJPC(JointLimits(q_lower=limits.q_lower, q_upper=limits.q_upper,
-                                     v_max=limits.v_max * scale, a_max=limits.a_max,
-                                     j_max=limits.j_max))
-
-    tick = FanucTick(robot, jpc=planner(0.1), params=LAB_GAINS)   # the separation's floor
-    tick.filter_box = None if filter_scale is None else planner(filter_scale).box
+    tick = FanucTick(robot, jpc=_slowed(limits, 0.1), params=LAB_GAINS)   # the floor
+    tick.filter_box = None if filter_scale is None else _slowed(limits, filter_scale).box
     return simulate(tick, HOLD_Q, HOLD_Q, person, 4.0).worst_distance
 
 
