@@ -33,7 +33,7 @@ def test_a_handover_cancelled_mid_delivery_puts_the_tool_back_and_goes_home(rig)
     under_way = wait_state(w, _delivering, 15, "the arm under way to the hand")
 
     reply = handle.cancel()
-    assert reply is not None
+    assert reply.phase == "deliver" and reply.abort is False      # where the cancel found it
     seen = []
     with pytest.raises(HandoverFailed) as failed:
         handle.wait(timeout_s=60, on_phase=seen.append)
@@ -50,7 +50,7 @@ def test_a_handover_cancelled_mid_delivery_puts_the_tool_back_and_goes_home(rig)
     status = rig.client.task_status()
     assert (status.phase, status.holding, status.busy) == ("idle", False, False)
     assert status.completed_cycles == 0
-    assert home.motion in (Motion.IDLE, Motion.MOVING)
+    assert home.gripper is False and home.motion is not Motion.PROTECTIVE_STOP
 
     # the margin held from the cancel to home, and the controller never alarmed
     report = rig.finish()
