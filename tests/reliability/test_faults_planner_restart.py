@@ -19,7 +19,7 @@ no distance breach, state recovered on restart. Breaches are judged on the dista
 margin applies to (in contact mode without the tool against the receiving arm) over the
 fault's span, from the kill until the recovered arm rests at home; the ordinary cycle
 after it is recorded beside them (its margin is the scenario suite's subject, and its
-perceived distance dips below the margin in some runs, as the demo's does: issue 8).
+perceived distance dips below the margin in some runs, as the demo's perceived one does).
 
 The first person holds a hand out and never takes (a take needs a released tool);
 before the second handover a second person process plays a full cycle: reaches out,

@@ -147,5 +147,5 @@ def test_scenario(path, tmp_path):
     if expect.completed is not None and summary["completed"] != expect.completed:
         known.append(f"completed = {summary['completed']} ({summary['outcome']})")
     if known:
-        # the known gaps of issues 8 and 9: recorded in the report, visible as xfail here
+        # the known gaps of issue 9: recorded in the report, visible as xfail here
         pytest.xfail("; ".join(known))
