@@ -229,6 +229,8 @@ def _person_coming_on(speed: float, overlap: float) -> LinearApproach:
                                     segments + [x, 0.0, 0.0], radii)
         if d.min() >= -overlap:
             break
+    else:
+        raise AssertionError(f"no placement 0.3-1.5 m out is {overlap} m inside the arm")
     return LinearApproach(segments + [x, 0.0, 0.0], radii, direction=[-1, 0, 0],
                           speed=speed, distance=0.6, start_time=0.5)
 
